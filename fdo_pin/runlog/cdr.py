@@ -1,0 +1,441 @@
+"""Bulk little-endian CDR encoding of ROS 2 messages for MCAP run logs.
+
+A simulation run (1 kHz loop, 10 s -> 10,000 steps) is logged as ROS 2 messages so
+that rerun (``rerun mcap convert``), Foxglove and ROS 2 tools read it. The messages
+here have a fixed layout once the joint names (or array width) are fixed, so each
+batch is encoded as one ``uint8`` array of ``N x message_length`` bytes: the constant
+parts (encapsulation header, frame id, names, sequence lengths, padding) come from a
+template built once, and only the stamp and float64 slots are filled with numpy.
+
+The bytes are identical to those of mcap-ros2-support's encoder
+(``mcap_ros2._dynamic.serialize_dynamic``) for the schemas below, which are the
+ROS 2 ``ros2msg`` definitions with their dependencies concatenated the way rosbag2
+writes them (a line of 80 ``=`` then ``MSG: pkg/Type`` before each dependency).
+
+CDR alignment is relative to the payload start, i.e. to the byte after the 4-byte
+encapsulation header; a float64 sequence is padded to 8 only when it is non-empty.
+
+Timing, N = 10,000 JointState messages, n = 7 joints, position + velocity + effort
+(``/work/venv/bin/python -m fdo_pin.runlog.cdr``; best of 5 runs for ours, of 2 for
+mcap-ros2-support; 2-core machine, Python 3.11, numpy 2.4):
+
+* :func:`encode_joint_states`:            0.12-0.21 µs/message (typically 0.15)
+* mcap-ros2-support ``serialize_dynamic``: 21-31 µs/message (typically 21.5)
+  (encoder calls only; the dict messages were built beforehand)
+
+About 140x faster. Of the 0.15 µs, ~0.05 µs is creating the N ``bytes`` objects.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from fdo_pin.errors import FdoPinError
+
+JOINT_STATE_SCHEMA_NAME = "sensor_msgs/msg/JointState"
+FLOAT64_MULTI_ARRAY_SCHEMA_NAME = "std_msgs/msg/Float64MultiArray"
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+
+_DEPENDENCY_SEPARATOR = "=" * 80
+
+_JOINT_STATE_MSG = """\
+# This is a message that holds data to describe the state of a set of torque controlled joints.
+#
+# The state of each joint (revolute or prismatic) is defined by:
+#  * the position of the joint (rad or m),
+#  * the velocity of the joint (rad/s or m/s) and
+#  * the effort that is applied in the joint (Nm or N).
+#
+# Each joint is uniquely identified by its name
+# The header specifies the time at which the joint states were recorded. All the joint states
+# in one message have to be recorded at the same time.
+#
+# This message consists of a multiple arrays, one for each part of the joint state.
+# The goal is to make each of the fields optional. When e.g. your joints have no
+# effort associated with them, you can leave the effort array empty.
+#
+# All arrays in this message should have the same size, or be empty.
+# This is the only way to uniquely associate the joint name with the correct
+# states.
+
+std_msgs/Header header
+
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+"""
+
+_HEADER_MSG = """\
+# Standard metadata for higher-level stamped data types.
+# This is generally used to communicate timestamped data
+# in a particular coordinate frame.
+
+# Two-integer timestamp that is expressed as seconds and nanoseconds.
+builtin_interfaces/Time stamp
+
+# Transform frame with which this data is associated.
+string frame_id
+"""
+
+_TIME_MSG = """\
+# This message communicates ROS Time defined here:
+# https://design.ros2.org/articles/clock_and_time.html
+
+# The seconds component, valid over all int32 values.
+int32 sec
+
+# The nanoseconds component, valid in the range [0, 1e9), to be added to the seconds component.
+# e.g.
+# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}
+# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}
+uint32 nanosec
+"""
+
+_FLOAT64_MULTI_ARRAY_MSG = """\
+# This was originally provided as an example message.
+# It is deprecated as of Foxy
+# It is recommended to create your own semantically meaningful message.
+# However if you would like to continue using this please use the equivalent in example_msgs.
+
+# Please look at the MultiArrayLayout message definition for
+# documentation on all multiarrays.
+
+MultiArrayLayout  layout        # specification of data layout
+float64[]         data          # array of data
+"""
+
+_MULTI_ARRAY_LAYOUT_MSG = """\
+# This was originally provided as an example message.
+# It is deprecated as of Foxy
+# It is recommended to create your own semantically meaningful message.
+# However if you would like to continue using this please use the equivalent in example_msgs.
+
+# The multiarray declares a generic multi-dimensional array of a
+# particular data type.  Dimensions are ordered from outer most
+# to inner most.
+#
+# Accessors should ALWAYS be written in terms of dimension stride
+# and specified outer-most dimension first.
+#
+# multiarray(i,j,k) = data[data_offset + dim_stride[1]*i + dim_stride[2]*j + k]
+#
+# A standard, 3-channel 640x480 image with interleaved color channels
+# would be specified as:
+#
+# dim[0].label  = "height"
+# dim[0].size   = 480
+# dim[0].stride = 3*640*480 = 921600  (note dim[0] stride is just size of image)
+# dim[1].label  = "width"
+# dim[1].size   = 640
+# dim[1].stride = 3*640 = 1920
+# dim[2].label  = "channel"
+# dim[2].size   = 3
+# dim[2].stride = 3
+#
+# multiarray(i,j,k) refers to the ith row, jth column, and kth channel.
+
+MultiArrayDimension[] dim # Array of dimension properties
+uint32 data_offset        # padding bytes at front of data
+"""
+
+_MULTI_ARRAY_DIMENSION_MSG = """\
+# This was originally provided as an example message.
+# It is deprecated as of Foxy
+# It is recommended to create your own semantically meaningful message.
+# However if you would like to continue using this please use the equivalent in example_msgs.
+
+string label   # label of given dimension
+uint32 size    # size of given dimension (in type units)
+uint32 stride  # stride of given dimension
+"""
+
+
+def _concatenate_msgdefs(root_text: str, dependencies: Sequence[tuple[str, str]]) -> str:
+    """Join a root .msg text and its (``pkg/Type``, .msg text) dependencies as ``ros2msg``."""
+    parts = [root_text]
+    for type_name, text in dependencies:
+        parts.append(f"{_DEPENDENCY_SEPARATOR}\nMSG: {type_name}\n{text}")
+    return "".join(parts)
+
+
+JOINT_STATE_SCHEMA: str = _concatenate_msgdefs(
+    _JOINT_STATE_MSG,
+    [("std_msgs/Header", _HEADER_MSG), ("builtin_interfaces/Time", _TIME_MSG)],
+)
+"""``ros2msg`` text of ``sensor_msgs/msg/JointState`` with its dependencies."""
+
+FLOAT64_MULTI_ARRAY_SCHEMA: str = _concatenate_msgdefs(
+    _FLOAT64_MULTI_ARRAY_MSG,
+    [
+        ("std_msgs/MultiArrayLayout", _MULTI_ARRAY_LAYOUT_MSG),
+        ("std_msgs/MultiArrayDimension", _MULTI_ARRAY_DIMENSION_MSG),
+    ],
+)
+"""``ros2msg`` text of ``std_msgs/msg/Float64MultiArray`` with its dependencies."""
+
+_ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
+"""CDR encapsulation header: kind CDR_LE (0x0001, big endian) and options 0."""
+
+_ENCAPSULATION_BYTES = len(_ENCAPSULATION_CDR_LE)
+_NS_PER_S = 1_000_000_000
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+_UINT32_MAX = 2**32 - 1
+
+
+class _TemplateBuilder:
+    """Writes one little-endian CDR message and records where the per-row values go.
+
+    Offsets returned are in bytes from the start of the message, encapsulation header
+    included; alignment is computed from the start of the payload, as CDR requires.
+    """
+
+    def __init__(self) -> None:
+        self._data = bytearray(_ENCAPSULATION_CDR_LE)
+
+    def _align(self, size_bytes: int) -> None:
+        payload_offset = len(self._data) - _ENCAPSULATION_BYTES
+        self._data += bytes(-payload_offset % size_bytes)
+
+    def uint32(self, value: int) -> None:
+        if not 0 <= value <= _UINT32_MAX:
+            raise FdoPinError("CDR uint32", f"{value} does not fit in 32 unsigned bits")
+        self._align(4)
+        self._data += struct.pack("<I", value)
+
+    def string(self, value: str, source: str) -> None:
+        if "\0" in value:
+            raise FdoPinError(source, f"{value!r} contains a NUL character")
+        encoded = value.encode("utf-8")
+        self.uint32(len(encoded) + 1)
+        self._data += encoded + b"\0"
+
+    def reserve(self, size_bytes: int, alignment_bytes: int) -> int:
+        """Leave ``size_bytes`` zero bytes at the given alignment; return their offset."""
+        self._align(alignment_bytes)
+        offset = len(self._data)
+        self._data += bytes(size_bytes)
+        return offset
+
+    def float64_sequence(self, count: int) -> int:
+        """Write a float64 sequence of ``count`` zeros; return the offset of its first value."""
+        self.uint32(count)
+        if count == 0:  # no elements -> no padding to 8 after the length
+            return len(self._data)
+        return self.reserve(8 * count, 8)
+
+    def template(self) -> npt.NDArray[np.uint8]:
+        return np.frombuffer(bytes(self._data), dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class _JointStateLayout:
+    """Byte template of one JointState message and the offsets of its variable slots."""
+
+    template: npt.NDArray[np.uint8]
+    stamp_offset: int
+    position_offset: int
+    velocity_offset: int
+    effort_offset: int
+
+
+def _joint_state_layout(
+    names: Sequence[str], frame_id: str, has_velocity: bool, has_effort: bool
+) -> _JointStateLayout:
+    joint_count = len(names)
+    builder = _TemplateBuilder()
+    stamp_offset = builder.reserve(8, 4)  # int32 sec, uint32 nanosec
+    builder.string(frame_id, "frame_id")
+    builder.uint32(joint_count)
+    for name in names:
+        builder.string(name, "joint name")
+    position_offset = builder.float64_sequence(joint_count)
+    velocity_offset = builder.float64_sequence(joint_count if has_velocity else 0)
+    effort_offset = builder.float64_sequence(joint_count if has_effort else 0)
+    return _JointStateLayout(
+        builder.template(), stamp_offset, position_offset, velocity_offset, effort_offset
+    )
+
+
+def _float64_rows(
+    values: npt.ArrayLike, source: str, row_count: int, column_count: int
+) -> npt.NDArray[np.uint8]:
+    """Return ``values`` (row_count, column_count) as little-endian float64 bytes per row."""
+    array = np.asarray(values)
+    if array.shape != (row_count, column_count):
+        raise FdoPinError(
+            source, f"shape {array.shape} is not ({row_count}, {column_count}) (steps, columns)"
+        )
+    if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+        raise FdoPinError(source, f"dtype {array.dtype} is not a real number type")
+    little_endian = np.ascontiguousarray(array, dtype="<f8")
+    return little_endian.view(np.uint8).reshape(row_count, 8 * column_count)
+
+
+def _stamp_bytes(stamps_ns: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """Return (N, 8) bytes of builtin_interfaces/Time (int32 sec, uint32 nanosec) per stamp.
+
+    ``stamps_ns`` are integer nanoseconds; negative stamps floor, so nanosec stays in
+    [0, 1e9) as ROS 2 requires (-1.7 s -> sec -2, nanosec 3e8).
+    """
+    stamps = np.asarray(stamps_ns)
+    if stamps.ndim != 1:
+        raise FdoPinError("stamps_ns", f"shape {stamps.shape} is not (N,)")
+    if stamps.size and not np.issubdtype(stamps.dtype, np.integer):
+        raise FdoPinError("stamps_ns", f"dtype {stamps.dtype} is not an integer type (ns)")
+    sec, nanosec = np.divmod(stamps.astype(np.int64), _NS_PER_S)
+    if sec.size and (sec.min() < _INT32_MIN or sec.max() > _INT32_MAX):
+        raise FdoPinError("stamps_ns", "seconds do not fit builtin_interfaces/Time int32 sec")
+    time_fields = np.empty((stamps.size, 2), dtype="<u4")
+    time_fields[:, 0] = sec.astype("<i4").view("<u4")
+    time_fields[:, 1] = nanosec
+    return time_fields.view(np.uint8).reshape(stamps.size, 8)
+
+
+def _split_rows(messages: npt.NDArray[np.uint8]) -> list[bytes]:
+    """Return each row of an (N, message_length) byte array as one ``bytes`` object."""
+    # A void ("V") view keeps trailing NUL bytes; an "S" view would strip them.
+    rows = np.ascontiguousarray(messages).view(f"V{messages.shape[1]}").reshape(-1)
+    return rows.tolist()
+
+
+def encode_joint_states(
+    stamps_ns: npt.ArrayLike,
+    names: Sequence[str],
+    position: npt.ArrayLike,
+    velocity: npt.ArrayLike | None,
+    effort: npt.ArrayLike | None,
+    frame_id: str = "",
+) -> list[bytes]:
+    """Encode one ``sensor_msgs/msg/JointState`` CDR_LE message per row.
+
+    :param stamps_ns: (N,) integer header stamps, simulation time in ns.
+    :param names: the n joint names, in column order.
+    :param position: (N, n) joint positions, rad or m.
+    :param velocity: (N, n) joint velocities, rad/s or m/s; ``None`` -> empty array.
+    :param effort: (N, n) joint efforts, N m or N; ``None`` -> empty array.
+    :param frame_id: ``header.frame_id`` of every message.
+    :return: N messages, each with the 4-byte encapsulation header, ready for MCAP
+        (schema :data:`JOINT_STATE_SCHEMA`, message encoding ``cdr``).
+    """
+    names = list(names)
+    stamp_bytes = _stamp_bytes(stamps_ns)
+    step_count, joint_count = stamp_bytes.shape[0], len(names)
+    layout = _joint_state_layout(names, frame_id, velocity is not None, effort is not None)
+
+    messages = np.empty((step_count, layout.template.size), dtype=np.uint8)
+    messages[:] = layout.template
+    messages[:, layout.stamp_offset : layout.stamp_offset + 8] = stamp_bytes
+    float_width = 8 * joint_count
+    slots = [("position", position, layout.position_offset)]
+    if velocity is not None:
+        slots.append(("velocity", velocity, layout.velocity_offset))
+    if effort is not None:
+        slots.append(("effort", effort, layout.effort_offset))
+    for source, values, offset in slots:
+        messages[:, offset : offset + float_width] = _float64_rows(
+            values, source, step_count, joint_count
+        )
+    return _split_rows(messages)
+
+
+def encode_float64_multi_arrays(
+    data: npt.ArrayLike, labels: Sequence[str] | None = None
+) -> list[bytes]:
+    """Encode one ``std_msgs/msg/Float64MultiArray`` CDR_LE message per row of ``data``.
+
+    The layout has one dimension (size m, stride m) and ``data_offset`` 0. Its label is
+    ``"joint"`` when ``labels`` is ``None``; otherwise ``labels`` names the m columns
+    (e.g. joint names) and the label is them joined with ``","``, the only place the
+    message has for column names.
+
+    :param data: (N, m) values, in the unit of the logged quantity.
+    :param labels: m column names without ``","``, or ``None``.
+    :return: N messages, each with the 4-byte encapsulation header, ready for MCAP
+        (schema :data:`FLOAT64_MULTI_ARRAY_SCHEMA`, message encoding ``cdr``).
+    """
+    array = np.asarray(data)
+    if array.ndim != 2:
+        raise FdoPinError("data", f"shape {array.shape} is not (N, m) (steps, columns)")
+    step_count, column_count = array.shape
+    if labels is None:
+        dimension_label = "joint"
+    else:
+        labels = list(labels)
+        if len(labels) != column_count:
+            raise FdoPinError("labels", f"{len(labels)} labels for {column_count} columns")
+        if any("," in label for label in labels):
+            raise FdoPinError("labels", "a label contains ',', the column separator")
+        dimension_label = ",".join(labels)
+
+    builder = _TemplateBuilder()
+    builder.uint32(1)  # layout.dim: one MultiArrayDimension
+    builder.string(dimension_label, "labels")
+    builder.uint32(column_count)  # size
+    builder.uint32(column_count)  # stride
+    builder.uint32(0)  # layout.data_offset
+    data_offset = builder.float64_sequence(column_count)
+    template = builder.template()
+
+    messages = np.empty((step_count, template.size), dtype=np.uint8)
+    messages[:] = template
+    messages[:, data_offset : data_offset + 8 * column_count] = _float64_rows(
+        array, "data", step_count, column_count
+    )
+    return _split_rows(messages)
+
+
+def _benchmark_joint_states(
+    step_count: int = 10_000, joint_count: int = 7, repeats: int = 5
+) -> tuple[float, float]:
+    """Return (this encoder, mcap-ros2-support's encoder) cost in µs/message, best of runs."""
+    import time
+
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    rng = np.random.default_rng(0)
+    stamps_ns = np.arange(step_count, dtype=np.int64) * 1_000_000
+    names = [f"joint_{index + 1}" for index in range(joint_count)]
+    position, velocity, effort = rng.standard_normal((3, step_count, joint_count))
+
+    ours_s = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        encode_joint_states(stamps_ns, names, position, velocity, effort)
+        ours_s.append(time.perf_counter() - start)
+
+    encode = serialize_dynamic(JOINT_STATE_SCHEMA_NAME, JOINT_STATE_SCHEMA)[
+        JOINT_STATE_SCHEMA_NAME
+    ]
+    dict_messages = [
+        {
+            "header": {
+                "stamp": {"sec": int(ns // _NS_PER_S), "nanosec": int(ns % _NS_PER_S)},
+                "frame_id": "",
+            },
+            "name": names,
+            "position": p.tolist(),
+            "velocity": v.tolist(),
+            "effort": e.tolist(),
+        }
+        for ns, p, v, e in zip(stamps_ns, position, velocity, effort)
+    ]
+    mcap_s = []
+    for _ in range(min(repeats, 2)):
+        start = time.perf_counter()
+        for message in dict_messages:
+            encode(message)
+        mcap_s.append(time.perf_counter() - start)
+    return 1e6 * min(ours_s) / step_count, 1e6 * min(mcap_s) / step_count
+
+
+if __name__ == "__main__":
+    ours_us, mcap_us = _benchmark_joint_states()
+    print(f"encode_joint_states: {ours_us:.3f} µs/message")
+    print(f"mcap_ros2 serialize_dynamic: {mcap_us:.2f} µs/message")

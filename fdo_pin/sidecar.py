@@ -1,0 +1,129 @@
+"""The TOML sidecar beside a URDF: what URDF cannot say.
+
+``robot.urdf`` may have ``robot.toml`` beside it (same stem)::
+
+    [joints]                    # one value for all joints, or a list in joint order (after locking)
+    armature = [5.0, 5.0]       # rotor inertia reflected to the joint, kg·m² (kg for prismatic)
+    viscous_friction = 2.0      # N·m·s/rad (N·s/m)
+    coulomb_friction = 1.0      # N·m (N)
+    effort_limit = 100.0        # N·m (N), overrides the URDF's effort limit
+    velocity_limit = 3.0        # rad/s (m/s), overrides the URDF's velocity limit
+
+    [world]
+    gravity = [0.0, 0.0, -9.8]  # m/s² in the base frame (default: Pinocchio's (0, 0, -9.81))
+
+    [lock]                      # joints locked at a value, rad (m)
+    finger_joint = 0.0
+
+    [controller]                # default gains for the controllers (see fdo_pin.controllers)
+    kp_nm_per_rad = 400.0
+
+Every field is validated here, once; the values inside fdo-pin are trusted.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FdoPinError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+# key -> (smallest allowed value, whether the bound is strict)
+_JOINT_FIELDS = {
+    "armature": (0.0, False),
+    "viscous_friction": (0.0, False),
+    "coulomb_friction": (0.0, False),
+    "effort_limit": (0.0, True),
+    "velocity_limit": (0.0, True),
+}
+_SECTIONS = {"joints", "world", "lock", "controller"}
+
+
+@dataclass(frozen=True)
+class Sidecar:
+    """A parsed sidecar. ``joints`` maps a field to a scalar or a per-joint list (not yet sized)."""
+
+    path: Path | None = None
+    joints: dict[str, float | list[float]] = field(default_factory=dict)
+    gravity: tuple[float, float, float] | None = None
+    lock: dict[str, float] = field(default_factory=dict)
+    controller: dict[str, Any] = field(default_factory=dict)
+
+    def per_joint(self, key: str, dof: int, default: np.ndarray) -> np.ndarray:
+        """The field ``key`` as a length-``dof`` array, or ``default`` when absent."""
+        value = self.joints.get(key)
+        if value is None:
+            return np.asarray(default, dtype=float).copy()
+        if isinstance(value, list):
+            if len(value) != dof:
+                raise FdoPinError(
+                    self.path, f"[joints] {key} has {len(value)} values but the robot has {dof} joints"
+                )
+            return np.array(value, dtype=float)
+        return np.full(dof, float(value))
+
+
+def sidecar_path_for(urdf_path: Path) -> Path:
+    """The sidecar's path for a URDF: same folder, same stem, ``.toml``."""
+    return urdf_path.with_suffix(".toml")
+
+
+def _number(path: Path, where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise FdoPinError(path, f"{where} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _joint_field(path: Path, key: str, value: Any) -> float | list[float]:
+    low, strict = _JOINT_FIELDS[key]
+    values = value if isinstance(value, list) else [value]
+    numbers = [_number(path, f"[joints] {key}", v) for v in values]
+    for number in numbers:
+        if number < low or (strict and number == low):
+            relation = "positive" if strict else "non-negative"
+            raise FdoPinError(path, f"[joints] {key} must be {relation}, got {number!r}")
+    return numbers if isinstance(value, list) else numbers[0]
+
+
+def load_sidecar(path: Path) -> Sidecar:
+    """Parse and validate ``path``; a missing file gives an empty :class:`Sidecar`."""
+    if not path.is_file():
+        return Sidecar()
+    try:
+        document = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise FdoPinError(path, f"not valid TOML ({error})") from None
+    unknown = set(document) - _SECTIONS
+    if unknown:
+        raise FdoPinError(path, f"unknown section(s) {sorted(unknown)}; expected {sorted(_SECTIONS)}")
+    for section in _SECTIONS & set(document):
+        if not isinstance(document[section], dict):
+            raise FdoPinError(path, f"[{section}] must be a table")
+
+    joints_table = document.get("joints", {})
+    unknown = set(joints_table) - set(_JOINT_FIELDS)
+    if unknown:
+        raise FdoPinError(path, f"[joints] unknown key(s) {sorted(unknown)}; expected {sorted(_JOINT_FIELDS)}")
+    joints = {key: _joint_field(path, key, value) for key, value in joints_table.items()}
+    world = document.get("world", {})
+    unknown = set(world) - {"gravity"}
+    if unknown:
+        raise FdoPinError(path, f"[world] unknown key(s) {sorted(unknown)}; expected ['gravity']")
+    gravity = None
+    if "gravity" in world:
+        values = world["gravity"]
+        if not isinstance(values, list) or len(values) != 3:
+            raise FdoPinError(path, f"[world] gravity must be a list of 3 numbers, got {values!r}")
+        gravity = tuple(_number(path, "[world] gravity", v) for v in values)
+    lock = {name: _number(path, f"[lock] {name}", value) for name, value in document.get("lock", {}).items()}
+    return Sidecar(path=path, joints=joints, gravity=gravity, lock=lock, controller=dict(document.get("controller", {})))

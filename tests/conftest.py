@@ -1,0 +1,54 @@
+"""Shared fixtures: URDF text builders for good and deliberately bad models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fdo_pin.catalog import SHIPPED_URDF_DIR
+
+PAPER_URDF = SHIPPED_URDF_DIR / "paper_2dof.urdf"
+
+
+def link(name: str, mass: str = "1.0", inertia: str = 'ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"',
+         com: str = "0 0 0.1") -> str:
+    return (f'<link name="{name}"><inertial><origin xyz="{com}"/><mass value="{mass}"/>'
+            f"<inertia {inertia}/></inertial></link>")
+
+
+def joint(name: str, parent: str, child: str, kind: str = "revolute", axis: str = "0 0 1",
+          origin: str = "0 0 0.2", extra: str = "") -> str:
+    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{origin}" rpy="0.1 0.2 0.3"/><axis xyz="{axis}"/>'
+            f'<limit lower="-1.5" upper="1.5" effort="50" velocity="2"/>{extra}</joint>')
+
+
+def robot_xml(*elements: str) -> str:
+    return '<?xml version="1.0"?><robot name="test"><link name="base"/>' + "".join(elements) + "</robot>"
+
+
+@pytest.fixture
+def write_urdf(tmp_path: Path):
+    """Write URDF text to ``tmp_path/name.urdf`` (and an optional sidecar) and return its path."""
+
+    def write(text: str, name: str = "robot", sidecar: str | None = None) -> Path:
+        path = tmp_path / f"{name}.urdf"
+        path.write_text(text)
+        if sidecar is not None:
+            path.with_suffix(".toml").write_text(sidecar)
+        return path
+
+    return write
+
+
+def tree_urdf() -> str:
+    """A branched tree: a revolute trunk, two branches (one prismatic), one continuous joint."""
+    return robot_xml(
+        joint("trunk", "base", "l1", axis="0 0 1"), link("l1"),
+        joint("left", "l1", "l2", axis="0 1 0", origin="0.1 0 0.2"), link("l2", mass="0.7"),
+        joint("left_slide", "l2", "l3", kind="prismatic", axis="1 0 0"), link("l3", mass="0.3"),
+        joint("right", "l1", "l4", kind="continuous", axis="0.6 0 0.8", origin="-0.1 0 0.2"), link("l4", mass="0.5"),
+        joint("right_fixed", "l4", "l5", kind="fixed"), link("l5", mass="0.2"),
+        joint("right_tip", "l5", "l6", axis="1 0 0"), link("l6", mass="0.4"),
+    )

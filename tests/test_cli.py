@@ -1,0 +1,90 @@
+"""The command line: `robots`, `info`, and one-line refusals with exit status 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from fdo_pin.catalog import example_robot_data_dir
+from fdo_pin.cli import main
+
+from conftest import PAPER_URDF, joint, link, robot_xml
+
+
+def run_cli(capfd, *args: str) -> tuple[int, str, str]:
+    status = main(list(args))
+    out, err = capfd.readouterr()
+    return status, out, err
+
+
+def test_info_describes_the_paper_arm(capfd):
+    status, out, _ = run_cli(capfd, "info", str(PAPER_URDF))
+    assert status == 0
+    assert "nq = 2 (Pinocchio), nv = 2" in out
+    assert "joint1" in out and "joint2" in out and "CasADi SX instructions: M" in out
+    row = next(line for line in out.splitlines() if line.startswith("joint2"))
+    assert row.split()[1:7] == ["revolute", "-3.14159", "3.14159", "10", "100", "5"]
+
+
+def test_info_describes_ur5_and_kinova_continuous_joints(capfd):
+    status, out, _ = run_cli(capfd, "info", "ur5")
+    assert status == 0 and "shoulder_pan_joint" in out and "nv = 6" in out
+    status, out, _ = run_cli(capfd, "info", "kinova")
+    assert status == 0 and "nq = 9 (Pinocchio), nv = 6" in out and "continuous" in out
+
+
+def test_robots_lists_names_with_dof(capfd):
+    status, out, _ = run_cli(capfd, "robots")
+    assert status == 0
+    rows = {line.split()[0]: line.split()[1] for line in out.splitlines()[1:]}
+    assert rows["panda"] == "7" and rows["ur5"] == "6" and rows["double_pendulum_continuous"] == "2"
+
+
+def _bad_inputs(tmp_path):
+    malformed = tmp_path / "malformed.urdf"
+    malformed.write_text("<robot><link name='a'></robot>")
+    empty = tmp_path / "empty.urdf"
+    empty.write_text("")
+    floating = tmp_path / "floating.urdf"
+    floating.write_text(robot_xml(joint("a", "base", "l1", kind="floating"), link("l1")))
+    negative = tmp_path / "negative.urdf"
+    negative.write_text(robot_xml(joint("a", "base", "l1"), link("l1", mass="-2")))
+    armature = tmp_path / "armature.urdf"
+    armature.write_text(robot_xml(joint("a", "base", "l1"), link("l1")))
+    armature.with_suffix(".toml").write_text("[joints]\narmature = [1, 2]\n")
+    dangling = tmp_path / "dangling.urdf"  # urdfdom prints its own error to stderr for this one
+    dangling.write_text(robot_xml(joint("a", "base", "nolink")))
+    return [
+        (["info", str(dangling)], "child link [nolink] of joint [a] not found"),
+        (["info", str(tmp_path / "missing.urdf")], "no such file"),
+        (["info", str(tmp_path)], "is a directory"),
+        (["info", str(empty)], "empty file"),
+        (["info", str(example_robot_data_dir() / "ur_description/urdf/ur3.urdf")], "no <link>"),
+        (["info", str(malformed)], "malformed XML"),
+        (["info", str(floating)], "floating"),
+        (["info", str(negative)], "negative mass"),
+        (["info", str(armature)], "armature has 2 values"),
+        (["info", "no_such_robot"], "unknown robot name"),
+        (["info", "ur5", "--lock", "no_such_joint=0.1"], "cannot lock joint 'no_such_joint'"),
+    ]
+
+
+def test_bad_inputs_get_one_line_and_status_2_with_urdfdom_noise_kept_off_screen(tmp_path, capfd):
+    for args, message in _bad_inputs(tmp_path):
+        status, out, err = run_cli(capfd, *args)
+        assert status == 2, args
+        assert message in err, (args, err)
+        assert len(err.strip().splitlines()) == 1, (args, err)  # no urdfdom noise, no traceback
+        assert err.startswith("fdo-pin: ")
+        assert out == ""
+
+
+def test_installed_console_script_refuses_bad_input_without_traceback(tmp_path):
+    missing = tmp_path / "missing.urdf"
+    result = subprocess.run(
+        [sys.executable, "-m", "fdo_pin.cli", "info", str(missing)], capture_output=True, text=True, check=False
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"fdo-pin: {missing}: no such file"
