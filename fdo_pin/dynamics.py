@@ -367,34 +367,37 @@ def _function(name: str, inputs: dict[str, SX], output_name: str, output: SX) ->
     return ca.Function(name, list(inputs.values()), [ca.densify(output)], list(inputs), [output_name])
 
 
-def forward_dynamics_function(tree: TreeModel, method: str) -> ca.Function:
+def forward_dynamics_function(tree: TreeModel, method: str, name: str = "ddq") -> ca.Function:
     """``ddq(q, v, tau)`` built with ``method`` ("aba" or "solve")."""
-    q, v, tau = (SX.sym(name, tree.dof) for name in ("q", "v", "tau"))
-    return _function("ddq", {"q": q, "v": v, "tau": tau}, "ddq", FORWARD_DYNAMICS_METHODS[method](tree, q, v, tau))
+    q, v, tau = (SX.sym(label, tree.dof) for label in ("q", "v", "tau"))
+    return _function(name, {"q": q, "v": v, "tau": tau}, "ddq", FORWARD_DYNAMICS_METHODS[method](tree, q, v, tau))
 
 
-def dynamics_functions(robot: Robot, forward_dynamics_method: str | None = None) -> Dynamics:
+def dynamics_functions(robot: Robot, forward_dynamics_method: str | None = None, name_prefix: str = "") -> Dynamics:
     """Build M, C, g, nle, rnea and ddq for ``robot``'s nominal model.
 
     ``forward_dynamics_method=None`` builds ddq both ways and keeps the one with fewer
-    instructions (ABA wins beyond a few joints; both agree with ``pin.aba``).
+    instructions (the solve up to about a dozen joints, ABA beyond; both agree with ``pin.aba``).
+    ``name_prefix`` prefixes each Function's name (the C symbol when generated).
     """
     tree = TreeModel.from_robot(robot)
     n = tree.dof
     q, v, a = SX.sym("q", n), SX.sym("v", n), SX.sym("a", n)
     zeros = SX.zeros(n, 1)
     if forward_dynamics_method is None:
-        candidates = {method: forward_dynamics_function(tree, method) for method in FORWARD_DYNAMICS_METHODS}
+        candidates = {
+            method: forward_dynamics_function(tree, method, name_prefix + "ddq") for method in FORWARD_DYNAMICS_METHODS
+        }
         forward_dynamics_method = min(candidates, key=lambda m: candidates[m].n_instructions())
         ddq = candidates[forward_dynamics_method]
     else:
-        ddq = forward_dynamics_function(tree, forward_dynamics_method)
+        ddq = forward_dynamics_function(tree, forward_dynamics_method, name_prefix + "ddq")
     return Dynamics(
-        M=_function("M", {"q": q}, "M", crba(tree, q)),
-        C=_function("C", {"q": q, "v": v}, "C", coriolis_matrix(tree, q, v)),
-        g=_function("g", {"q": q}, "g", rnea(tree, q, zeros, zeros)),
-        nle=_function("nle", {"q": q, "v": v}, "nle", rnea(tree, q, v, zeros)),
-        rnea=_function("rnea", {"q": q, "v": v, "a": a}, "tau", rnea(tree, q, v, a)),
+        M=_function(name_prefix + "M", {"q": q}, "M", crba(tree, q)),
+        C=_function(name_prefix + "C", {"q": q, "v": v}, "C", coriolis_matrix(tree, q, v)),
+        g=_function(name_prefix + "g", {"q": q}, "g", rnea(tree, q, zeros, zeros)),
+        nle=_function(name_prefix + "nle", {"q": q, "v": v}, "nle", rnea(tree, q, v, zeros)),
+        rnea=_function(name_prefix + "rnea", {"q": q, "v": v, "a": a}, "tau", rnea(tree, q, v, a)),
         ddq=ddq,
         forward_dynamics_method=forward_dynamics_method,
     )

@@ -1,1 +1,17 @@
-"""Run logging: bulk ROS 2 CDR encoding of simulation runs for MCAP (:mod:`.cdr`)."""
+"""Run logging: every run's record (MCAP, ROS 2 CDR) and view (rerun ``.rrd``), read back for reports.
+
+* :mod:`.log_files`: :func:`open_run_log` checks the folder and creates a fresh ``.mcap`` + ``.rrd``
+  pair, returning the simulator sinks that write them;
+* :mod:`.schema`: what is recorded where (topics, rerun entities, metadata);
+* :mod:`.batching`: samples gathered into 0.25 s batches, written in bulk;
+* :mod:`.cdr` / :mod:`.cdr_decode`: bulk CDR encoding and exact decoding of the fixed layouts;
+* :mod:`.mcap_log`, :mod:`.rerun_log` (with :mod:`.view_urdf`): the two writers;
+* :mod:`.reader`: an MCAP back to arrays, truncated logs included;
+* :mod:`.report`, :mod:`.figures`, :mod:`.replay`: summaries, plots and the viewer, from logs alone;
+* :mod:`.commands`: the ``report`` and ``replay`` subcommands and the ``--log-dir``/``--no-log`` options.
+"""
+
+from .log_files import RunLog, no_run_log, open_run_log
+from .reader import RunRecord, read_run_log
+
+__all__ = ["RunLog", "RunRecord", "no_run_log", "open_run_log", "read_run_log"]

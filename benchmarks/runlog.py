@@ -1,0 +1,52 @@
+"""Run logging cost: the simulation's wall time without a log, with the MCAP record, with MCAP + rrd.
+
+Run: ``python benchmarks/runlog.py``. Controller ``fdo-ntsmc``; the paper arm on ``paper`` (10 s,
+10,001 samples) and the Panda on ``stress`` (5 s, 5,001 samples). Times are the median over
+``REPEATS`` runs of ``experiment.run``'s loop wall time (sinks' writes and their final ``end``
+included); the files go to a temporary folder. Sizes are of the last run's files.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+from pathlib import Path
+
+from common import print_table
+from fdo_pin.experiment import run
+from fdo_pin.robot import load_robot
+from fdo_pin.runlog import open_run_log
+from fdo_pin.scenarios import make_scenario
+
+CASES = (("paper_2dof", "paper"), ("panda", "stress"))
+CONTROLLER = "fdo-ntsmc"
+REPEATS = 3
+MIB = 2**20
+
+
+def main() -> None:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="fdo-pin-runlog-bench-") as folder:
+        for robot_name, scenario_name in CASES:
+            robot = load_robot(robot_name)
+            scenario = make_scenario(robot, scenario_name)
+            run(robot, CONTROLLER, scenario)  # warm-up: controller build, caches
+            times: dict[str, list[float]] = {"none": [], "mcap": [], "mcap+rrd": []}
+            for _ in range(REPEATS):
+                times["none"].append(run(robot, CONTROLLER, scenario).wall_time_s)
+                for kind, rrd in (("mcap", False), ("mcap+rrd", True)):
+                    with open_run_log(Path(folder), robot.name, CONTROLLER, rrd=rrd) as log:
+                        times[kind].append(run(robot, CONTROLLER, scenario, sinks=log.sinks).wall_time_s)
+            unlogged, mcap, both = (statistics.median(times[k]) for k in ("none", "mcap", "mcap+rrd"))
+            rows.append({
+                "robot": robot_name, "scenario": scenario_name, "samples": scenario.steps + 1,
+                "no log s": unlogged, "MCAP s": mcap, "MCAP+rrd s": both,
+                "MCAP+rrd / no log": both / unlogged,
+                ".mcap MiB": log.mcap_path.stat().st_size / MIB, ".rrd MiB": log.rrd_path.stat().st_size / MIB,
+            })
+    print(f"controller {CONTROLLER}; median of {REPEATS} runs, wall time of the simulation loop")
+    print_table(rows)
+
+
+if __name__ == "__main__":
+    main()

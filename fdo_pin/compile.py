@@ -1,0 +1,136 @@
+"""Compile generated C into a cached shared library and call the controller step through ctypes.
+
+The library for (URDF, sidecar, controller, rule base, fdo-pin and CasADi versions, compiler and
+flags) lives under ``$XDG_CACHE_HOME/fdo-pin/compiled/<sha256>/`` (default ``~/.cache``), so a
+second run loads it without generating or compiling anything. Without a C compiler,
+:class:`CompilerMissing` says so in one line and callers fall back to the CasADi backend.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import __version__
+from .codegen import C_FLAGS, GeneratedController, controller_prefix, describe_generated, generate_controller
+from .controllers import Controller, build_controller
+from .errors import FdoPinError
+from .robot import Robot
+
+SHARED_FLAGS = ("-fPIC", "-shared")
+
+
+class CompilerMissing(FdoPinError):
+    """No C compiler on PATH (or $CC)."""
+
+
+def find_compiler() -> str:
+    """``$CC``, else the first of cc, gcc, clang on PATH."""
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for candidate in candidates:
+        found = shutil.which(candidate)
+        if found:
+            return found
+    raise CompilerMissing(candidates[0], "no C compiler found; using the CasADi backend instead")
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fdo-pin" / "compiled"
+
+
+def _file_bytes(path: Path | None) -> bytes:
+    return path.read_bytes() if path is not None and path.is_file() else b""
+
+
+def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
+    """sha256 over everything the library depends on (gains are inputs, so not them)."""
+    rule_base = getattr(controller.observer, "rule_base", None)
+    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
+    parts = [
+        _file_bytes(robot.urdf_path), _file_bytes(robot.sidecar_path), repr(sorted(robot.locked.items())).encode(),
+        controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
+        compiler.encode(), version.encode(), " ".join(C_FLAGS + SHARED_FLAGS).encode(),
+    ]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+
+
+def compile_sources(compiler: str, sources: list[Path], output: Path, shared: bool) -> None:
+    """``cc -std=c99 -O2 -Wall -Wextra -Werror [-fPIC -shared] sources -o output -lm``."""
+    command = [compiler, *C_FLAGS, *(SHARED_FLAGS if shared else ()), *map(str, sources), "-o", str(output), "-lm"]
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        first = next((line for line in result.stderr.splitlines() if "error" in line), result.stderr.strip())
+        raise FdoPinError(output, f"C compilation failed: {first}")
+
+
+@dataclass
+class CompiledController:
+    """A loaded library: :meth:`step` has the simulator's StepFunction signature."""
+
+    library_path: Path
+    generated: GeneratedController
+    from_cache: bool
+
+    def __post_init__(self) -> None:
+        library = ctypes.CDLL(str(self.library_path))
+        g, n = self.generated, self.generated.dof
+        self._call = library[f"{g.prefix}_step"]
+        self._call.argtypes = [ctypes.c_void_p] * 11
+        self._call.restype = ctypes.c_int
+        self._work = np.zeros(sum(max(1, g.work_sizes[k]) for k in ("arg", "res", "iw", "w")))  # 8-byte slots
+        self._inputs = [np.zeros(n) for _ in range(5)]
+        self._states = [np.zeros(g.state_size), np.zeros(g.state_size)]  # in/out, swapped every step
+        self._params = np.zeros(g.param_size)
+        self._params_source: object = None
+        self._tau, self._diagnostics = np.zeros(n), np.zeros(g.diagnostics_size)
+        self._input_pointers = [buffer.ctypes.data for buffer in self._inputs]
+        self._state_pointers = [buffer.ctypes.data for buffer in self._states]
+        self._fixed_pointers = (self._params.ctypes.data, self._tau.ctypes.data)
+        self._tail_pointers = (self._diagnostics.ctypes.data, self._work.ctypes.data)
+        self._current = 0
+
+    def step(self, q, v, q_ref, v_ref, a_ref, state, params):
+        """One control period through the compiled C (same outputs as the CasADi Function)."""
+        for buffer, value in zip(self._inputs, (q, v, q_ref, v_ref, a_ref)):
+            buffer[:] = value
+        current = self._current
+        if state is not self._states[current]:
+            self._states[current][:] = state
+        if params is not self._params_source:
+            self._params[:] = params
+            self._params_source = params
+        status = self._call(*self._input_pointers, self._state_pointers[current], *self._fixed_pointers,
+                            self._state_pointers[1 - current], *self._tail_pointers)
+        if status != 0:
+            raise RuntimeError(f"{self.generated.prefix}_step returned {status}")
+        self._current = 1 - current
+        return self._tau.copy(), self._states[1 - current], self._diagnostics.copy()
+
+
+def compiled_controller(robot: Robot, controller_name: str, rule_base: str | None = None) -> CompiledController:
+    """Generate, compile and load (or load from the cache) the step of ``controller_name``."""
+    compiler = find_compiler()
+    prefix = controller_prefix(robot, controller_name)
+    controller = build_controller(robot, controller_name, rule_base, function_name=prefix)
+    folder = cache_root() / cache_key(robot, controller, compiler)
+    library = folder / f"lib{prefix}.so"
+    from_cache = library.is_file()
+    if not from_cache:
+        folder.mkdir(parents=True, exist_ok=True)
+        scratch = Path(tempfile.mkdtemp(dir=folder))
+        try:
+            _, paths = generate_controller(robot, controller, np.zeros(controller.layout.size), scratch)
+            compile_sources(compiler, [p for p in paths if p.suffix == ".c"], scratch / library.name, shared=True)
+            os.replace(scratch / library.name, library)  # atomic: a concurrent run sees all or nothing
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return CompiledController(library, describe_generated(controller), from_cache)

@@ -1,0 +1,120 @@
+"""The proposed adaptive nonsingular terminal sliding-mode law, eqs. 16–22.
+
+Surface (16): ``s = e + α⁻¹ e^[g/h] + β⁻¹ ė^[p/q]`` with g, h, p, q odd, 1 < p/q < 2, g/h > p/q.
+
+Torque form of (22) with the nominal model (the observer adds ``−M0 Ω``, D13):
+
+``τ = M0 [q̈_d − β (q/p) ė^[2−p/q] (1 + α⁻¹ (g/h) |e|^{g/h−1})
+          − ε/(1 + c‖e‖₁) sw(s) − (k + c‖e‖₁) s] + C0 q̇ + G0``
+
+* the adaptive exponential reaching law (20) with ``‖e‖₁ = Σ|e_i|`` (D14), applied on the ë
+  channel (D15);
+* ``sw(s) = sgn(s)`` as printed, or ``sat(s/φ)`` when the boundary layer φ > 0 (equations.md §7);
+* ``ė^[2−p/q]`` exactly as printed, or regularized ``ė (ė² + δ²)^{(1−p/q)/2}`` when δ > 0 (§7);
+  the printed power is non-Lipschitz at ė = 0 and chatters under a zero-order hold.
+
+Units: e in rad; α in rad^{g/h−1}; β in (rad/s)^{p/q}/rad; ε in rad/s²; k in s⁻²; c in s⁻²/rad.
+Defaults for an arbitrary robot: see :meth:`AdaptiveNTSMC.default_values`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..errors import FdoPinError
+from ..parameters import Parameter
+from .base import DesignPoint, LawInputs, signed_power
+
+# Defaults for robots without [controller] gains in their sidecar (see default_values).
+EPSILON_TORQUE_NM = 5.0
+BANDWIDTH_TIMES_PERIOD = 0.35  # ω_c h: the loop's linear bandwidth as a fraction of the sample rate
+DAMPING_RATIO = 1.0
+REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
+
+
+def switching(s: ca.SX, phi: ca.SX) -> ca.SX:
+    """``sgn(s)`` where φ = 0, else ``sat(s/φ)``."""
+    return ca.if_else(phi > 0, ca.fmin(1, ca.fmax(-1, s / ca.fmax(phi, 1e-300))), ca.sign(s))
+
+
+def regularized_power(x: ca.SX, exponent: ca.SX, delta: ca.SX) -> ca.SX:
+    """``x^[a]`` where δ = 0, else ``x (x² + δ²)^{(a−1)/2}`` (smooth, same far from zero)."""
+    smooth = x * (x**2 + delta**2) ** ((exponent - 1) / 2)
+    return ca.if_else(delta > 0, smooth, signed_power(x, exponent))
+
+
+@dataclass(frozen=True)
+class AdaptiveNTSMC:
+    name: str = "adaptive-ntsmc"
+
+    def parameters(self, dof: int) -> tuple[Parameter, ...]:
+        return (
+            Parameter("alpha", "rad^(g/h-1)", "α of the surface (16)", per_joint=True),
+            Parameter("beta", "(rad/s)^(p/q)/rad", "β of the surface (16)", per_joint=True),
+            Parameter("exp_g", "-", "g of the exponent g/h (odd)", constraint="odd"),
+            Parameter("exp_h", "-", "h of the exponent g/h (odd)", constraint="odd"),
+            Parameter("exp_p", "-", "p of the exponent p/q (odd)", constraint="odd"),
+            Parameter("exp_q", "-", "q of the exponent p/q (odd)", constraint="odd"),
+            Parameter("epsilon", "rad/s²", "ε of the reaching law (20)", per_joint=True, constraint="nonnegative"),
+            Parameter("k", "1/s²", "k of the reaching law (20)", per_joint=True, constraint="nonnegative"),
+            Parameter("c", "1/(s²·rad)", "c of the adaptive reaching law (20)", constraint="nonnegative"),
+            Parameter("phi", "rad", "boundary layer φ of sat(s/φ); 0 = sgn", per_joint=True,
+                      constraint="nonnegative"),
+            Parameter("delta", "rad/s", "regularization δ of ė^[2−p/q]; 0 = exact", per_joint=True,
+                      constraint="nonnegative"),
+        )
+
+    def default_values(self, design: DesignPoint) -> dict[str, np.ndarray]:
+        """Gains any arm can start from: torque-scaled switching, sample-rate-sized linear part.
+
+        * ``ε_i = ε_τ / M0_ii`` with ε_τ = 5 N·m: the switching action is the same torque on every
+          joint, so a light wrist is not under-gained against torque disturbances.
+        * Inside the boundary layer the law is linear, ``ë ≈ −K e − D ė``. K = ω_c², D = 2ζω_c with
+          ω_c = 0.2/h (200 rad/s at 1 kHz), split as ``k = K/2`` and ``ε/φ = K/2`` (so
+          ``φ_i = 2 ε_i / K``); δ = 1 rad/s keeps the regularized ``β (q/p) ė^[2−p/q]`` term linear
+          over the speeds that matter, and β makes its slope D (the surface's ``ė^[p/q]/β`` term is
+          then softer than D up to 1 rad/s).
+        * α = 3, g/h = 7/3, p/q = 5/3 and c = 5 as for the paper's arm (D24, equations.md §5).
+        """
+        n, inertia = design.dof, design.inertia_scale
+        p_over_q = 5.0 / 3.0
+        omega = BANDWIDTH_TIMES_PERIOD / design.control_period
+        stiffness, damping = omega**2, 2 * DAMPING_RATIO * omega
+        epsilon = EPSILON_TORQUE_NM / inertia
+        delta = REGULARIZATION_RAD_S
+        beta = damping * p_over_q / delta ** (1 - p_over_q)  # slope of β (q/p) ė (ė² + δ²)^{(1−p/q)/2} at 0 = D
+        return {
+            "alpha": np.full(n, 3.0), "beta": np.full(n, beta),
+            "exp_g": np.array([7.0]), "exp_h": np.array([3.0]), "exp_p": np.array([5.0]), "exp_q": np.array([3.0]),
+            "epsilon": epsilon, "k": np.full(n, stiffness / 2), "c": np.array([5.0]),
+            "phi": 2 * epsilon / stiffness, "delta": np.full(n, delta),
+        }
+
+    def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
+        g_over_h = values["exp_g"][0] / values["exp_h"][0]
+        p_over_q = values["exp_p"][0] / values["exp_q"][0]
+        if not 1 < p_over_q < 2:
+            raise FdoPinError(source, f"exponents need 1 < p/q < 2 (eq. 16), got p/q = {p_over_q:g}")
+        if not g_over_h > p_over_q:
+            raise FdoPinError(source, f"exponents need g/h > p/q (eq. 16), got g/h = {g_over_h:g}, p/q = {p_over_q:g}")
+
+    def torque(self, inputs: LawInputs) -> tuple[ca.SX, ca.SX]:
+        p, e, e_dot = inputs.p, inputs.e, inputs.e_dot
+        g_over_h, p_over_q = p["exp_g"] / p["exp_h"], p["exp_p"] / p["exp_q"]
+        surface = e + signed_power(e, g_over_h) / p["alpha"] + signed_power(e_dot, p_over_q) / p["beta"]  # (16)
+        equivalent = (
+            p["beta"] / p_over_q
+            * regularized_power(e_dot, 2 - p_over_q, p["delta"])
+            * (1 + g_over_h / p["alpha"] * ca.fabs(e) ** (g_over_h - 1))
+        )  # (17)
+        error_norm = ca.sum1(ca.fabs(e))  # ‖e‖₁ (D14)
+        reaching = (
+            p["epsilon"] / (1 + p["c"] * error_norm) * switching(surface, p["phi"])
+            + (p["k"] + p["c"] * error_norm) * surface
+        )  # (20), (21)
+        acceleration = inputs.a_ref - equivalent - reaching
+        return ca.mtimes(inputs.mass_matrix, acceleration) + inputs.nonlinear_effects, surface  # (22)

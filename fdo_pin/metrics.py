@@ -1,0 +1,84 @@
+"""Run summaries, computed from recorded samples only (so a log can reproduce them).
+
+Per joint, errors ``e = q − q_ref`` (rad):
+
+* ``rms``: ``(mean e²)^½`` over the scenario's window: ``rms_samples`` equally spaced times in
+  ``[rms_start, duration]`` (linear interpolation of the record; the paper's 641 samples in [2, 10] s),
+  or every sample from ``rms_start``;
+* ``max_abs_error_after_1s``: ``max |e|`` for t ≥ 1 s;
+* ``max_abs_error_steady``: the same, excluding the 20 ms after each disturbance edge;
+* ``torque_hf_rms`` (N·m): RMS for t ≥ 1 s of τ minus its centred 20 ms moving average (chatter);
+* ``torque_total_variation`` (N·m): ``Σ |τ_{k+1} − τ_k|`` for t ≥ 1 s;
+* ``disturbance_estimation_rms`` (rad/s²): RMS of ``T_d − Ω`` for t ≥ 1 s outside the 0.2 s after
+  each edge (null without an observer); ``disturbance_rms`` is RMS of ``T_d`` on the same samples;
+* ``saturated_fraction``: fraction of samples where any joint's command exceeded its limit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SETTLED_AFTER_S = 1.0
+EDGE_EXCLUSION_S = 0.02
+ESTIMATION_EDGE_EXCLUSION_S = 0.2
+HIGH_PASS_WINDOW_S = 0.02
+
+
+def _outside_edges(t: np.ndarray, edges: list[float], exclusion: float) -> np.ndarray:
+    mask = t >= SETTLED_AFTER_S - 1e-12
+    for edge in edges:
+        mask &= ~((t >= edge - 1e-12) & (t < edge + exclusion - 1e-12))
+    return mask
+
+
+def _rms(x: np.ndarray) -> list[float]:
+    return np.sqrt(np.mean(x**2, axis=0)).tolist()
+
+
+def _rms_window(t: np.ndarray, error: np.ndarray, start: float, samples: int | None, end: float) -> np.ndarray:
+    if samples is None:
+        return error[t >= start - 1e-12]
+    grid = np.linspace(start, end, samples)
+    return np.stack([np.interp(grid, t, error[:, j]) for j in range(error.shape[1])], axis=1)
+
+
+def _moving_average(x: np.ndarray, width: int) -> np.ndarray:
+    kernel = np.ones(width) / width
+    padded = np.pad(x, ((width // 2, width // 2), (0, 0)), mode="edge")
+    return np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(x.shape[1])], axis=1)
+
+
+def summarize(
+    t: np.ndarray,
+    signals: dict[str, np.ndarray],
+    *,
+    dt: float,
+    duration: float,
+    edges: list[float],
+    rms_start: float,
+    rms_samples: int | None,
+    effort_limit: np.ndarray,
+    has_observer: bool,
+) -> dict:
+    """The per-joint figures of a run (see the module docstring)."""
+    error = signals["q"] - signals["q_ref"]
+    settled = t >= SETTLED_AFTER_S - 1e-12
+    steady = _outside_edges(t, edges, EDGE_EXCLUSION_S)
+    tau = signals["tau"]
+    width = max(3, int(round(HIGH_PASS_WINDOW_S / dt)) | 1)
+    high_pass = tau - _moving_average(tau, width)
+    summary = {
+        "rms": _rms(_rms_window(t, error, rms_start, rms_samples, min(duration, t[-1]))),
+        "max_abs_error_after_1s": np.max(np.abs(error[settled]), axis=0).tolist(),
+        "max_abs_error_steady": np.max(np.abs(error[steady]), axis=0).tolist(),
+        "torque_hf_rms": _rms(high_pass[settled]),
+        "torque_total_variation": np.sum(np.abs(np.diff(tau[settled], axis=0)), axis=0).tolist(),
+        "disturbance_estimation_rms": None,
+        "disturbance_rms": None,
+        "saturated_fraction": float(np.mean(np.any(np.abs(signals["tau_command"]) > effort_limit, axis=1))),
+    }
+    if has_observer:
+        window = _outside_edges(t, edges, ESTIMATION_EDGE_EXCLUSION_S)
+        summary["disturbance_estimation_rms"] = _rms((signals["td"] - signals["omega"])[window])
+        summary["disturbance_rms"] = _rms(signals["td"][window])
+    return summary

@@ -1,0 +1,43 @@
+"""Nonlinear disturbance observer (NDO), Chen's general form for eq. 4 with g2 = I (D21).
+
+``T̂_d = z + L q̇``, ``ż = −L(z + L q̇) − L(f0(x) + b0(x) u)``, so ``dT̂_d/dt = L(T_d − T̂_d)``:
+a first-order estimator with no integral action, using the same information as the FDO.
+Initial state ``z(0) = −L q̇(0)`` so that ``T̂_d(0) = 0``. L in s⁻¹ per joint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..parameters import Parameter
+from .base import ObserverInputs
+
+
+@dataclass(frozen=True)
+class NonlinearDisturbanceObserver:
+    name: str = "ndo"
+
+    def parameters(self, dof: int) -> tuple[Parameter, ...]:
+        return (Parameter("ndo_gain", "1/s", "observer gain L (D21)", per_joint=True),)
+
+    def state_size(self, dof: int) -> int:
+        return dof
+
+    def default_values(self, design) -> dict[str, np.ndarray]:
+        """L = 65 s⁻¹, matched to the FDO's equivalent bandwidth L_eq ≈ 64 s⁻¹ (equations.md §5)."""
+        return {"ndo_gain": np.full(design.dof, 65.0)}
+
+    def initial_state(self, v0: ca.SX, p: dict[str, ca.SX]) -> ca.SX:
+        return -p["ndo_gain"] * v0  # T̂_d(0) = 0
+
+    def estimate(self, state: ca.SX, inputs: ObserverInputs) -> ca.SX:
+        return state + inputs.p["ndo_gain"] * inputs.v
+
+    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX]:
+        gain = inputs.p["ndo_gain"]
+        estimate = state + gain * inputs.v
+        z_next = state + inputs.dt * (-gain * estimate - gain * inputs.nominal_acceleration)
+        return z_next, ca.SX.zeros(inputs.q.numel(), 1)

@@ -1,0 +1,99 @@
+"""PNG plots of logged runs in the manner of the paper's Figures 3–6 (matplotlib, the ``plot`` extra).
+
+One figure per quantity, one panel per joint, every log overlaid:
+
+* ``tracking.png``: q and the reference q_ref (rad) vs t (s) (Figure 3);
+* ``error.png``: tracking error e = q − q_ref (rad) (Figure 4), the whole run and, beside it, from
+  1 s on (after the initial transient);
+* ``torque.png``: applied torque τ (N·m) (Figure 5);
+* ``disturbance.png``: true lumped disturbance T_d (dashed) and the observer's estimate Ω (rad/s²),
+  for the logs that have an observer (Figure 6).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FdoPinError
+from ..metrics import SETTLED_AFTER_S
+from .reader import RunRecord
+from .schema import has_observer
+
+FIGURE_NAMES = ("tracking", "error", "torque", "disturbance")
+
+
+def _pyplot(out_dir: Path):
+    try:
+        import matplotlib
+    except ImportError:
+        raise FdoPinError(out_dir, "writing plots needs matplotlib: pip install 'fdo-pin[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as pyplot
+
+    return pyplot
+
+
+def _output_paths(out_dir: Path) -> list[Path]:
+    """The four PNG paths in ``out_dir`` (created if missing); refuses to overwrite any of them."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FdoPinError(out_dir, "is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise FdoPinError(out_dir, f"cannot create the folder ({error.strerror or error})") from None
+    paths = [out_dir / f"{name}.png" for name in FIGURE_NAMES]
+    taken = [path.name for path in paths if path.exists()]
+    if taken:
+        raise FdoPinError(out_dir, f"already holds {', '.join(taken)}; choose another folder")
+    return paths
+
+
+_Y_LABELS = {"tracking": "q (rad)", "error": "e = q − q_ref (rad)", "torque": "τ (N·m)",
+             "disturbance": "T_d, Ω (rad/s²)"}
+
+
+def _curves(figure_name: str, record: RunRecord) -> list[tuple[str, np.ndarray, str]]:
+    """(legend symbol, (N, n) values, line style) drawn for ``record`` in figure ``figure_name``."""
+    signals = record.signals
+    if figure_name == "tracking":
+        return [("q", signals["q"], "-")]
+    if figure_name == "error":
+        return [("e", signals["q"] - signals["q_ref"], "-")]
+    if figure_name == "torque":
+        return [("τ", signals["tau"], "-")]
+    if not has_observer(signals["omega"]):
+        return []
+    return [("T_d", signals["td"], "--"), ("Ω", signals["omega"], "-")]
+
+
+def write_figures(records: list[RunRecord], labels: list[str], out_dir: Path) -> list[Path]:
+    """Write the four figures for ``records`` (legend ``labels``) into ``out_dir``; return the paths."""
+    pyplot = _pyplot(out_dir)
+    paths = _output_paths(out_dir)
+    joint_names = max((record.run["joints"] for record in records), key=len)
+    first = records[0]
+    for path, name in zip(paths, FIGURE_NAMES):
+        columns = 2 if name == "error" else 1
+        figure, axes = pyplot.subplots(len(joint_names), columns, sharex="col", squeeze=False,
+                                       figsize=(8 * columns, 2.2 * len(joint_names) + 0.8))
+        for (joint, column), axis in np.ndenumerate(axes):
+            if name == "tracking" and joint < first.signals["q_ref"].shape[1]:
+                axis.plot(first.t, first.signals["q_ref"][:, joint], "k:", lw=1.5, label="q_ref")
+            for record, label in zip(records, labels):
+                if joint < record.signals["q"].shape[1]:
+                    shown = record.t >= SETTLED_AFTER_S - 1e-12 if column == 1 else slice(None)
+                    for symbol, values, style in _curves(name, record):
+                        axis.plot(record.t[shown], values[shown, joint], style, lw=1.0, label=f"{symbol} {label}")
+            axis.set_ylabel(f"{joint_names[joint]}\n{_Y_LABELS[name]}")
+            axis.grid(True, alpha=0.3)
+            if axis.lines:
+                axis.legend(loc="upper right", fontsize="small")
+        for axis in axes[-1]:
+            axis.set_xlabel("t (s)")
+        figure.suptitle(f"{name}: {first.run['robot']}, scenario {first.run['scenario']}")
+        figure.tight_layout()
+        figure.savefig(path, dpi=110)
+        pyplot.close(figure)
+    return paths

@@ -1,0 +1,91 @@
+"""A run's summary recomputed from its log alone, and several logs compared in one table.
+
+:func:`log_summary` gives the same object as ``sim --json`` (the fields of
+:func:`fdo_pin.experiment.run_summary`, figures from :func:`fdo_pin.metrics.summarize` on the logged
+samples with the logged scenario inputs), plus ``status``, ``truncated`` and ``recovered_until_s``.
+For a truncated log the figures cover the recovered span.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import FdoPinError
+from ..metrics import SETTLED_AFTER_S, summarize
+from .reader import RunRecord
+from .schema import has_observer
+
+# summary field -> unit, in table order
+FIGURE_UNITS = {
+    "rms": "rad",
+    "max_abs_error_after_1s": "rad",
+    "max_abs_error_steady": "rad",
+    "torque_hf_rms": "N·m",
+    "torque_total_variation": "N·m",
+    "disturbance_estimation_rms": "rad/s²",
+    "disturbance_rms": "rad/s²",
+    "saturated_fraction": "",
+}
+
+
+def log_summary(record: RunRecord) -> dict:
+    """The ``sim --json`` object of the run in ``record``, recomputed from the log.
+
+    Raises :class:`~fdo_pin.errors.FdoPinError` when the log holds no sample after 1 s (the
+    figures start there).
+    """
+    run = record.run
+    if record.recovered_until_s < SETTLED_AFTER_S - 1e-12:
+        raise FdoPinError(record.path, f"the log ends at {record.recovered_until_s:.3f} s, before the "
+                                       f"{SETTLED_AFTER_S:g} s after which the figures are computed")
+    figures = summarize(
+        record.t, record.signals, dt=run["dt"], duration=run["duration"], edges=run["edges"],
+        rms_start=run["rms_start"], rms_samples=run["rms_samples"],
+        effort_limit=np.asarray(run["effort_limit"], dtype=float), has_observer=has_observer(record.signals["omega"]),
+    )
+    rrd = record.path.with_suffix(".rrd")
+    return {
+        "robot": run["robot"],
+        "controller": run["controller"],
+        "scenario": run["scenario"],
+        "dt": run["dt"],
+        "duration": run["duration"],
+        "joints": run["joints"],
+        **figures,
+        "parameters": run["parameters"],
+        "fdo_pin_version": run["fdo_pin_version"],
+        "log": {"mcap": str(record.path), "rrd": str(rrd) if rrd.is_file() else None},
+        "status": record.status,
+        "truncated": record.truncated,
+        "recovered_until_s": record.recovered_until_s,
+    }
+
+
+def _number(value: float | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.4g}" if math.isfinite(value) else str(value)
+
+
+def comparison_table(summaries: list[dict], labels: list[str]) -> str:
+    """A plain-text table: one column per log (``labels``), one row per figure and joint."""
+    same_joints = all(s["joints"] == summaries[0]["joints"] for s in summaries)
+    rows: list[list[str]] = [["", *labels]]
+    for key in ("robot", "controller", "scenario", "status"):
+        rows.append([key, *(str(s[key]) for s in summaries)])
+    rows.append(["recovered until (s)", *(f"{s['recovered_until_s']:.3f}" for s in summaries)])
+    for key, unit in FIGURE_UNITS.items():
+        label = f"{key} ({unit})" if unit else key
+        if key == "saturated_fraction":
+            rows.append([label, *(_number(s[key]) for s in summaries)])
+            continue
+        for joint in range(max(len(s["joints"]) for s in summaries)):
+            name = summaries[0]["joints"][joint] if same_joints else f"#{joint + 1}"
+            cells = [_number(s[key][joint]) if s[key] is not None and joint < len(s[key]) else "-" for s in summaries]
+            rows.append([f"{label} {name}", *cells])
+    widths = [max(len(row[column]) for row in rows) for column in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(widths[0]) if column == 0 else cell.rjust(widths[column])
+                       for column, cell in enumerate(row)) for row in rows]
+    return "\n".join(lines)

@@ -1,0 +1,161 @@
+"""The view of a run: a rerun ``.rrd`` streamed to disk as the simulation goes (rerun-sdk 0.41).
+
+What it holds (timeline ``sim_time``, a duration, = simulation time):
+
+* ``/robot``: the robot from its URDF (visual geometry; meshes resolved as in
+  :mod:`fdo_pin.runlog.view_urdf`), animated by the logged q: one ``Transform3D`` column per joint
+  under ``/robot/joint_transforms/<joint>`` (rerun's URDF joint kinematics between the link
+  frames), locked joints static at their locked value;
+* ``/reference_pose``: the same robot as a translucent ghost (frames prefixed ``reference/``, its
+  base attached to the robot's base) posed by q_ref;
+* one ``Scalars`` entity per logged quantity, named like the MCAP topics
+  (:data:`fdo_pin.runlog.schema.SCALAR_ENTITIES`), each with one series per joint;
+* recording properties ``fdo_pin`` (the run's metadata, JSON texts) and, at the end,
+  ``fdo_pin_status`` (``complete`` / ``stopped: ...`` / ``incomplete: ...``);
+* a default blueprint: the 3D view beside plots of tracking error, torque (applied and commanded),
+  disturbance vs estimate, and the sliding surface.
+
+Data is sent in columns, a batch at a time; rerun writes it to the file from a background thread.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.urdf import UrdfTree
+
+from .batching import SampleBatch
+from .schema import SCALAR_ENTITIES, encode_metadata, run_metadata, topic_values
+from .view_urdf import write_view_urdfs
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..simulate import RunInfo
+
+APPLICATION_ID = "fdo-pin"
+TIMELINE = "sim_time"
+ROBOT_ENTITY = "/robot"  # one path part: rerun escapes a URDF prefix into a single part
+GHOST_ENTITY = "/reference_pose"
+GHOST_FRAME_PREFIX = "reference/"
+RUN_PROPERTY = "fdo_pin"
+STATUS_PROPERTY = "fdo_pin_status"
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """What the viewer needs of a robot: its URDF text and folder, joint order, locked joints."""
+
+    name: str
+    urdf_text: str
+    urdf_dir: Path | None  # for relative mesh paths; None if unknown
+    joint_names: tuple[str, ...]
+    locked: dict[str, float] = field(default_factory=dict)  # joint -> rad or m
+
+    @classmethod
+    def of_robot(cls, robot: Robot) -> RobotView:
+        """The view of a loaded :class:`~fdo_pin.robot.Robot`."""
+        return cls(robot.name, robot.urdf_path.read_text(encoding="utf-8"), robot.urdf_path.parent,
+                   tuple(robot.joint_names), dict(robot.locked))
+
+
+def default_blueprint(robot_name: str) -> rrb.Blueprint:
+    """The 3D view beside plots of tracking error, torque, disturbance vs estimate, and s."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"{robot_name}: robot, reference ghost", origin="/",
+                              contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin="/controller/tracking_error"),
+                rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/",
+                                   contents=["/joint_states/effort", "/controller/torque_command"]),
+                rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/",
+                                   contents=["/controller/true_disturbance", "/controller/disturbance_estimate"]),
+                rrb.TimeSeriesView(name="sliding surface s (rad)", origin="/controller/sliding_surface"),
+            ),
+        ),
+        collapse_panels=True,
+    )
+
+
+class _Model:
+    """One URDF tree in the recording (the robot or its ghost) and the joints that move it."""
+
+    def __init__(self, tree: UrdfTree, entity: str, view: RobotView) -> None:
+        self.entity = entity
+        self.moving = [(index, tree.get_joint_by_name(name)) for index, name in enumerate(view.joint_names)]
+        self.locked = [(tree.get_joint_by_name(name), value) for name, value in view.locked.items()]
+
+    def log_static(self, stream: rr.RecordingStream) -> None:
+        """Pose each locked joint at its locked value (rad or m) for the whole recording."""
+        for joint, value in self.locked:
+            stream.log(f"{self.entity}/locked_joints/{joint.name}", joint.compute_transform(value, clamp=False),
+                       static=True)
+
+    def send(self, stream: rr.RecordingStream, time: rr.TimeColumn, positions: np.ndarray) -> None:
+        """One Transform3D column per moving joint for the (B, n) ``positions`` (rad or m) at ``time``."""
+        for index, joint in self.moving:
+            stream.send_columns(f"{self.entity}/joint_transforms/{joint.name}", indexes=[time],
+                                columns=joint.compute_transform_columns(positions[:, index], clamp=False))
+
+
+class RerunWriter:
+    """Writes one run's ``.rrd`` at ``path`` (a :class:`~fdo_pin.runlog.batching.BatchWriter`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._stream: rr.RecordingStream | None = None
+        self._models: list[_Model] = []
+
+    def open(self, info: RunInfo) -> None:
+        """Start the recording for a live run."""
+        self.start(RobotView.of_robot(info.robot), run_metadata(info))
+
+    def start(self, view: RobotView, metadata: dict[str, object]) -> None:
+        """Open the file, send the blueprint, the run's metadata and both robot models."""
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        stream.save(self.path, default_blueprint=default_blueprint(view.name))
+        self._stream = stream
+        stream.send_property(RUN_PROPERTY, rr.AnyValues(**encode_metadata(metadata)))
+        with tempfile.TemporaryDirectory(prefix="fdo-pin-view-") as folder:
+            robot_urdf, ghost_urdf = write_view_urdfs(view.urdf_text, view.urdf_dir, Path(folder), view.name)
+            robot = UrdfTree.from_file_path(robot_urdf, ROBOT_ENTITY.lstrip("/"),
+                                            static_transform_entity_path=f"{ROBOT_ENTITY}/tf_static")
+            ghost = UrdfTree.from_file_path(ghost_urdf, GHOST_ENTITY.lstrip("/"), frame_prefix=GHOST_FRAME_PREFIX,
+                                            static_transform_entity_path=f"{GHOST_ENTITY}/tf_static")
+            robot.log_urdf_to_recording(stream)
+            ghost.log_urdf_to_recording(stream)
+        root = robot.root_link().name
+        stream.log(f"{GHOST_ENTITY}/attached_to_robot_base",
+                   rr.Transform3D(parent_frame=root, child_frame=GHOST_FRAME_PREFIX + root), static=True)
+        self._models = [_Model(robot, ROBOT_ENTITY, view), _Model(ghost, GHOST_ENTITY, view)]
+        for model in self._models:
+            model.log_static(stream)
+        for entity, (_, symbol) in SCALAR_ENTITIES.items():
+            stream.log(entity, rr.SeriesLines(names=[f"{symbol} {joint}" for joint in view.joint_names]), static=True)
+
+    def write_batch(self, batch: SampleBatch) -> None:
+        """Send the batch: both poses as joint-transform columns, every quantity as a Scalars column."""
+        stream, signals = self._stream, batch.signals
+        time = rr.TimeColumn(TIMELINE, duration=batch.stamps_ns.astype("timedelta64[ns]"))
+        robot, ghost = self._models
+        robot.send(stream, time, signals["q"])
+        ghost.send(stream, time, signals["q_ref"])
+        for entity, (signal, _) in SCALAR_ENTITIES.items():
+            values = topic_values(signals, signal)
+            stream.send_columns(entity, indexes=[time], columns=rr.Scalars.columns(scalars=values))
+
+    def close(self, status: str) -> None:
+        """Record the run's status and finish the file (footer included)."""
+        if self._stream is None:
+            return
+        self._stream.send_property(STATUS_PROPERTY, rr.AnyValues(status=status))
+        self._stream.flush()
+        self._stream.disconnect()
+        self._stream = None

@@ -1,0 +1,218 @@
+"""The MCAP record: log folder and file names, the file's content, ROS 2 and rerun compatibility, endings."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rerun.chunk import RrdReader
+
+from fdo_pin import __version__
+from fdo_pin.errors import FdoPinError
+from fdo_pin.experiment import run
+from fdo_pin.robot import load_robot
+from fdo_pin.runlog import log_files, open_run_log
+from fdo_pin.runlog.batching import BATCH_SPAN_S
+from fdo_pin.runlog.reader import read_run_log
+from fdo_pin.runlog.schema import ARRAY_TOPICS, sha256_hex
+from fdo_pin.scenarios import make_scenario
+
+CONTROLLER = "fdo-ntsmc"
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("paper_2dof")
+
+
+@pytest.fixture(scope="module")
+def scenario(robot):
+    return dataclasses.replace(make_scenario(robot, "paper"), duration=2.0)
+
+
+@pytest.fixture(scope="module")
+def logged(robot, scenario, tmp_path_factory):
+    """A 2 s paper-arm run logged to MCAP + rrd: (outcome, RunLog)."""
+    with open_run_log(tmp_path_factory.mktemp("logs"), robot.name, CONTROLLER) as log:
+        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks)
+    return outcome, log
+
+
+def decoded(path: Path) -> dict[str, list]:
+    """topic -> [(log_time, publish_time, sequence, ROS message)] decoded by mcap-ros2-support."""
+    messages: dict[str, list] = {}
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, ros in reader.iter_decoded_messages():
+            row = (message.log_time, message.publish_time, message.sequence, ros)
+            messages.setdefault(channel.topic, []).append(row)
+    return messages
+
+
+def test_file_names_are_utc_time_robot_controller(logged):
+    _, log = logged
+    assert log.mcap_path.suffix == ".mcap" and log.rrd_path == log.mcap_path.with_suffix(".rrd")
+    stamp = log.mcap_path.stem.split("_", 1)[0]
+    datetime.strptime(stamp, "%Y%m%dT%H%M%SZ")  # UTC, basic ISO 8601
+    assert log.mcap_path.stem == f"{stamp}_paper_2dof_{CONTROLLER}"
+    assert log.paths() == {"mcap": str(log.mcap_path), "rrd": str(log.rrd_path)}
+
+
+def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
+    outcome, log = logged
+    signals, t = outcome.record.signals, outcome.record.t
+    messages = decoded(log.mcap_path)
+    assert sorted(messages) == sorted(["/joint_states", "/reference", *(a.topic for a in ARRAY_TOPICS)])
+    stamps = np.rint(t * 1e9).astype(np.int64)
+    joint_states = messages["/joint_states"]
+    assert len(joint_states) == t.size
+    for k in (0, 1, 777, t.size - 1):
+        log_time, publish_time, sequence, ros = joint_states[k]
+        assert log_time == publish_time == stamps[k] == ros.header.stamp.sec * 10**9 + ros.header.stamp.nanosec
+        assert sequence == k
+        assert list(ros.name) == list(robot.joint_names)
+        assert list(ros.position) == signals["q"][k].tolist()
+        assert list(ros.velocity) == signals["v"][k].tolist()
+        assert list(ros.effort) == signals["tau"][k].tolist()
+        reference = messages["/reference"][k][3]
+        assert list(reference.position) == signals["q_ref"][k].tolist() and list(reference.effort) == []
+        error = messages["/controller/tracking_error"][k][3]
+        assert list(error.data) == (signals["q"][k] - signals["q_ref"][k]).tolist()
+        assert error.layout.dim[0].label == ",".join(robot.joint_names)
+        command = messages["/controller/torque_command"][k][3]
+        assert list(command.data) == signals["tau_command"][k].tolist()
+        estimate = messages["/controller/disturbance_estimate"][k][3]
+        assert list(estimate.data) == signals["omega"][k].tolist()
+
+
+def test_summary_section_chunks_metadata_and_attachments(logged, robot, scenario):
+    outcome, log = logged
+    with open(log.mcap_path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        metadata = {record.name: record.metadata for record in reader.iter_metadata()}
+        attachments = {record.name: record.data for record in reader.iter_attachments()}
+    samples = outcome.record.t.size
+    assert summary.statistics.message_count == 9 * samples
+    chunk_samples = round(BATCH_SPAN_S / scenario.dt)
+    assert summary.statistics.chunk_count == math.ceil(samples / chunk_samples)
+    assert {index.compression for index in summary.chunk_indexes} == {"zstd"}
+    assert max(index.uncompressed_size for index in summary.chunk_indexes) < 2**20
+    run_record = {key: json.loads(value) for key, value in metadata["fdo_pin.run"].items()}
+    assert run_record["fdo_pin_version"] == __version__
+    assert run_record["controller"] == CONTROLLER
+    assert run_record["parameters"] == outcome.summary["parameters"]
+    assert run_record["scenario_description"] == json.loads(json.dumps(scenario.describe()))
+    assert run_record["seed"] == scenario.seed
+    assert run_record["urdf_sha256"] == sha256_hex(robot.urdf_path.read_bytes())
+    assert run_record["edges"] == scenario.edges() and run_record["rms_samples"] == scenario.rms_samples
+    assert json.loads(metadata["fdo_pin.status"]["status"]) == "complete"
+    assert attachments == {robot.urdf_path.name: robot.urdf_path.read_bytes(),
+                           robot.sidecar_path.name: robot.sidecar_path.read_bytes()}
+
+
+def test_rerun_mcap_convert_gives_scalars_not_blobs(logged, tmp_path):
+    outcome, log = logged
+    converted = tmp_path / "converted.rrd"
+    subprocess.run([sys.executable, "-m", "rerun_cli", "mcap", "convert", str(log.mcap_path), "-o", str(converted)],
+                   check=True, capture_output=True)
+    chunks = [c for c in RrdReader(converted).stream().to_chunks()
+              if c.entity_path == "/joint_states/position" and not c.is_static]
+    assert chunks, "no /joint_states/position entity"
+    rows = []
+    for chunk in chunks:
+        batch = chunk.to_record_batch()
+        assert "Scalars:scalars" in batch.schema.names
+        times = batch.column("message_log_time").cast("int64").to_pylist()
+        rows += zip(times, batch.column("Scalars:scalars").to_pylist())
+    values = np.array([value for _, value in sorted(rows)])
+    assert np.array_equal(values, outcome.record.signals["q"])
+
+
+def test_second_identical_run_adds_files(logged, robot, scenario):
+    _, first = logged
+    before = first.mcap_path.read_bytes()
+    with open_run_log(first.mcap_path.parent, robot.name, CONTROLLER) as second:
+        run(robot, CONTROLLER, scenario, sinks=second.sinks)
+    assert second.mcap_path != first.mcap_path and second.rrd_path != first.rrd_path
+    assert first.mcap_path.read_bytes() == before
+    assert read_run_log(second.mcap_path).status == "complete"
+
+
+def test_a_taken_name_gets_a_suffix_and_is_left_alone(tmp_path, monkeypatch):
+    monkeypatch.setattr(log_files, "log_stem", lambda robot, controller, when: "fixed")
+    (tmp_path / "fixed.rrd").write_text("an earlier view")
+    log = open_run_log(tmp_path, "robot", "pd")
+    assert (log.mcap_path.name, log.rrd_path.name) == ("fixed-2.mcap", "fixed-2.rrd")
+    assert (tmp_path / "fixed.rrd").read_text() == "an earlier view"
+    assert not (tmp_path / "fixed.mcap").exists()
+
+
+@pytest.mark.parametrize("interruption", [KeyboardInterrupt, RuntimeError])
+def test_interrupted_run_finalizes_both_files_marked_incomplete(robot, scenario, tmp_path, interruption):
+    class InterruptAt:
+        def begin(self, info):
+            pass
+
+        def write(self, t, sample):
+            if t >= 0.6:
+                raise interruption("stop")
+
+        def end(self, status):
+            pass
+
+    with pytest.raises(interruption):
+        with open_run_log(tmp_path, robot.name, CONTROLLER) as log:
+            run(robot, CONTROLLER, scenario, sinks=[*log.sinks, InterruptAt()])
+    record = read_run_log(log.mcap_path)
+    assert record.status == f"incomplete: {interruption.__name__}"
+    assert not record.truncated  # summary and footer written
+    assert record.recovered_until_s == pytest.approx(0.6)
+    verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", str(log.rrd_path)],
+                            capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    statuses = [c.to_record_batch().column("status").to_pylist() for c in RrdReader(log.rrd_path).stream().to_chunks()
+                if c.entity_path == "/__properties/fdo_pin_status"]
+    assert statuses == [[[f"incomplete: {interruption.__name__}"]]]
+
+
+def test_run_refused_before_it_starts_leaves_no_files(robot, scenario, tmp_path):
+    with pytest.raises(FdoPinError):
+        with open_run_log(tmp_path, robot.name, CONTROLLER) as log:
+            run(robot, CONTROLLER, scenario, overrides={"no_such_gain": 1.0})
+    assert not log.mcap_path.exists() and not log.rrd_path.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_log_folder_under_a_regular_file_is_refused_in_one_line(tmp_path):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("")
+    with pytest.raises(FdoPinError) as caught:
+        open_run_log(blocker / "logs", "paper_2dof", CONTROLLER)
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(str(blocker / "logs")) and "is a file" in message
+    with pytest.raises(FdoPinError, match="is not a folder"):
+        open_run_log(blocker, "paper_2dof", CONTROLLER)
+    assert blocker.read_text() == "" and list(tmp_path.iterdir()) == [blocker]
+
+
+def test_log_folder_without_space_is_refused(tmp_path, monkeypatch):
+    usage = log_files.shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(log_files.shutil, "disk_usage", lambda path: usage._replace(free=2**20))
+    with pytest.raises(FdoPinError, match="1.0 MiB free"):
+        open_run_log(tmp_path / "logs", "paper_2dof", CONTROLLER)
+    assert list((tmp_path / "logs").iterdir()) == []
+
+
+def test_log_folder_is_created_when_missing(tmp_path):
+    log = open_run_log(tmp_path / "a" / "b", "paper_2dof", CONTROLLER, rrd=False)
+    assert log.mcap_path.parent == tmp_path / "a" / "b" and log.rrd_path is None and len(log.sinks) == 1

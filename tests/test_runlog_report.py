@@ -1,0 +1,276 @@
+"""Reading logs back: exact arrays, the summary recomputed from the log alone, truncated logs, tables, plots."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fdo_pin.errors import FdoPinError
+from fdo_pin.experiment import run
+from fdo_pin.robot import load_robot
+from fdo_pin.runlog import open_run_log
+from fdo_pin.runlog.cdr import encode_float64_multi_arrays, encode_joint_states
+from fdo_pin.runlog.cdr_decode import decode_float64_multi_arrays, decode_joint_states
+from fdo_pin.runlog.commands import add_commands, add_log_arguments, run_log_for
+from fdo_pin.runlog.reader import TRUNCATED, read_run_log
+from fdo_pin.scenarios import make_scenario
+from fdo_pin.simulate import SIGNALS
+
+SUMMARY_KEYS = ("robot", "controller", "scenario", "dt", "duration", "joints", "rms", "max_abs_error_after_1s",
+                "max_abs_error_steady", "torque_hf_rms", "torque_total_variation", "disturbance_estimation_rms",
+                "disturbance_rms", "saturated_fraction", "parameters", "fdo_pin_version")
+
+
+def cli(argv: list[str]) -> int:
+    """``fdo-pin replay|report ...`` as fdo_pin.cli.main runs a command (FdoPinError -> exit 2)."""
+    parser = argparse.ArgumentParser(prog="fdo-pin")
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except FdoPinError as error:
+        print(f"fdo-pin: {error}", file=sys.stderr)
+        return 2
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("paper_2dof")
+
+
+@pytest.fixture(scope="module")
+def runs(robot, tmp_path_factory):
+    """Two 2 s paper-arm runs, with and without an observer: controller -> (outcome, MCAP path)."""
+    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=2.0)
+    folder = tmp_path_factory.mktemp("logs")
+    logged = {}
+    for controller in ("fdo-ntsmc", "pd"):
+        with open_run_log(folder, robot.name, controller, rrd=False) as log:
+            logged[controller] = run(robot, controller, scenario, sinks=log.sinks), log.mcap_path
+    return logged
+
+
+def assert_same_summary(from_log: dict, printed: dict) -> None:
+    """Every ``sim --json`` field equal; numbers to 1e-12."""
+    for key in SUMMARY_KEYS:
+        logged, simulated = from_log[key], printed[key]
+        if isinstance(simulated, list) and simulated and isinstance(simulated[0], float):
+            assert len(logged) == len(simulated), key
+            assert all(math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12) for a, b in zip(logged, simulated)), key
+        elif isinstance(simulated, float):
+            assert math.isclose(logged, simulated, rel_tol=1e-12, abs_tol=1e-12), key
+        else:
+            assert logged == simulated, key
+
+
+@pytest.mark.parametrize("controller", ["fdo-ntsmc", "pd"])
+def test_report_recomputes_the_printed_summary(runs, controller, capsys):
+    outcome, path = runs[controller]
+    assert cli(["report", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert_same_summary(summary, outcome.summary)
+    assert (summary["disturbance_estimation_rms"] is None) == (controller == "pd")
+    assert summary["status"] == "complete" and summary["truncated"] is False
+    assert summary["recovered_until_s"] == pytest.approx(2.0)
+    assert summary["log"] == {"mcap": str(path), "rrd": None}
+
+
+@pytest.mark.parametrize("controller", ["fdo-ntsmc", "pd"])
+def test_reader_returns_the_simulated_signals_exactly(runs, controller):
+    outcome, path = runs[controller]
+    record = read_run_log(path)
+    assert sorted(record.signals) == sorted(SIGNALS)
+    for name in SIGNALS:
+        assert np.array_equal(record.signals[name], outcome.record.signals[name], equal_nan=True), name
+    assert np.allclose(record.t, outcome.record.t, rtol=0, atol=1e-12)
+    if controller == "pd":
+        assert np.all(np.isnan(record.signals["s"]))  # no sliding surface: NaN, logged as such
+
+
+def test_several_logs_compare_in_one_table(runs, capsys):
+    paths = [str(runs[c][1]) for c in ("fdo-ntsmc", "pd")]
+    assert cli(["report", *paths]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert all(Path(p).name in lines[0] for p in paths)
+    assert lines[2].split()[1:] == ["fdo-ntsmc", "pd"]
+    estimation = next(line for line in lines if line.startswith("disturbance_estimation_rms (rad/s²) joint1"))
+    assert estimation.split()[-1] == "-" and float(estimation.split()[-2]) > 0
+    assert cli(["report", *paths, "--json"]) == 0
+    assert [s["controller"] for s in json.loads(capsys.readouterr().out)] == ["fdo-ntsmc", "pd"]
+
+
+def chunk_offsets(path: Path) -> list[int]:
+    with open(path, "rb") as stream:
+        return [index.chunk_start_offset for index in make_reader(stream).get_summary().chunk_indexes]
+
+
+def cut(path: Path, size: int, folder: Path) -> Path:
+    copy = folder / f"cut_{size}.mcap"
+    copy.write_bytes(path.read_bytes()[:size])
+    return copy
+
+
+def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsys):
+    outcome, path = runs["fdo-ntsmc"]
+    offsets = chunk_offsets(path)
+    truncated = cut(path, offsets[5] + 200, tmp_path)  # chunks 0-4 whole (5 × 250 samples), chunk 5 cut
+    record = read_run_log(truncated)
+    assert record.truncated and record.status == TRUNCATED
+    assert record.t.size == 1250 and record.recovered_until_s == pytest.approx(1.249)
+    for name in SIGNALS:
+        assert np.array_equal(record.signals[name], outcome.record.signals[name][:1250], equal_nan=True)
+    assert cli(["report", str(truncated), "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["truncated"] is True and summary["recovered_until_s"] == pytest.approx(1.249)
+    assert "truncated" in captured.err and captured.err.count("\n") == 1
+
+
+def test_a_damaged_chunk_ends_what_is_read(runs, tmp_path):
+    _, path = runs["fdo-ntsmc"]
+    offsets = chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    data[offsets[2] + 120] ^= 0xFF  # inside chunk 2's compressed records
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    record = read_run_log(damaged)
+    assert record.truncated and record.t.size == 500
+
+
+def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, capsys):
+    _, path = runs["fdo-ntsmc"]
+    offsets = chunk_offsets(path)
+    cases = {
+        cut(path, offsets[0] + 10, tmp_path): "before its first complete chunk",
+        cut(path, offsets[1], tmp_path): "before the 1 s",
+        cut(path, 20, tmp_path): "not a readable MCAP",
+        tmp_path / "missing.mcap": "no such file",
+    }
+    (tmp_path / "notes.mcap").write_text("hello")
+    cases[tmp_path / "notes.mcap"] = "not a readable MCAP"
+    for log, problem in cases.items():
+        assert cli(["report", str(log)]) == 2
+        error = capsys.readouterr().err
+        assert error.count("\n") == 1 and problem in error and str(log) in error
+
+
+KILLED_RUN = """
+import dataclasses, sys
+from pathlib import Path
+from fdo_pin.experiment import run
+from fdo_pin.robot import load_robot
+from fdo_pin.runlog import open_run_log
+from fdo_pin.scenarios import make_scenario
+robot = load_robot("paper_2dof")
+scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=120.0)
+log = open_run_log(Path(sys.argv[1]), robot.name, "fdo-ntsmc")
+print(log.mcap_path, flush=True)
+run(robot, "fdo-ntsmc", scenario, sinks=log.sinks)
+"""
+
+
+def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path, capsys):
+    script = tmp_path / "long_run.py"
+    script.write_text(KILLED_RUN)
+    process = subprocess.Popen([sys.executable, str(script), str(tmp_path / "logs")], stdout=subprocess.PIPE, text=True)
+    try:
+        path = Path(process.stdout.readline().strip())
+        deadline = time.monotonic() + 120
+        recovered = 0.0
+        while recovered < 1.5 and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.2)
+            try:
+                recovered = read_run_log(path).recovered_until_s
+            except FdoPinError:  # no complete chunk yet
+                pass
+    finally:
+        process.kill()  # SIGKILL: no finally, no end record, no footer
+        process.wait()
+    assert process.returncode == -9 and recovered >= 1.5
+    assert cli(["report", str(path), "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["truncated"] is True and summary["status"] == TRUNCATED
+    assert 1.5 <= summary["recovered_until_s"] < 120
+    assert all(value > 0 for value in summary["rms"])
+    assert f"{path}: truncated log" in captured.err
+
+
+def test_png_writes_the_four_figures_and_never_overwrites(runs, tmp_path, capsys):
+    paths = [str(runs[c][1]) for c in ("fdo-ntsmc", "pd")]
+    figures = tmp_path / "figures"
+    assert cli(["report", *paths, "--png", str(figures)]) == 0
+    names = sorted(p.name for p in figures.iterdir())
+    assert names == ["disturbance.png", "error.png", "torque.png", "tracking.png"]
+    contents = {name: (figures / name).read_bytes() for name in names}
+    assert all(data.startswith(b"\x89PNG") and len(data) > 10_000 for data in contents.values())
+    capsys.readouterr()
+    assert cli(["report", *paths, "--png", str(figures)]) == 2
+    assert "already holds" in capsys.readouterr().err
+    assert {name: (figures / name).read_bytes() for name in names} == contents
+
+
+def test_png_without_matplotlib_is_one_line(runs, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    assert cli(["report", str(runs["pd"][1]), "--png", str(tmp_path / "figures")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "needs matplotlib" in error and "fdo-pin[plot]" in error
+    assert not (tmp_path / "figures").exists()
+
+
+def test_log_options_of_a_run_command(tmp_path):
+    parser = argparse.ArgumentParser()
+    add_log_arguments(parser)
+    assert parser.parse_args([]).log_dir == Path("logs")
+    quiet = run_log_for(parser.parse_args(["--no-log", "--log-dir", str(tmp_path)]), "paper_2dof", "pd")
+    assert quiet.sinks == [] and quiet.paths() is None and list(tmp_path.iterdir()) == []
+    logged = run_log_for(parser.parse_args(["--log-dir", str(tmp_path / "runs")]), "paper_2dof", "pd")
+    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.sinks) == 2
+
+
+SPECIAL = np.array([np.nan, -np.nan, np.inf, -np.inf, -0.0, 5e-324, -1.7976931348623157e308, np.pi])
+
+
+def bits(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).view(np.uint64)
+
+
+def test_cdr_decoding_is_bit_exact():
+    rng = np.random.default_rng(3)
+    stamps = np.array([0, 1, 999_999_999, 12 * 10**9 + 5, -1_700_000_000, 10**13], dtype=np.int64)
+    position, velocity, effort = rng.normal(size=(3, stamps.size, 4))
+    position.reshape(-1)[: SPECIAL.size] = SPECIAL
+    names = ["a", "bb", "ccc", "dddd"]
+    states = decode_joint_states(encode_joint_states(stamps, names, position, velocity, effort), "t")
+    assert states.names == names and np.array_equal(states.stamps_ns, stamps)
+    for decoded, original in ((states.position, position), (states.velocity, velocity), (states.effort, effort)):
+        assert np.array_equal(bits(decoded), bits(original))
+    empty = decode_joint_states(encode_joint_states(stamps, names, position, velocity, None), "t")
+    assert empty.effort.shape == (stamps.size, 0)
+    data = rng.normal(size=(5, 3))
+    data[0] = SPECIAL[:3]
+    assert np.array_equal(bits(decode_float64_multi_arrays(encode_float64_multi_arrays(data, ["x", "y", "z"]), "t")),
+                          bits(data))
+
+
+def test_cdr_decoding_refuses_mixed_layouts():
+    stamps = np.zeros(1, dtype=np.int64)
+    one = encode_joint_states(stamps, ["a", "b"], np.zeros((1, 2)), None, None)
+    renamed = encode_joint_states(stamps, ["a", "c"], np.zeros((1, 2)), None, None)
+    longer = encode_joint_states(stamps, ["a", "bbbbbbbb"], np.zeros((1, 2)), None, None)
+    with pytest.raises(FdoPinError, match="names or labels change"):
+        decode_joint_states(one + renamed, "topic")
+    with pytest.raises(FdoPinError, match="length"):
+        decode_joint_states(one + longer, "topic")
+    with pytest.raises(FdoPinError, match="not little-endian CDR"):
+        decode_joint_states([b"\x00\x00\x00\x00" + one[0][4:]], "topic")

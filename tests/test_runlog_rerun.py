@@ -1,0 +1,211 @@
+"""The rerun view: a valid .rrd with the robot, its ghost and the plots; replay and conversion from the MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import subprocess
+import shutil
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from fdo_pin.catalog import CATALOG
+from fdo_pin.errors import FdoPinError
+from fdo_pin.experiment import run
+from fdo_pin.robot import load_robot
+from fdo_pin.runlog import open_run_log, replay
+from fdo_pin.runlog.commands import add_commands
+from fdo_pin.runlog.schema import SCALAR_ENTITIES
+from fdo_pin.runlog.view_urdf import GHOST_RGBA, ghost_view_urdf, robot_view_urdf
+from fdo_pin.scenarios import make_scenario
+
+CONTROLLER = "fdo-ntsmc"
+
+
+def cli(argv: list[str]) -> int:
+    """``fdo-pin replay|report ...`` as fdo_pin.cli.main runs a command (FdoPinError -> exit 2)."""
+    parser = argparse.ArgumentParser(prog="fdo-pin")
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except FdoPinError as error:
+        print(f"fdo-pin: {error}", file=sys.stderr)
+        return 2
+
+
+def logged_run(name: str, scenario_name: str, duration: float, folder: Path):
+    robot = load_robot(name)
+    scenario = dataclasses.replace(make_scenario(robot, scenario_name), duration=duration)
+    with open_run_log(folder, robot.name, CONTROLLER) as log:
+        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks)
+    return outcome, log
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    return logged_run("paper_2dof", "paper", 1.5, tmp_path_factory.mktemp("paper"))
+
+
+@pytest.fixture(scope="module")
+def panda(tmp_path_factory):
+    return logged_run("panda", "stress", 1.1, tmp_path_factory.mktemp("panda"))
+
+
+def verify(rrd: Path) -> None:
+    result = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", str(rrd)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def chunks_by_entity(rrd: Path) -> dict[str, list]:
+    chunks: dict[str, list] = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        chunks.setdefault(chunk.entity_path, []).append(chunk)
+    return chunks
+
+
+def temporal_column(chunks: list, column: str) -> list:
+    """A component's rows over all temporal chunks of one entity, in simulation-time order."""
+    rows = []
+    for chunk in chunks:
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        rows += zip(batch.column("sim_time").cast("int64").to_pylist(), batch.column(column).to_pylist())
+    return [value for _, value in sorted(rows, key=lambda row: row[0])]
+
+
+def components(chunks: list) -> set[str]:
+    return {name for chunk in chunks for name in chunk.to_record_batch().schema.names}
+
+
+def check_view(rrd: Path, outcome, robot_name: str, link_component: tuple[str, str]) -> None:
+    """The .rrd verifies and holds the robot, the ghost, every plot and the blueprint."""
+    verify(rrd)
+    chunks = chunks_by_entity(rrd)
+    signals = outcome.record.signals
+    for entity in SCALAR_ENTITIES:
+        assert "Scalars:scalars" in components(chunks[entity]), entity
+    error = np.array(temporal_column(chunks["/controller/tracking_error"], "Scalars:scalars"))
+    assert np.array_equal(error, signals["q"] - signals["q_ref"])
+    link, component = link_component
+    assert component in components(chunks[f"/robot/{robot_name}/visual_geometries/{link}/visual_0"])
+    assert any(path.startswith(f"/reference_pose/{robot_name}/visual_geometries/") for path in chunks)
+    assert RrdReader(rrd).blueprints(), "no default blueprint"
+    statuses = [c.to_record_batch().column("status").to_pylist() for c in chunks["/__properties/fdo_pin_status"]]
+    assert statuses == [[["complete"]]]
+
+
+def test_live_rrd_holds_robot_ghost_plots_and_blueprint(paper):
+    outcome, log = paper
+    check_view(log.rrd_path, outcome, "paper_2dof", ("link1", "Cylinders3D:lengths"))
+
+
+def test_robot_follows_q_and_ghost_follows_q_ref(paper):
+    outcome, log = paper
+    chunks = chunks_by_entity(log.rrd_path)
+    for entity, signal, child in (("/robot", "q", "link2"), ("/reference_pose", "q_ref", "reference/link2")):
+        transforms = chunks[f"{entity}/joint_transforms/joint2"]
+        quaternions = np.array([row[0] for row in temporal_column(transforms, "Transform3D:quaternion")])
+        angle = outcome.record.signals[signal][:, 1]  # joint2 turns about -y
+        expected = np.stack([0 * angle, -np.sin(angle / 2), 0 * angle, np.cos(angle / 2)], axis=1)
+        assert np.allclose(quaternions, expected, atol=1e-6)
+        assert set(sum(temporal_column(transforms, "Transform3D:child_frame"), [])) == {child}
+
+
+def test_panda_meshes_resolve_through_package_dirs(panda):
+    outcome, log = panda
+    check_view(log.rrd_path, outcome, "panda", ("panda_link3", "Asset3D:blob"))
+    locked = chunks_by_entity(log.rrd_path)["/robot/locked_joints/panda_finger_joint1"]
+    assert all(chunk.is_static for chunk in locked)
+
+
+def test_view_urdfs_use_absolute_meshes_and_a_translucent_ghost():
+    urdf = CATALOG["panda"].urdf_path
+    text = urdf.read_text()
+    robot = robot_view_urdf(text, urdf.parent, urdf)
+    meshes = [mesh.get("filename") for mesh in robot.iter("mesh")]
+    assert meshes and all(Path(name).is_absolute() and Path(name).is_file() for name in meshes)
+    assert not list(robot.iter("collision")) and all("/visual/" in name for name in meshes)
+    ghost = ghost_view_urdf(text, urdf.parent, urdf)
+    ghost_meshes = [mesh.get("filename") for mesh in ghost.iter("mesh")]
+    assert ghost_meshes and all("/collision/" in name and Path(name).is_file() for name in ghost_meshes)
+    colours = {color.get("rgba") for visual in ghost.iter("visual") for color in visual.iter("color")}
+    assert colours == {GHOST_RGBA} and float(GHOST_RGBA.split()[3]) < 1
+
+
+def test_unfound_mesh_keeps_its_uri():
+    text = ('<robot name="r"><link name="a"><visual><geometry><mesh filename="package://nowhere/m.stl"/>'
+            "</geometry></visual></link></robot>")
+    mesh = next(robot_view_urdf(text, None, "r.urdf").iter("mesh"))
+    assert mesh.get("filename") == "package://nowhere/m.stl"
+    with pytest.raises(FdoPinError, match="malformed XML"):
+        robot_view_urdf("<robot", None, "r.urdf")
+
+
+def test_replay_save_converts_an_mcap_with_the_robot_from_its_attachment(tmp_path):
+    arm = tmp_path / "arm"
+    arm.mkdir()
+    for source in (CATALOG["paper_2dof"].urdf_path, CATALOG["paper_2dof"].urdf_path.with_suffix(".toml")):
+        shutil.copy(source, arm / source.name)
+    outcome, log = logged_run(str(arm / "paper_2dof.urdf"), "paper", 1.5, tmp_path / "logs")
+    shutil.rmtree(arm)  # from here on, the robot exists only in the log
+    out = tmp_path / "replayed.rrd"
+    assert cli(["replay", str(log.mcap_path), "--save", str(out)]) == 0
+    check_view(out, outcome, "paper_2dof", ("link2", "Cylinders3D:radii"))
+
+
+def test_replay_save_of_a_mesh_robot_finds_its_meshes(panda, tmp_path):
+    outcome, log = panda
+    out = tmp_path / "replayed.rrd"
+    assert cli(["replay", str(log.mcap_path), "--save", str(out)]) == 0
+    check_view(out, outcome, "panda", ("panda_link3", "Asset3D:blob"))
+
+
+def test_replay_save_refuses_to_overwrite(paper, tmp_path, capsys):
+    _, log = paper
+    out = tmp_path / "taken.rrd"
+    out.write_bytes(b"keep")
+    assert cli(["replay", str(log.mcap_path), "--save", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "already exists" in error
+    assert out.read_bytes() == b"keep"
+    assert cli(["replay", str(log.rrd_path), "--save", str(tmp_path / "new.rrd")]) == 2
+    assert not (tmp_path / "new.rrd").exists()
+
+
+def test_replay_opens_the_viewer_on_the_rrd_or_on_a_converted_mcap(paper, monkeypatch):
+    _, log = paper
+    opened: list[list[str]] = []
+
+    def fake_viewer(command, check):
+        verify(Path(command[-1]))  # the file exists and is a valid recording while the viewer has it
+        opened.append(command)
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(replay, "subprocess", SimpleNamespace(run=fake_viewer))
+    assert cli(["replay", str(log.rrd_path)]) == 0
+    assert cli(["replay", str(log.mcap_path)]) == 0
+    assert opened[0] == [sys.executable, "-m", "rerun_cli", str(log.rrd_path)]
+    assert opened[1][:3] == [sys.executable, "-m", "rerun_cli"] and opened[1][3].endswith(f"{log.mcap_path.stem}.rrd")
+    assert not Path(opened[1][3]).exists()  # the temporary conversion is removed afterwards
+
+
+def test_replay_refuses_other_files(tmp_path):
+    other = tmp_path / "run.csv"
+    other.write_text("t,q\n")
+    assert cli(["replay", str(other)]) == 2
+    assert cli(["replay", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_ghost_and_robot_share_one_root_frame(paper):
+    _, log = paper
+    attachment = chunks_by_entity(log.rrd_path)["/reference_pose/attached_to_robot_base"][0].to_record_batch()
+    assert attachment.column("Transform3D:parent_frame").to_pylist() == [["base_link"]]
+    assert attachment.column("Transform3D:child_frame").to_pylist() == [["reference/base_link"]]
