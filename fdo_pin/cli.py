@@ -6,13 +6,24 @@ Bad input prints one line ``fdo-pin: <input>: <problem>`` to stderr and exits wi
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
-from .catalog import CATALOG
+from .catalog import CATALOG, DEFAULT_TARGET
 from .errors import FdoPinError
 from .robot import Robot, load_robot
+from .runlog.commands import add_commands, add_log_arguments, run_log_for
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (exit status 2), not usage + error."""
+
+    def error(self, message: str):
+        self.exit(2, f"fdo-pin: {message} (see `{self.prog} --help`)\n")
 
 
 def _parse_lock(text: str) -> tuple[str, float]:
@@ -95,9 +106,108 @@ def command_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_seconds(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise FdoPinError(name, f"must be a positive number of seconds, got {value!r}")
+
+
+def _runner(args: argparse.Namespace):
+    """A function (robot, controller, scenario) -> RunOutcome, logging each run as asked."""
+    from .compile import step_for_backend
+    from .experiment import run
+
+    def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config"):
+        step, backend, note = step_for_backend(robot, controller_name, args.backend, args.rule_base)
+        if note:
+            print(f"fdo-pin: {note}", file=sys.stderr)
+        with run_log_for(args, robot.name, controller_name) as log:
+            outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
+                          step_function=step, backend=backend, rule_base=args.rule_base)
+        outcome.summary["log"] = log.paths()
+        outcome.summary["backend"] = backend
+        return outcome
+
+    return run_one
+
+
+def _format_summary(summary: dict) -> str:
+    """The readable form of one run's summary: a per-joint table."""
+    lines = [
+        f"robot {summary['robot']}, controller {summary['controller']}, scenario {summary['scenario']}, "
+        f"dt = {summary['dt'] * 1e3:g} ms, duration = {summary['duration']:g} s, backend {summary.get('backend')}",
+        f"{'joint':<24}{'rms rad':>12}{'max|e| >1s':>12}{'max|e| steady':>14}{'torque HF':>11}{'torque TV':>11}"
+        f"{'T_d - Ω rms':>13}",
+    ]
+    estimation = summary["disturbance_estimation_rms"] or [None] * len(summary["joints"])
+    columns = (("rms", ".3e", 12), ("max_abs_error_after_1s", ".3e", 12), ("max_abs_error_steady", ".3e", 14),
+               ("torque_hf_rms", ".3g", 11), ("torque_total_variation", ".4g", 11))
+    for i, joint in enumerate(summary["joints"]):
+        cells = [(summary[key][i], spec, width) for key, spec, width in columns] + [(estimation[i], ".3g", 13)]
+        lines.append(f"{joint:<24}" + "".join(
+            f"{'-' if value is None else format(value, spec):>{width}}" for value, spec, width in cells))
+    lines.append(f"saturated fraction: {summary['saturated_fraction']:.4f}")
+    log = summary.get("log")
+    lines.append(f"log: {log['mcap']} (record), {log['rrd']} (view)" if log else "log: none (--no-log)")
+    return "\n".join(lines)
+
+
+def command_sim(args: argparse.Namespace) -> int:
+    """Simulate one controller on one scenario and print its summary."""
+    from .experiment import load_config
+    from .scenarios import SCENARIOS, make_scenario, override_scenario
+    from .controllers import REGISTRY
+
+    if args.controller not in REGISTRY:
+        raise FdoPinError(args.controller, f"unknown controller; choose from {', '.join(REGISTRY)}")
+    if args.scenario not in SCENARIOS:
+        raise FdoPinError(args.scenario, f"unknown scenario; choose from {', '.join(SCENARIOS)}")
+    _positive_seconds("--duration", args.duration)
+    config = load_config(args.config)
+    robot = _load(args, args.target or str(DEFAULT_TARGET))
+    scenario = make_scenario(robot, args.scenario)
+    settings = dict(config.scenario)
+    if args.duration is not None:
+        settings["duration"] = args.duration
+    scenario = override_scenario(scenario, settings, config.path or "--duration")
+    outcome = _runner(args)(robot, args.controller, scenario, config.controller, config.path or "config")
+    summary = outcome.summary
+    print(json.dumps(summary, indent=2) if args.json else _format_summary(summary))
+    return 0
+
+
+def command_paper(args: argparse.Namespace) -> int:
+    """Reproduce Sections 6 and 7 and print them beside the paper's numbers."""
+    from .paper import format_report, section6, section7
+
+    run_one = _runner(args)
+    result = {"section6": section6(run_one), "section7": section7(run_one)}
+    print(json.dumps(result, indent=2) if args.json else format_report(result))
+    return 0
+
+
+def command_codegen(args: argparse.Namespace) -> int:
+    """Write self-contained C99 for a robot's dynamics and controllers, with build files."""
+    from .deploy import write_deployment
+
+    robot = _load(args, args.target)
+    written = write_deployment(robot, args.controller or ["fdo-ntsmc"], args.output, force=args.force,
+                               rule_base=args.rule_base)
+    for path in written:
+        print(path)
+    return 0
+
+
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
+    parser.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint "
+                        "(default: full-state up to 2 joints)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_log_arguments(parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fdo-pin", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineArgumentParser(prog="fdo-pin", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineArgumentParser)
 
     robots = commands.add_parser("robots", help="list robots known by name")
     robots.set_defaults(run=command_robots)
@@ -105,10 +215,40 @@ def build_parser() -> argparse.ArgumentParser:
     info = commands.add_parser("info", help="describe a robot and its symbolic dynamics")
     _add_target(info)
     info.set_defaults(run=command_info)
+
+    sim = commands.add_parser("sim", help="simulate a controller in closed loop (default: the paper's arm)")
+    _add_target(sim, required=False)
+    sim.add_argument("--controller", default="fdo-ntsmc", help="controller name (default fdo-ntsmc)")
+    sim.add_argument("--scenario", default="paper", help="paper, paper-mismatch, stress, hold, section7")
+    sim.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
+    sim.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
+                     help="[controller] gain overrides and [scenario] settings")
+    _add_run_options(sim)
+    sim.set_defaults(run=command_sim)
+
+    paper = commands.add_parser("paper", help="reproduce the paper's Section 6 table and Section 7 experiment")
+    _add_run_options(paper)
+    paper.set_defaults(run=command_paper)
+
+    codegen = commands.add_parser("codegen", help="generate C99 for deployment")
+    _add_target(codegen)
+    codegen.add_argument("-o", "--output", type=Path, required=True, metavar="DIR", help="output folder")
+    codegen.add_argument("--controller", action="append", default=None, metavar="NAME",
+                         help="controller to generate (repeatable; default fdo-ntsmc)")
+    codegen.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint")
+    codegen.add_argument("--force", action="store_true", help="write into a non-empty output folder")
+    codegen.set_defaults(run=command_codegen)
+
+    add_commands(commands)
     return parser
 
 
+def _show_note(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"fdo-pin: note: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    warnings.showwarning = _show_note  # library warnings reach the user as one line
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -52,13 +52,19 @@ def _file_bytes(path: Path | None) -> bytes:
 
 
 def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
-    """sha256 over everything the library depends on (gains are inputs, so not them)."""
+    """sha256 over everything the library depends on (gains are inputs, so not them).
+
+    Besides the URDF, sidecar, locks, controller, rule base, versions, compiler and flags, the
+    key covers the serialized CasADi expression graph, so a change in fdo-pin's own code that
+    changes the generated C never loads a stale library.
+    """
     rule_base = getattr(controller.observer, "rule_base", None)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
     parts = [
         _file_bytes(robot.urdf_path), _file_bytes(robot.sidecar_path), repr(sorted(robot.locked.items())).encode(),
         controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
         compiler.encode(), version.encode(), " ".join(C_FLAGS + SHARED_FLAGS).encode(),
+        controller.step.serialize().encode(), controller.initial.serialize().encode(),
     ]
     return hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
 
@@ -114,6 +120,25 @@ class CompiledController:
             raise RuntimeError(f"{self.generated.prefix}_step returned {status}")
         self._current = 1 - current
         return self._tau.copy(), self._states[1 - current], self._diagnostics.copy()
+
+
+BACKENDS = ("auto", "compiled", "casadi")
+
+
+def step_for_backend(robot: Robot, controller_name: str, backend: str, rule_base: str | None = None):
+    """``(step function or None for the CasADi VM, backend used, note)`` for ``backend``.
+
+    ``auto`` and ``compiled`` compile (or load from the cache); without a C compiler both fall
+    back to the CasADi backend with a one-line ``note`` for the user.
+    """
+    if backend not in BACKENDS:
+        raise FdoPinError(backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
+    if backend == "casadi":
+        return None, "casadi", None
+    try:
+        return compiled_controller(robot, controller_name, rule_base).step, "compiled", None
+    except CompilerMissing as missing:
+        return None, "casadi", str(missing)
 
 
 def compiled_controller(robot: Robot, controller_name: str, rule_base: str | None = None) -> CompiledController:

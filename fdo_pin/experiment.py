@@ -7,8 +7,10 @@ then ``[controller.<name>]``), then the user's config. All are validated here, o
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -23,6 +25,42 @@ from .observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver
 from .robot import Robot
 from .scenarios import Scenario
 from .simulate import MemorySink, Sink, StepFunction, simulate
+
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+CONFIG_SECTIONS = ("controller", "scenario")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A ``--config FILE.toml``: gain overrides and scenario settings (validated when applied)."""
+
+    path: Path | None = None
+    controller: Mapping = None
+    scenario: Mapping = None
+
+
+def load_config(path: Path | None) -> RunConfig:
+    """Parse ``path`` (``[controller]`` and ``[scenario]`` tables); ``None`` gives an empty config."""
+    if path is None:
+        return RunConfig(None, {}, {})
+    if not path.is_file():
+        raise FdoPinError(path, "no such config file")
+    try:
+        document = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise FdoPinError(path, f"not valid TOML ({error})") from None
+    unknown = sorted(set(document) - set(CONFIG_SECTIONS))
+    if unknown:
+        raise FdoPinError(path, f"unknown section(s) {unknown}; expected {list(CONFIG_SECTIONS)}")
+    for section in CONFIG_SECTIONS:
+        if not isinstance(document.get(section, {}), dict):
+            raise FdoPinError(path, f"[{section}] must be a table")
+    return RunConfig(path, document.get("controller", {}), document.get("scenario", {}))
 
 
 def design_point(robot: Robot, scenario: Scenario) -> DesignPoint:

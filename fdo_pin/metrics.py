@@ -12,6 +12,8 @@ Per joint, errors ``e = q − q_ref`` (rad):
 * ``disturbance_estimation_rms`` (rad/s²): RMS of ``T_d − Ω`` for t ≥ 1 s outside the 0.2 s after
   each edge (null without an observer); ``disturbance_rms`` is RMS of ``T_d`` on the same samples;
 * ``saturated_fraction``: fraction of samples where any joint's command exceeded its limit.
+
+A figure with no samples in its window (a run shorter than 1 s) is ``None``.
 """
 
 from __future__ import annotations
@@ -31,13 +33,24 @@ def _outside_edges(t: np.ndarray, edges: list[float], exclusion: float) -> np.nd
     return mask
 
 
-def _rms(x: np.ndarray) -> list[float]:
+def _rms(x: np.ndarray) -> list[float | None]:
+    """Per-column RMS; ``None`` per column when there are no samples (a run shorter than 1 s)."""
+    if x.shape[0] == 0:
+        return [None] * x.shape[1]
     return np.sqrt(np.mean(x**2, axis=0)).tolist()
+
+
+def _max_abs(x: np.ndarray) -> list[float | None]:
+    if x.shape[0] == 0:
+        return [None] * x.shape[1]
+    return np.max(np.abs(x), axis=0).tolist()
 
 
 def _rms_window(t: np.ndarray, error: np.ndarray, start: float, samples: int | None, end: float) -> np.ndarray:
     if samples is None:
         return error[t >= start - 1e-12]
+    if end < start:
+        return error[:0]
     grid = np.linspace(start, end, samples)
     return np.stack([np.interp(grid, t, error[:, j]) for j in range(error.shape[1])], axis=1)
 
@@ -69,8 +82,8 @@ def summarize(
     high_pass = tau - _moving_average(tau, width)
     summary = {
         "rms": _rms(_rms_window(t, error, rms_start, rms_samples, min(duration, t[-1]))),
-        "max_abs_error_after_1s": np.max(np.abs(error[settled]), axis=0).tolist(),
-        "max_abs_error_steady": np.max(np.abs(error[steady]), axis=0).tolist(),
+        "max_abs_error_after_1s": _max_abs(error[settled]),
+        "max_abs_error_steady": _max_abs(error[steady]),
         "torque_hf_rms": _rms(high_pass[settled]),
         "torque_total_variation": np.sum(np.abs(np.diff(tau[settled], axis=0)), axis=0).tolist(),
         "disturbance_estimation_rms": None,

@@ -139,7 +139,7 @@ def load_robot(
                 f"(lock {follower!r}{' and ' + repr(leader) if leader not in locks else ''})",
             )
     model = _lock_joints(full_model, locks)
-    return _finish_robot(name, urdf_path, sidecar, model, locks)
+    return _finish_robot(name, urdf_path, sidecar, model, locks, joint_names)
 
 
 def _parse_urdf_xml(path: Path) -> ElementTree.Element:
@@ -283,7 +283,9 @@ def _limits_or_inf(values: np.ndarray) -> np.ndarray:
     return values
 
 
-def _finish_robot(name: str, urdf_path: Path, sidecar: Sidecar, model: pin.Model, locks: dict) -> Robot:
+def _finish_robot(
+    name: str, urdf_path: Path, sidecar: Sidecar, model: pin.Model, locks: dict, all_joints: list[str]
+) -> Robot:
     if model.nv == 0:
         raise FdoPinError(urdf_path, "model has no movable joint" + (" after locking" if locks else ""))
     kinds, axes, lower, upper = [], [], [], []
@@ -304,12 +306,12 @@ def _finish_robot(name: str, urdf_path: Path, sidecar: Sidecar, model: pin.Model
         lower.append(low if bounded else -np.inf)
         upper.append(high if bounded else np.inf)
 
-    dof = model.nv
-    armature = sidecar.per_joint("armature", dof, model.armature)
-    effort = sidecar.per_joint("effort_limit", dof, _limits_or_inf(model.effortLimit))
-    velocity = sidecar.per_joint("velocity_limit", dof, _limits_or_inf(model.velocityLimit))
-    viscous = sidecar.per_joint("viscous_friction", dof, model.damping)
-    coulomb = sidecar.per_joint("coulomb_friction", dof, model.friction)
+    joints = list(model.names)[1:]
+    armature = sidecar.per_joint("armature", joints, all_joints, model.armature)
+    effort = sidecar.per_joint("effort_limit", joints, all_joints, _limits_or_inf(model.effortLimit))
+    velocity = sidecar.per_joint("velocity_limit", joints, all_joints, _limits_or_inf(model.velocityLimit))
+    viscous = sidecar.per_joint("viscous_friction", joints, all_joints, model.damping)
+    coulomb = sidecar.per_joint("coulomb_friction", joints, all_joints, model.friction)
     model.armature = armature
     if sidecar.gravity is not None:
         model.gravity = pin.Motion(np.array(sidecar.gravity), np.zeros(3))

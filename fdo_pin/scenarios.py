@@ -31,8 +31,8 @@ from .trajectories import Hold, QuinticSegments, Sinusoid
 SCENARIOS = ("paper", "paper-mismatch", "stress", "hold", "section7")
 STEP_AMPLITUDE_NM = 5.0
 DISTURBANCE_EFFORT_FRACTION = 0.5  # a disturbance never exceeds half a joint's effort limit ...
-DISTURBANCE_ACCELERATION_RAD_S2 = 1000.0  # ... nor this acceleration on its nominal inertia M0_ii
-FRICTION_ACCELERATION_RAD_S2 = 100.0  # default Coulomb friction ≤ this on M0_ii (keeps RK4 non-stiff)
+DISTURBANCE_ACCELERATION_RAD_S2 = 1000.0  # ... nor this acceleration of the joint it acts on
+FRICTION_ACCELERATION_RAD_S2 = 100.0  # default Coulomb friction ≤ this acceleration (keeps RK4 non-stiff)
 
 
 @dataclass(frozen=True)
@@ -92,12 +92,14 @@ def _ranges(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _inertia(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """``1 / (M0⁻¹)_ii``: the inertia joint i's own torque sees (≤ M0_ii when joints couple)."""
     mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q))
-    return np.diag(mass_matrix).copy()
+    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+    return 1.0 / np.diag(np.linalg.inv(mass_matrix))
 
 
 def _capped(robot: Robot, amplitude_nm: float, q: np.ndarray) -> np.ndarray:
-    """``amplitude_nm`` per joint, capped by half the effort limit and 1000 rad/s² × M0_ii(q).
+    """``amplitude_nm`` per joint, capped by half the effort limit and 1000 rad/s² × 1/(M0⁻¹)_ii(q).
 
     A bare UR10 wrist (3·10⁻⁴ kg·m², no armature in its URDF) would otherwise see 16,000 rad/s².
     """
@@ -111,7 +113,7 @@ def _capped(robot: Robot, amplitude_nm: float, q: np.ndarray) -> np.ndarray:
 def _friction(robot: Robot, at_least_default: bool, q: np.ndarray) -> Friction | None:
     """The robot's friction; with ``at_least_default``, no less than 1 % (viscous, per rad/s) and
     2 % (Coulomb) of each joint's effort limit (50 N·m where none is given), the Coulomb part
-    capped at 100 rad/s² × M0_ii(q) where the robot declares none."""
+    capped at 100 rad/s² × 1/(M0⁻¹)_ii(q) where the robot declares none."""
     viscous, coulomb = robot.viscous_friction.copy(), robot.coulomb_friction.copy()
     if at_least_default:
         effort = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, 50.0)

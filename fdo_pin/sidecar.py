@@ -59,18 +59,26 @@ class Sidecar:
     lock: dict[str, float] = field(default_factory=dict)
     controller: dict[str, Any] = field(default_factory=dict)
 
-    def per_joint(self, key: str, dof: int, default: np.ndarray) -> np.ndarray:
-        """The field ``key`` as a length-``dof`` array, or ``default`` when absent."""
+    def per_joint(self, key: str, joints: list[str], all_joints: list[str], default: np.ndarray) -> np.ndarray:
+        """The field ``key`` for ``joints`` (the movable joints after locking), or ``default``.
+
+        A list may name every movable joint of the URDF (``all_joints``, locked ones included) or
+        only the unlocked ones; a scalar applies to all.
+        """
         value = self.joints.get(key)
         if value is None:
             return np.asarray(default, dtype=float).copy()
-        if isinstance(value, list):
-            if len(value) != dof:
-                raise FdoPinError(
-                    self.path, f"[joints] {key} has {len(value)} values but the robot has {dof} joints"
-                )
+        if not isinstance(value, list):
+            return np.full(len(joints), float(value))
+        if len(value) == len(joints):
             return np.array(value, dtype=float)
-        return np.full(dof, float(value))
+        if len(value) == len(all_joints):
+            return np.array([value[all_joints.index(name)] for name in joints], dtype=float)
+        counts = sorted({len(joints), len(all_joints)})
+        raise FdoPinError(
+            self.path,
+            f"[joints] {key} has {len(value)} values but the robot has {' or '.join(map(str, counts))} joints",
+        )
 
 
 def sidecar_path_for(urdf_path: Path) -> Path:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -30,6 +31,7 @@ from .plant import Plant, automatic_substeps
 from .robot import Robot
 from .scenarios import Scenario
 
+SLOW_SUBSTEPS = 100
 SIGNALS = ("q", "v", "q_ref", "v_ref", "a_ref", "tau", "tau_command", "s", "omega", "td", "weight_norm")
 
 
@@ -118,6 +120,9 @@ def simulate(
     n = nominal.dof
     true_robot = scenario.mismatch.apply(nominal)
     substeps = scenario.substeps or automatic_substeps(true_robot, scenario.friction, scenario.q0, scenario.dt)
+    if substeps > SLOW_SUBSTEPS:
+        warnings.warn(f"stiff friction: {substeps} RK4 substeps per control period; the run will be slow",
+                      stacklevel=2)
     plant = Plant(true_robot, scenario.friction, scenario.external, substeps)
     step = step_function or casadi_step(controller)
     params = controller.layout.pack(values)

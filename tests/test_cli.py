@@ -88,3 +88,58 @@ def test_installed_console_script_refuses_bad_input_without_traceback(tmp_path):
     )
     assert result.returncode == 2
     assert result.stderr.strip() == f"fdo-pin: {missing}: no such file"
+
+
+def test_sim_json_has_every_field(capfd, tmp_path):
+    status, out, _ = run_cli(capfd, "sim", "--json", "--duration", "1.5", "--log-dir", str(tmp_path))
+    assert status == 0
+    import json
+
+    summary = json.loads(out)
+    for key in ("robot", "controller", "scenario", "dt", "duration", "joints", "rms", "max_abs_error_after_1s",
+                "max_abs_error_steady", "torque_hf_rms", "torque_total_variation", "disturbance_estimation_rms",
+                "saturated_fraction", "parameters", "log"):
+        assert key in summary, key
+    assert summary["robot"] == "paper_2dof" and summary["controller"] == "fdo-ntsmc" and summary["scenario"] == "paper"
+    assert len(summary["rms"]) == 2 and summary["parameters"]["epsilon"] == [0.3, 0.3]
+    assert summary["log"]["mcap"].endswith(".mcap") and summary["log"]["rrd"].endswith(".rrd")
+
+
+def test_sim_table_output(capfd):
+    status, out, _ = run_cli(capfd, "sim", "--controller", "pd", "--duration", "1.2", "--no-log")
+    assert status == 0 and "joint1" in out and "rms rad" in out and "log: none" in out
+
+
+@pytest.mark.parametrize(
+    "args, config, message",
+    [
+        (["--controller", "lqr"], None, "unknown controller"),
+        (["--scenario", "moon"], None, "unknown scenario"),
+        (["--duration", "0"], None, "must be a positive number of seconds"),
+        (["--duration", "-2"], None, "must be a positive number of seconds"),
+        ([], "[controller.fdo-ntsmc]\nexp_p = 4\n", "positive odd integer"),
+        ([], "[controller.fdo-ntsmc]\nexp_p = 7\nexp_q = 3\n", "1 < p/q < 2"),
+        ([], "[controller]\nk = -1.0\n", "must be non-negative"),
+        ([], "[controller]\nsigma = nan\n", "NaN"),
+        ([], "[scenario]\ndt = 0\n", "dt must be positive"),
+        ([], "[scenario]\nduration = nan\n", "finite number"),
+        ([], "[controller]\nfoo = 1\n", "unknown parameter"),
+        ([], "[plant]\nx = 1\n", "unknown section"),
+        (["--backend", "gpu"], None, "unknown backend"),
+    ],
+)
+def test_sim_bad_input_is_one_line_and_status_2(capfd, tmp_path, args, config, message):
+    if config is not None:
+        path = tmp_path / "run.toml"
+        path.write_text(config)
+        args = [*args, "--config", str(path)]
+    status, out, err = run_cli(capfd, "sim", "--no-log", *args)
+    assert status == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1 and out == ""
+
+
+def test_argparse_errors_are_one_line_too(capfd):
+    with pytest.raises(SystemExit) as exited:
+        main(["sim", "--duration", "abc"])
+    _, err = capfd.readouterr()
+    assert exited.value.code == 2 and len(err.strip().splitlines()) == 1 and "invalid float value" in err

@@ -31,7 +31,7 @@ from .base import DesignPoint, LawInputs, signed_power
 
 # Defaults for robots without [controller] gains in their sidecar (see default_values).
 EPSILON_TORQUE_NM = 5.0
-BANDWIDTH_TIMES_PERIOD = 0.35  # ω_c h: the loop's linear bandwidth as a fraction of the sample rate
+BANDWIDTH_TIMES_PERIOD = 0.3  # ω_c h: the loop's linear bandwidth as a fraction of the sample rate
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
 

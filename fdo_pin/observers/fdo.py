@@ -6,6 +6,10 @@ State ``(μ, Ŵ)``, with ``ς = q̇ − μ`` and ``Ω = Ŵᵀ Ξ(x)`` (joint-wis
 * (12), D9: ``Ŵ̇ = η Ξ(x) diag(ς)`` (plus sign: cancels the w̃ cross-term of V̇ in (13));
 * D10: after every step each column ŵ_i is rescaled onto ``‖ŵ_i‖ ≤ m_w,i`` (the set M_w of (9)).
 
+Discretization at the control period h (forward Euler, in this order): the weights take the newest
+innovation first, ``Ŵ_{k+1} = Ŵ_k + h η Ξ(x_k) diag(ς_k)``, the estimate is ``Ω_k = Ŵ_{k+1}ᵀ Ξ(x_k)``,
+and ``μ_{k+1} = μ_k + h (σ ς_k + f0 + b0 u_k + Ω_k)``.
+
 Initial state ``μ(0) = q̇(0)`` (so ς(0) = 0) and ``Ŵ(0) = 0`` (D12). Units: σ in s⁻¹, η in
 s⁻³·rad⁻¹ (so that η ς ξ is rad/s³), Ŵ and Ω in rad/s².
 """
@@ -67,20 +71,28 @@ class FuzzyDisturbanceObserver:
     def _basis(self, inputs: ObserverInputs) -> ca.SX:
         return self.rule_base.basis(inputs.q, inputs.v, inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
 
-    def estimate(self, state: ca.SX, inputs: ObserverInputs) -> ca.SX:
-        _, weights = self._split(state, inputs.q.numel())
-        return ca.sum1(weights * self._basis(inputs)).T  # Ω_i = ŵ_iᵀ ξ^(i)(x)   (eq. 6)
-
-    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX]:
+    def _updated_weights(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """``(μ, ς, Ξ, Ŵ_{k+1})``: eq. 12 advanced with the newest innovation ς_k = q̇_k − μ_k (D9),
+        then projected onto ‖ŵ_i‖ ≤ m_w,i (D10)."""
         dof = inputs.q.numel()
         mu, weights = self._split(state, dof)
         basis = self._basis(inputs)
-        omega = ca.sum1(weights * basis).T
         varsigma = inputs.v - mu  # ς = x2 − μ
+        rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T, basis.size1(), 1)  # η ξ ςᵀ, column-wise
+        weights_next = weights + inputs.dt * rate
+        norms = ca.sqrt(ca.sum1(weights_next**2)).T
+        scale = ca.fmin(1, inputs.p["weight_bound"] / ca.fmax(norms, 1e-300))
+        return mu, varsigma, basis, weights_next * ca.repmat(scale.T, basis.size1(), 1)
+
+    def estimate(self, state: ca.SX, inputs: ObserverInputs) -> ca.SX:
+        """``Ω_k = Ŵ_{k+1}ᵀ ξ(x_k)`` (eq. 6): the weights already include the sample just measured,
+        which removes one sample of delay from the forward-Euler discretization."""
+        _, _, basis, weights = self._updated_weights(state, inputs)
+        return ca.sum1(weights * basis).T
+
+    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX]:
+        mu, varsigma, basis, weights_next = self._updated_weights(state, inputs)
+        omega = ca.sum1(weights_next * basis).T
         p, dt = inputs.p, inputs.dt
         mu_next = mu + dt * (p["sigma"] * varsigma + inputs.nominal_acceleration + omega)  # eq. 7, D8
-        weights_next = weights + dt * basis * ca.repmat((p["eta"] * varsigma).T, basis.size1(), 1)  # eq. 12, D9
-        norms = ca.sqrt(ca.sum1(weights_next**2)).T
-        scale = ca.fmin(1, p["weight_bound"] / ca.fmax(norms, 1e-300))  # D10 projection
-        weights_next = weights_next * ca.repmat(scale.T, basis.size1(), 1)
-        return ca.vertcat(mu_next, ca.vec(weights_next)), norms * scale
+        return ca.vertcat(mu_next, ca.vec(weights_next)), ca.sqrt(ca.sum1(weights_next**2)).T

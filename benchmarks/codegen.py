@@ -1,0 +1,213 @@
+"""Generated C: codegen and compile cost, code size, and ns per call against Pinocchio C++.
+
+Run: ``python benchmarks/codegen.py``. For each robot (paper arm, UR5, Panda, serial chains of 12
+and 24 joints) this generates ``<robot>_dynamics.c`` (M, C, g, nle, ddq) and the FDO-NTSMC step
+(``<robot>_fdo_ntsmc{,_step}.c``, default gains of the ``paper`` scenario), compiles each with
+``cc`` and ``fdo_pin.codegen.C_FLAGS`` (``-std=c99 -O2``, no ``-march=native``), links them into
+``codegen_harness.c`` and times every function from C on 1000 random input sets (median over 9
+repeats of ~50 ms each). Pinocchio's C++ (``pinocchio_bench.py``, ``-O3``, the wheel's library) is
+timed in the same run on the same URDF. Ratios are Pinocchio ns / generated ns: above 1, the
+generated code is faster.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import benchmark_robots, print_table
+from fdo_pin.codegen import C_FLAGS, c_identifier, controller_prefix, generate_controller, generate_dynamics
+from fdo_pin.compile import find_compiler
+from fdo_pin.controllers import build_controller
+from fdo_pin.dynamics import dynamics_functions
+from fdo_pin.experiment import controller_values
+from fdo_pin.scenarios import make_scenario
+from pinocchio_bench import pinocchio_cpp_timings
+
+HARNESS_SRC = Path(__file__).resolve().parent / "codegen_harness.c"
+CONTROLLER = "fdo-ntsmc"
+N_SETS = 1000
+TARGET_SECONDS = 0.05  # per repeat and kernel
+REPEATS = 9
+KERNELS = ("M", "C", "g", "nle", "ddq", "step")
+SLOW_COMPILE_S = 120.0
+
+
+def _lines(paths: list[Path]) -> int:
+    return sum(len(path.read_text().splitlines()) for path in paths)
+
+
+def _compile(compiler: str, source: Path, *extra: str) -> float:
+    started = time.perf_counter()
+    subprocess.run([compiler, *C_FLAGS, "-c", str(source), "-o", str(source.with_suffix(".o")), *extra], check=True)
+    return time.perf_counter() - started
+
+
+def _config_header(robot_id: str, prefix: str) -> str:
+    upper = prefix.upper()
+    return "\n".join([
+        f'#include "{robot_id}_dynamics.h"',
+        f'#include "{prefix}_step.h"',
+        f"#define DYN(name) {robot_id}_##name",
+        f"#define CTRL(name) {prefix}_##name",
+        f"#define N {upper}_DOF",
+        f"#define STATE_SIZE {upper}_STATE_SIZE",
+        f"#define DIAG_SIZE {upper}_DIAGNOSTICS_SIZE",
+        f"#define PARAMS {upper}_DEFAULT_PARAMS",
+        "",
+    ])
+
+
+def _inputs(robot, rng: np.random.Generator) -> np.ndarray:
+    """N_SETS sets of (q, v, tau, q_ref, v_ref, a_ref), stored variable-major for the harness."""
+    n = robot.dof
+    q = np.stack([robot.sample_configuration(rng) for _ in range(N_SETS)])
+    v, tau, a_ref = (rng.uniform(-1.0, 1.0, (N_SETS, n)) for _ in range(3))
+    q_ref = q + rng.normal(0.0, 0.05, (N_SETS, n))
+    v_ref = v + rng.normal(0.0, 0.1, (N_SETS, n))
+    return np.concatenate([x.ravel() for x in (q, v, tau, q_ref, v_ref, a_ref)])
+
+
+def measure(name: str, robot, folder: Path, compiler: str) -> dict:
+    """Generate, compile and time one robot; return every figure of the tables."""
+    out = folder / name
+    out.mkdir()
+    robot_id = c_identifier(robot.name)
+    prefix = controller_prefix(robot, CONTROLLER)
+
+    started = time.perf_counter()
+    dyn_paths = generate_dynamics(robot, out)
+    gen_dyn = time.perf_counter() - started
+    started = time.perf_counter()
+    scenario = make_scenario(robot, "paper")
+    controller = build_controller(robot, CONTROLLER, function_name=prefix)
+    params = controller.layout.pack(controller_values(robot, controller, scenario))
+    _, ctrl_paths = generate_controller(robot, controller, params, out)
+    gen_step = time.perf_counter() - started
+
+    dyn_c = [p for p in dyn_paths if p.suffix == ".c"]
+    step_c = [p for p in ctrl_paths if p.suffix == ".c"]
+    cc_dyn = sum(_compile(compiler, p) for p in dyn_c)
+    cc_step = sum(_compile(compiler, p) for p in step_c)
+    (out / "harness_config.h").write_text(_config_header(robot_id, prefix))
+    binary = out / "harness"
+    subprocess.run([compiler, *C_FLAGS, f"-I{out}", str(HARNESS_SRC), *(str(p.with_suffix(".o")) for p in dyn_c + step_c),
+                    "-o", str(binary), "-lm"], check=True)
+    inputs = out / "inputs.bin"
+    _inputs(robot, np.random.default_rng(0)).tofile(inputs)
+
+    proc = subprocess.run([str(binary), str(inputs), str(N_SETS), str(TARGET_SECONDS), str(REPEATS)],
+                          capture_output=True, text=True, check=True)
+    generated, notes = {}, {}
+    for line in proc.stdout.splitlines():
+        parts = line.lstrip("# ").split()
+        (notes if line.startswith("#") else generated)[parts[0]] = float(parts[1])
+    pin_ns = pinocchio_cpp_timings(robot.urdf_path, list(robot.locked))
+
+    dynamics = dynamics_functions(robot)
+    instructions = dynamics.instruction_counts()
+    instructions["step"] = controller.step.n_instructions()
+    return {
+        "name": name, "dof": robot.dof, "gen_dyn": gen_dyn, "gen_step": gen_step,
+        "lines_dyn": _lines(dyn_c), "lines_step": _lines(step_c), "cc_dyn": cc_dyn, "cc_step": cc_step,
+        "instructions": instructions, "ddq_method": dynamics.forward_dynamics_method,
+        "generated": generated, "pin": pin_ns, "nonfinite": int(notes["nonfinite_step"]),
+        "state_size": controller.state_size,
+    }
+
+
+def exponent(dofs: list[int], values: list[float]) -> float:
+    """Least-squares slope of log(value) against log(dof)."""
+    return float(np.polyfit(np.log(dofs), np.log(values), 1)[0])
+
+
+def main() -> None:
+    compiler = find_compiler()
+    script_started = time.perf_counter()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="fdo-pin-codegen-bench-") as tmp:
+        for name, robot in benchmark_robots().items():
+            results.append(measure(name, robot, Path(tmp), compiler))
+
+    print(f"## Code generation and compilation ({CONTROLLER} step; cc {' '.join(C_FLAGS)}; times in s)")
+    rows = []
+    for r in results:
+        rows.append({
+            "robot": r["name"], "dof": r["dof"],
+            "codegen dyn s": r["gen_dyn"], "codegen step s": r["gen_step"],
+            "C lines dyn": r["lines_dyn"], "C lines step": r["lines_step"],
+            "compile dyn s": r["cc_dyn"], "compile step s": r["cc_step"],
+            "instr M/C/g/nle/ddq": "/".join(str(r["instructions"][k]) for k in ("M", "C", "g", "nle", "ddq")),
+            "instr step": r["instructions"]["step"], "ddq via": r["ddq_method"],
+        })
+    print_table(rows)
+    slow = [r["name"] for r in results if r["cc_dyn"] + r["cc_step"] > SLOW_COMPILE_S]
+    if slow:
+        print(f"\ncompile time above {SLOW_COMPILE_S:.0f} s for: {', '.join(slow)}")
+
+    print(f"\n## ns per call from C: generated (cc -O2) vs Pinocchio C++ (-O3), median of {REPEATS} repeats, "
+          f"{N_SETS} random input sets")
+    rows = []
+    for r in results:
+        g, p = r["generated"], r["pin"]
+        rows.append({
+            "robot": r["name"], "dof": r["dof"],
+            "M": g["M"], "crba": p["crba"], "C": g["C"], "coriolis": p["coriolis_matrix"],
+            "g": g["g"], "gravity": p["gravity"], "nle": g["nle"], "pin nle": p["nle"],
+            "ddq": g["ddq"], "aba": p["aba"],
+            "FDO-NTSMC step": g["step"], "crba+nle": p["crba"] + p["nle"],
+        })
+    print_table(rows, "{:.1f}")
+
+    print("\n## Ratios: Pinocchio ns / generated ns (> 1: generated is faster)")
+    rows = []
+    for r in results:
+        g, p = r["generated"], r["pin"]
+        rows.append({
+            "robot": r["name"], "dof": r["dof"],
+            "crba / M": p["crba"] / g["M"], "coriolis / C": p["coriolis_matrix"] / g["C"],
+            "gravity / g": p["gravity"] / g["g"], "nle / nle": p["nle"] / g["nle"], "aba / ddq": p["aba"] / g["ddq"],
+            "(crba+nle) / step": (p["crba"] + p["nle"]) / g["step"],
+        })
+    print_table(rows)
+
+    dofs = [r["dof"] for r in results]
+    print(f"\n## Growth from {dofs[0]} to {dofs[-1]} DOF: value per robot and the fitted exponent b of "
+          "value ∝ dof^b (least squares of log value vs log dof over the 5 robots)")
+    quantities = {
+        "instructions M": [r["instructions"]["M"] for r in results],
+        "instructions C": [r["instructions"]["C"] for r in results],
+        "instructions ddq": [r["instructions"]["ddq"] for r in results],
+        "instructions step": [r["instructions"]["step"] for r in results],
+        "C lines dynamics": [r["lines_dyn"] for r in results],
+        "C lines step": [r["lines_step"] for r in results],
+        "compile s dynamics": [r["cc_dyn"] for r in results],
+        "compile s step": [r["cc_step"] for r in results],
+        "generated M ns": [r["generated"]["M"] for r in results],
+        "generated C ns": [r["generated"]["C"] for r in results],
+        "generated ddq ns": [r["generated"]["ddq"] for r in results],
+        "generated step ns": [r["generated"]["step"] for r in results],
+        "Pinocchio crba ns": [r["pin"]["crba"] for r in results],
+        "Pinocchio crba+nle ns": [r["pin"]["crba"] + r["pin"]["nle"] for r in results],
+    }
+    rows = []
+    for label, values in quantities.items():
+        row: dict[str, object] = {"quantity": label}
+        for r, value in zip(results, values):
+            row[f"{r['name']} ({r['dof']})"] = f"{value:.3g}" if isinstance(value, float) else str(value)
+        row["exponent"] = f"{exponent(dofs, values):.2f}"
+        rows.append(row)
+    print_table(rows)
+
+    bad = [f"{r['name']} ({r['nonfinite']}/{N_SETS})" for r in results if r["nonfinite"]]
+    if bad:
+        print(f"\nnon-finite FDO-NTSMC torque on some random input sets: {', '.join(bad)}")
+    print(f"\ntotal run time {time.perf_counter() - script_started:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

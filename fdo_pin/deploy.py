@@ -1,0 +1,115 @@
+"""``fdo-pin codegen``: a folder a controls engineer can build and drop into a real-time loop.
+
+Writes the generated sources (:mod:`fdo_pin.codegen`), ``closed_loop_config.h`` (the robot's
+``paper`` scenario: sin reference, friction, square wave, RK4 substeps, RMS window) and, from the
+templates in ``codegen/``, ``closed_loop.c``, ``Makefile`` and ``CMakeLists.txt``. Everything is
+written to a scratch folder first and moved in at the end, so a failure leaves nothing half-written;
+an existing non-empty folder is only written into with ``force``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import string
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .catalog import SHIPPED_URDF_DIR
+from .codegen import (
+    GeneratedController,
+    _array,
+    c_identifier,
+    controller_prefix,
+    generate_controller,
+    generate_dynamics,
+)
+from .controllers import build_controller
+from .dynamics import dynamics_functions
+from .errors import FdoPinError
+from .experiment import controller_values
+from .plant import automatic_substeps
+from .robot import Robot
+from .scenarios import Scenario, make_scenario
+from .trajectories import Sinusoid
+
+TEMPLATE_DIR = SHIPPED_URDF_DIR.parent / "codegen"
+
+
+def _check_output(folder: Path, force: bool) -> None:
+    if folder.exists() and not folder.is_dir():
+        raise FdoPinError(folder, "exists and is not a folder")
+    if folder.is_dir() and any(folder.iterdir()) and not force:
+        raise FdoPinError(folder, "folder is not empty (use --force to write into it)")
+    parent = folder if folder.is_dir() else next(p for p in folder.parents if p.exists())
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise FdoPinError(folder, f"cannot write into {parent}")
+
+
+def closed_loop_config(robot: Robot, scenario: Scenario, substeps: int) -> str:
+    """``closed_loop_config.h``: the example loop's settings, the same the Python sim uses."""
+    if not isinstance(scenario.trajectory, Sinusoid) or len(scenario.external) != 1:
+        raise FdoPinError(scenario.name, "the example closed loop needs a sin reference and one square wave")
+    wave, trajectory = scenario.external[0], scenario.trajectory
+    friction = scenario.friction
+    zeros = np.zeros(robot.dof)
+    values = {
+        "CL_DT": repr(scenario.dt), "CL_STEPS": str(scenario.steps), "CL_DURATION": repr(scenario.duration),
+        "CL_SUBSTEPS": str(substeps), "CL_Q0": _array(scenario.q0), "CL_V0": _array(scenario.v0),
+        "CL_SIN_OFFSET": _array(trajectory.offset), "CL_SIN_AMPLITUDE": _array(trajectory.amplitude),
+        "CL_SIN_FREQUENCY": repr(trajectory.frequency_rad_s),
+        "CL_VISCOUS": _array(friction.viscous if friction else zeros),
+        "CL_COULOMB": _array(friction.coulomb if friction else zeros),
+        "CL_SMOOTHING": repr(friction.smoothing_velocity if friction else 1.0),
+        "CL_WAVE_AMPLITUDE": _array(wave.amplitude), "CL_WAVE_PERIOD": repr(wave.period),
+        "CL_WAVE_DUTY": repr(wave.duty), "CL_WAVE_START": repr(wave.start),
+        "CL_RMS_START": repr(scenario.rms_start), "CL_RMS_SAMPLES": str(scenario.rms_samples),
+    }
+    body = "\n".join(f"#define {key} {value}" for key, value in values.items())
+    return (f"/* Settings of the example closed loop: fdo-pin's `{scenario.name}` scenario for {robot.name}. */\n"
+            f"#ifndef CLOSED_LOOP_CONFIG_H\n#define CLOSED_LOOP_CONFIG_H\n{body}\n#endif\n")
+
+
+def _render(template: str, mapping: dict[str, str]) -> str:
+    return string.Template((TEMPLATE_DIR / template).read_text()).safe_substitute(mapping)
+
+
+def write_deployment(robot: Robot, controller_names: list[str], folder: Path, force: bool = False,
+                     rule_base: str | None = None) -> list[Path]:
+    """Generate everything into ``folder``; return the files written."""
+    _check_output(folder, force)
+    scenario = make_scenario(robot, "paper")
+    substeps = automatic_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
+    scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=folder.parent if not folder.exists() else folder))
+    try:
+        paths = generate_dynamics(robot, scratch)
+        generated: list[tuple[str, GeneratedController]] = []
+        for name in dict.fromkeys(controller_names):
+            controller = build_controller(robot, name, rule_base, function_name=controller_prefix(robot, name))
+            defaults = controller.layout.pack(controller_values(robot, controller, scenario))
+            description, controller_paths = generate_controller(robot, controller, defaults, scratch)
+            generated.append((name, description))
+            paths += controller_paths
+        first_name, first = generated[0]
+        ddq = dynamics_functions(robot).ddq
+        mapping = {
+            "ROBOT": c_identifier(robot.name), "CONTROLLER": first_name, "PREFIX": first.prefix,
+            "PREFIX_UPPER": first.prefix.upper(), "SUBSTEPS": str(substeps),
+            "DYNAMICS_WORK": str(ddq.sz_w()), "DYNAMICS_IWORK": str(ddq.sz_iw()),
+            "LIBRARY_SOURCES": " ".join(p.name for p in paths if p.suffix == ".c"),
+        }
+        (scratch / "closed_loop_config.h").write_text(closed_loop_config(robot, scenario, substeps))
+        for template, name in (("closed_loop.c.in", "closed_loop.c"), ("Makefile.in", "Makefile"),
+                               ("CMakeLists.txt.in", "CMakeLists.txt")):
+            (scratch / name).write_text(_render(template, mapping))
+        folder.mkdir(parents=True, exist_ok=True)
+        written = []
+        for path in sorted(scratch.iterdir()):
+            target = folder / path.name
+            os.replace(path, target)
+            written.append(target)
+        return written
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)

@@ -1,0 +1,181 @@
+"""Controller steps against hand-written numpy evaluations of the paper's equations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from fdo_pin.controllers import REGISTRY, build_controller
+from fdo_pin.errors import FdoPinError
+from fdo_pin.experiment import controller_values
+from fdo_pin.robot import load_robot
+from fdo_pin.scenarios import make_scenario
+
+from conftest import PAPER_URDF
+
+
+def spow(x, a):
+    return np.sign(x) * np.abs(x) ** a
+
+
+def nominal_terms(robot, q, v):
+    model, data = robot.model, robot.model.createData()
+    mass_matrix = pin.crba(model, data, q)
+    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+    return mass_matrix, pin.nonLinearEffects(model, data, q, v).copy(), pin.computeGeneralizedGravity(model, data, q).copy()
+
+
+def fuzzy_basis(kind, q, v, centres, widths):
+    """Ξ (R×n) by hand: Gaussian sets, product inference, normalization (eq. 6)."""
+    n = q.size
+    x = np.concatenate([q, v])
+    memberships = np.exp(-(((x[:, None] - centres.reshape(2 * n, -1)) / widths[:, None]) ** 2))
+
+    def product(rows):
+        firing = np.ones(1)
+        for row in rows:
+            firing = np.outer(firing, row).reshape(-1)
+        return firing / firing.sum()
+
+    if kind == "full-state":
+        column = product(memberships)
+        return np.tile(column[:, None], (1, n))
+    return np.stack([product([memberships[i], memberships[n + i]]) for i in range(n)], axis=1)
+
+
+def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
+    """Eqs. 16–22 (torque form), eqs. 6, 7, 12 and D10, forward Euler with the newest innovation."""
+    e, e_dot = q - q_ref, v - v_ref
+    mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    gh, pq = p["exp_g"][0] / p["exp_h"][0], p["exp_p"][0] / p["exp_q"][0]
+    s = e + spow(e, gh) / p["alpha"] + spow(e_dot, pq) / p["beta"]
+    power = (e_dot * (e_dot**2 + p["delta"] ** 2) ** ((1 - pq) / 2)) if np.all(p["delta"] > 0) else spow(e_dot, 2 - pq)
+    equivalent = p["beta"] / pq * power * (1 + gh / p["alpha"] * np.abs(e) ** (gh - 1))
+    norm = np.abs(e).sum()
+    switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
+    reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
+    basis = fuzzy_basis(kind, q, v, p["fuzzy_centres"], p["fuzzy_widths"])
+    varsigma = v - mu
+    weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :]
+    norms = np.linalg.norm(weights_next, axis=0)
+    weights_next *= np.minimum(1, p["weight_bound"] / norms)[None, :]
+    omega = (weights_next * basis).sum(axis=0)
+    tau_command = mass_matrix @ (a_ref - equivalent - reaching - omega) + nle
+    tau = np.clip(tau_command, -p["effort_limit"], p["effort_limit"])
+    nominal_acceleration = pin.aba(robot.model, robot.model.createData(), q, v, tau)
+    mu_next = mu + p["control_period"] * (p["sigma"] * varsigma + nominal_acceleration + omega)
+    return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
+        [s, omega, tau_command, np.linalg.norm(weights_next, axis=0)])
+
+
+@pytest.mark.parametrize("target, scenario_name", [(str(PAPER_URDF), "paper"), ("panda", "stress")])
+def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scenario_name):
+    robot = load_robot(target)
+    controller = build_controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, make_scenario(robot, scenario_name))
+    kind = controller.observer.rule_base.kind
+    rng = np.random.default_rng(5)
+    n, rules = robot.dof, controller.observer.rule_base.rules
+    for _ in range(5):
+        q, v = robot.sample_configuration(rng), rng.normal(size=n)
+        q_ref, v_ref, a_ref = q + rng.normal(0, 0.05, n), v + rng.normal(0, 0.05, n), rng.normal(size=n)
+        mu, weights = v + rng.normal(0, 0.01, n), rng.normal(0, 5, (rules, n))
+        state = np.concatenate([mu, weights.reshape(-1, order="F")])
+        tau, state_next, diagnostics = (np.asarray(x).ravel() for x in controller.step(
+            q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values)))
+        expected = hand_fdo_ntsmc(robot, values, kind, q, v, q_ref, v_ref, a_ref, mu, weights)
+        for ours, theirs in zip((tau, state_next, diagnostics), expected):
+            assert np.allclose(ours, theirs, rtol=1e-10, atol=1e-10)
+
+
+def test_paper_arm_uses_the_paper_gains_and_full_state_rule_base():
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, make_scenario(robot, "paper"))
+    assert controller.observer.rule_base.kind == "full-state" and controller.observer.rule_base.rules == 81
+    assert values["epsilon"].tolist() == [0.3, 0.3] and values["phi"].tolist() == [0.0, 0.0]
+    assert values["sigma"].tolist() == [250.0, 250.0] and values["eta"].tolist() == [2e5, 2e5]
+
+
+def test_default_gains_are_torque_scaled_by_the_nominal_inertia():
+    robot = load_robot("panda")
+    scenario = make_scenario(robot, "stress")
+    controller = build_controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, scenario)
+    mass_matrix, _, _ = nominal_terms(robot, scenario.trajectory.evaluate(np.zeros(1))[0][0], np.zeros(7))
+    assert np.allclose(values["epsilon"] * np.diag(mass_matrix), 5.0)  # ε_i = ε_τ / M0_ii
+    assert controller.observer.rule_base.kind == "per-joint"
+
+
+def test_feng_pd_and_computed_torque_laws_by_hand():
+    robot = load_robot(PAPER_URDF)
+    rng = np.random.default_rng(2)
+    q, v, q_ref, v_ref, a_ref = (rng.normal(size=2) for _ in range(5))
+    e, e_dot = q - q_ref, v - v_ref
+    mass_matrix, nle, gravity = nominal_terms(robot, q, v)
+    scenario = make_scenario(robot, "paper")
+
+    def step(name):
+        controller = build_controller(robot, name)
+        values = controller_values(robot, controller, scenario)
+        state = np.zeros(controller.state_size)
+        tau, _, diagnostics = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
+        return np.asarray(tau).ravel(), np.asarray(diagnostics).ravel(), values
+
+    tau, _, p = step("pd")
+    assert np.allclose(tau, np.clip(-p["kp"] * e - p["kd"] * e_dot, -100, 100))
+    tau, _, p = step("computed-torque")
+    assert np.allclose(tau, np.clip(mass_matrix @ (a_ref - p["kd"] * e_dot - p["kp"] * e) + nle, -100, 100))
+    _, diagnostics, p = step("ndo-ntsmc")
+    ratio = p["beta"][0] / p["alpha"][0]
+    s = e + p["c1"] * spow(e_dot, ratio)
+    u1 = -mass_matrix @ (spow(e_dot, 2 - ratio) / p["c1"]) / ratio
+    a_matrix = np.diag(p["c1"] * np.abs(e_dot) ** (ratio - 1)) @ np.linalg.inv(mass_matrix)
+    w = a_matrix.T @ s
+    u2 = -p["gamma"][0] * w * np.linalg.norm(s) * np.linalg.norm(a_matrix, 2) / (w @ w)
+    estimate = np.zeros(2) + p["ndo_gain"] * v  # T̂ = z + L q̇ with the state z = 0 (D21)
+    expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ estimate  # D20
+    assert np.allclose(diagnostics[:2], s)
+    assert np.allclose(diagnostics[2:4], estimate)
+    assert np.allclose(diagnostics[4:6], expected)  # unsaturated command
+
+
+def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
+    robot = load_robot("ur5")
+    controller = build_controller(robot, "pd")
+    values = controller_values(robot, controller, make_scenario(robot, "stress"))
+    values["kp"] = np.full(6, 1e4)
+    q = np.zeros(6)
+    tau, _, diagnostics = controller.step(q, q, q + 1.0, q, q, np.zeros(0), controller.layout.pack(values))
+    assert np.allclose(np.asarray(tau).ravel(), robot.effort_limit)
+    assert np.allclose(np.asarray(diagnostics).ravel()[12:18], 1e4)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"exp_p": 4}, "positive odd integer"),
+        ({"exp_p": 7, "exp_q": 3}, "1 < p/q < 2"),
+        ({"exp_g": 5, "exp_h": 3}, "g/h > p/q"),
+        ({"epsilon": -1.0}, "non-negative"),
+        ({"sigma": 0.0}, "must be positive"),
+        ({"k": float("nan")}, "NaN"),
+        ({"alpha": [1.0, 2.0, 3.0]}, "needs 2 value"),
+        ({"nonsense": 1.0}, "unknown parameter"),
+    ],
+)
+def test_invalid_gains_are_refused(overrides, message):
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    with pytest.raises(FdoPinError, match=message):
+        controller_values(robot, controller, make_scenario(robot, "paper"), overrides, "test.toml")
+
+
+def test_every_registered_controller_builds_a_step_with_the_contract():
+    robot = load_robot("ur5")
+    for name in REGISTRY:
+        controller = build_controller(robot, name)
+        assert controller.step.name_in() == ["q", "v", "q_ref", "v_ref", "a_ref", "state", "params"]
+        assert controller.step.name_out() == ["tau", "state_next", "diagnostics"]
+        assert controller.step.size1_out(2) == 4 * robot.dof

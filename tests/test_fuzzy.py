@@ -1,0 +1,67 @@
+"""The fuzzy basis of eq. 6: normalization, rule counts, a hand-computed value, D12 defaults."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from fdo_pin.errors import FdoPinError
+from fdo_pin.fuzzy import RuleBase, default_sets
+
+
+def _basis(rule_base: RuleBase, q, v, centres, widths) -> np.ndarray:
+    n = rule_base.dof
+    qs, vs = ca.SX.sym("q", n), ca.SX.sym("v", n)
+    cs, ws = ca.SX.sym("c", centres.size), ca.SX.sym("w", widths.size)
+    function = ca.Function("xi", [qs, vs, cs, ws], [rule_base.basis(qs, vs, cs, ws)])
+    return np.array(function(q, v, centres, widths))
+
+
+D12 = default_sets(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([0.2 * math.pi] * 2))
+
+
+def test_default_sets_reproduce_d12_for_the_paper_sine():
+    centres = D12["fuzzy_centres"].reshape(4, 3)
+    assert np.allclose(centres[:2], [[-1, 0, 1]] * 2)
+    assert np.allclose(centres[2:], [[-0.2 * math.pi, 0, 0.2 * math.pi]] * 2)
+    assert np.allclose(D12["fuzzy_widths"], [0.8, 0.8, 0.8 * 0.2 * math.pi, 0.8 * 0.2 * math.pi])
+
+
+def test_full_state_basis_has_81_rules_each_column_normalized_and_equal():
+    rule_base = RuleBase("full-state", 2)
+    xi = _basis(rule_base, [0.3, -0.2], [0.1, 0.4], D12["fuzzy_centres"], D12["fuzzy_widths"])
+    assert xi.shape == (81, 2)
+    assert np.allclose(xi.sum(axis=0), 1.0)
+    assert np.allclose(xi[:, 0], xi[:, 1])
+    assert np.all(xi > 0)
+
+
+def test_full_state_basis_equals_hand_computed_product_inference():
+    rule_base = RuleBase("full-state", 2)
+    x = np.array([0.3, -0.2, 0.1, 0.4])
+    centres, widths = D12["fuzzy_centres"].reshape(4, 3), D12["fuzzy_widths"]
+    memberships = np.exp(-(((x[:, None] - centres) / widths[:, None]) ** 2))
+    firing = np.einsum("a,b,c,d->abcd", *memberships).reshape(-1)  # first input slowest
+    expected = np.sort(firing / firing.sum())
+    xi = _basis(rule_base, x[:2], x[2:], D12["fuzzy_centres"], D12["fuzzy_widths"])
+    assert np.allclose(np.sort(xi[:, 0]), expected, atol=1e-15)
+
+
+def test_per_joint_basis_uses_each_joints_own_state():
+    rule_base = RuleBase("per-joint", 3)
+    sets = default_sets(np.full(3, -1.0), np.full(3, 1.0), np.full(3, 1.0))
+    xi = _basis(rule_base, [0.5, 0.5, -0.7], [0.1, 0.1, 0.9], sets["fuzzy_centres"], sets["fuzzy_widths"])
+    assert xi.shape == (9, 3)
+    assert np.allclose(xi.sum(axis=0), 1.0)
+    assert np.allclose(xi[:, 0], xi[:, 1])  # same (q_i, q̇_i)
+    assert not np.allclose(xi[:, 0], xi[:, 2])
+
+
+def test_full_state_rule_base_is_refused_when_it_explodes():
+    with pytest.raises(FdoPinError, match="use the per-joint rule base"):
+        RuleBase("full-state", 7)
+    with pytest.raises(FdoPinError, match="unknown rule base"):
+        RuleBase("fancy", 2)

@@ -1,0 +1,93 @@
+"""The closed loop: NaN handling, sinks, backends, and the integration-step choice."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fdo_pin.compile import compiled_controller
+from fdo_pin.controllers import build_controller
+from fdo_pin.experiment import controller_values, run
+from fdo_pin.plant import automatic_substeps
+from fdo_pin.robot import load_robot
+from fdo_pin.scenarios import make_scenario
+from fdo_pin.simulate import MemorySink, RunStopped, casadi_step, simulate
+
+from conftest import PAPER_URDF
+
+
+class RecordingSink:
+    def __init__(self):
+        self.count, self.status = 0, None
+
+    def begin(self, info):
+        self.info = info
+
+    def write(self, t, sample):
+        assert np.all(np.isfinite(sample["tau"]))  # a NaN torque is never applied, nor recorded
+        self.count += 1
+
+    def end(self, status):
+        self.status = status
+
+
+def _short(robot, duration=0.3):
+    return replace(make_scenario(robot, "paper"), duration=duration)
+
+
+def test_nan_torque_stops_the_run_and_is_never_applied():
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "pd")
+    values = controller_values(robot, controller, _short(robot))
+    honest = casadi_step(controller)
+    calls = []
+
+    def failing(*args):
+        tau, state, diagnostics = honest(*args)
+        calls.append(1)
+        return (np.full_like(tau, np.nan) if len(calls) == 50 else tau), state, diagnostics
+
+    sink = RecordingSink()
+    with pytest.raises(RunStopped, match="non-finite torque at t = 0.0490 s .*not applied"):
+        simulate(robot, controller, values, _short(robot), [sink], failing)
+    assert sink.count == 49 and sink.status.startswith("stopped")
+
+
+def test_nan_measured_state_stops_the_run():
+    robot = load_robot(PAPER_URDF)
+    scenario = replace(_short(robot), q0=np.array([np.nan, 0.0]))
+    sink = RecordingSink()
+    with pytest.raises(RunStopped, match="measured state is not finite at t = 0.0000 s .*'joint1'"):
+        run(robot, "fdo-ntsmc", scenario, sinks=[sink])
+    assert sink.count == 0 and sink.status.startswith("stopped")
+
+
+def test_compiled_backend_equals_the_casadi_backend():
+    robot = load_robot(PAPER_URDF)
+    scenario = _short(robot, 1.5)
+    reference = run(robot, "fdo-ntsmc", scenario)
+    compiled = run(robot, "fdo-ntsmc", scenario, step_function=compiled_controller(robot, "fdo-ntsmc").step,
+                   backend="compiled")
+    for name, values in reference.record.signals.items():
+        assert np.allclose(values, compiled.record.signals[name], rtol=1e-12, atol=1e-12, equal_nan=True), name
+
+
+def test_memory_sink_records_every_sample_including_the_last():
+    robot = load_robot(PAPER_URDF)
+    outcome = run(robot, "pd", _short(robot, 0.2))
+    assert isinstance(outcome.record, MemorySink)
+    assert outcome.record.t.size == 201 and np.isclose(outcome.record.t[-1], 0.2)
+    assert outcome.record.status == "complete"
+
+
+def test_doubling_the_automatic_substeps_changes_no_reported_figure():
+    robot = load_robot("ur5")
+    scenario = replace(make_scenario(robot, "stress"), duration=3.6)
+    step = compiled_controller(robot, "fdo-ntsmc").step
+    base = run(robot, "fdo-ntsmc", scenario, step_function=step)
+    substeps = automatic_substeps(scenario.mismatch.apply(robot), scenario.friction, scenario.q0, scenario.dt)
+    doubled = run(robot, "fdo-ntsmc", replace(scenario, substeps=2 * substeps), step_function=step)
+    for key in ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "disturbance_estimation_rms"):
+        assert np.allclose(base.summary[key], doubled.summary[key], rtol=5e-3), key  # 3 significant digits

@@ -1,0 +1,44 @@
+"""Reference trajectories: analytic derivatives against finite differences, waypoints, limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fdo_pin.trajectories import Hold, QuinticSegments, Sinusoid
+
+
+def _check_derivatives(trajectory, t):
+    h = 1e-6
+    q, v, a = trajectory.evaluate(t)
+    q_plus, v_plus, _ = trajectory.evaluate(t + h)
+    q_minus, v_minus, _ = trajectory.evaluate(t - h)
+    assert np.allclose((q_plus - q_minus) / (2 * h), v, atol=1e-6)
+    assert np.allclose((v_plus - v_minus) / (2 * h), a, atol=1e-5)
+
+
+def test_paper_sinusoid_and_its_derivatives():
+    trajectory = Sinusoid(np.zeros(2), np.ones(2), 0.2 * math.pi)
+    t = np.linspace(0.1, 9.9, 50)
+    q, _, _ = trajectory.evaluate(t)
+    assert np.allclose(q[:, 0], np.sin(0.2 * math.pi * t))
+    _check_derivatives(trajectory, t)
+
+
+def test_quintic_segments_pass_through_waypoints_at_rest_and_stay_between_them():
+    waypoints = np.array([[0.0, 1.0], [1.0, -0.5], [0.2, 0.0]])
+    trajectory = QuinticSegments(waypoints, np.array([0.0, 2.0, 5.0]))
+    q, v, a = trajectory.evaluate(np.array([0.0, 2.0, 5.0]))
+    assert np.allclose(q, waypoints) and np.allclose(v, 0) and np.allclose(a, 0)
+    t = np.linspace(0.01, 4.99, 400)
+    q, _, _ = trajectory.evaluate(t)
+    assert q[:, 0].min() >= -1e-12 and q[:, 0].max() <= 1.0 + 1e-12
+    _check_derivatives(trajectory, np.linspace(0.05, 4.95, 60))
+    held, held_v, _ = trajectory.evaluate(np.array([7.0]))
+    assert np.allclose(held, waypoints[-1]) and np.allclose(held_v, 0)
+
+
+def test_hold_is_constant():
+    q, v, a = Hold(np.array([0.3, -0.1])).evaluate(np.arange(5) * 0.1)
+    assert np.allclose(q, [0.3, -0.1]) and not v.any() and not a.any()
