@@ -200,8 +200,12 @@ def main() -> None:
         for r, value in zip(results, values):
             row[f"{r['name']} ({r['dof']})"] = f"{value:.3g}" if isinstance(value, float) else str(value)
         row["exponent"] = f"{exponent(dofs, values):.2f}"
+        row["exponent 6-24"] = f"{exponent(dofs[1:], values[1:]):.2f}"
         rows.append(row)
     print_table(rows)
+    print(f"exponent: all 5 robots; exponent 6-24: without the paper arm, whose {CONTROLLER} step uses the "
+          "full-state rule base (81 rules) where the others use the per-joint one, so the step's size and time "
+          "do not grow monotonically from 2 DOF")
 
     bad = [f"{r['name']} ({r['nonfinite']}/{N_SETS})" for r in results if r["nonfinite"]]
     if bad:

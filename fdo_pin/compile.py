@@ -78,6 +78,37 @@ def compile_sources(compiler: str, sources: list[Path], output: Path, shared: bo
         raise FdoPinError(output, f"C compilation failed: {first}")
 
 
+class LibraryFunction:
+    """Call a CasADi-generated C function ``name(arg, res, iw, w, mem)`` from Python (dense I/O).
+
+    The shapes and work sizes come from the matching ``casadi.Function``; used to check the
+    generated code against the Python Function and Pinocchio.
+    """
+
+    def __init__(self, library: ctypes.CDLL, function: ca.Function) -> None:
+        self._call = library[function.name()]
+        self._call.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._call.restype = ctypes.c_int
+        self._function = function
+        self._outputs = [np.zeros(function.size_out(i), order="F") for i in range(function.n_out())]
+        self._iw = np.zeros(max(1, function.sz_iw()), dtype=np.int64)
+        self._w = np.zeros(max(1, function.sz_w()))
+        self._arg = (ctypes.c_void_p * max(1, function.sz_arg()))()
+        self._res = (ctypes.c_void_p * max(1, function.sz_res()))()
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        buffers = [np.asfortranarray(np.asarray(x, dtype=float).reshape(self._function.size_in(i), order="F"))
+                   for i, x in enumerate(inputs)]
+        for i, buffer in enumerate(buffers):
+            self._arg[i] = buffer.ctypes.data
+        for i, output in enumerate(self._outputs):
+            self._res[i] = output.ctypes.data
+        status = self._call(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, 0)
+        if status != 0:
+            raise RuntimeError(f"{self._function.name()} returned {status}")
+        return [output.copy() for output in self._outputs]
+
+
 @dataclass
 class CompiledController:
     """A loaded library: :meth:`step` has the simulator's StepFunction signature."""

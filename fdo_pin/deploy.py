@@ -38,7 +38,8 @@ from .trajectories import Sinusoid
 TEMPLATE_DIR = SHIPPED_URDF_DIR.parent / "codegen"
 
 
-def _check_output(folder: Path, force: bool) -> None:
+def _check_output(folder: Path, force: bool) -> Path:
+    """Refuse an unusable output folder; return the nearest existing folder (for scratch space)."""
     if folder.exists() and not folder.is_dir():
         raise FdoPinError(folder, "exists and is not a folder")
     if folder.is_dir() and any(folder.iterdir()) and not force:
@@ -46,6 +47,7 @@ def _check_output(folder: Path, force: bool) -> None:
     parent = folder if folder.is_dir() else next(p for p in folder.parents if p.exists())
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise FdoPinError(folder, f"cannot write into {parent}")
+    return parent
 
 
 def closed_loop_config(robot: Robot, scenario: Scenario, substeps: int) -> str:
@@ -79,10 +81,13 @@ def _render(template: str, mapping: dict[str, str]) -> str:
 def write_deployment(robot: Robot, controller_names: list[str], folder: Path, force: bool = False,
                      rule_base: str | None = None) -> list[Path]:
     """Generate everything into ``folder``; return the files written."""
-    _check_output(folder, force)
+    existing = _check_output(folder, force)
     scenario = make_scenario(robot, "paper")
     substeps = automatic_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
-    scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=folder.parent if not folder.exists() else folder))
+    try:
+        scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=existing))
+    except OSError as error:
+        raise FdoPinError(folder, f"cannot write here ({error.strerror})") from None
     try:
         paths = generate_dynamics(robot, scratch)
         generated: list[tuple[str, GeneratedController]] = []

@@ -1,0 +1,45 @@
+"""The compiled backend: the library cache and the fallback without a C compiler."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fdo_pin.compile import CompilerMissing, cache_key, compiled_controller, find_compiler, step_for_backend
+from fdo_pin.controllers import build_controller
+from fdo_pin.robot import load_robot
+
+from conftest import PAPER_URDF, joint, link, robot_xml
+
+
+def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    robot = load_robot(PAPER_URDF)
+    first = compiled_controller(robot, "pd")
+    second = compiled_controller(robot, "pd")
+    assert not first.from_cache and second.from_cache and first.library_path == second.library_path
+    tau, _, _ = second.step(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(0),
+                            np.array([1e-3, 100, 100, 400, 400, 100, 100, 0]))
+    assert np.allclose(tau, [100.0, 100.0])  # −k_P e = +400 N·m, saturated at the 100 N·m limit
+
+
+def test_cache_key_changes_with_the_sidecar_and_the_controller(write_urdf):
+    path = write_urdf(robot_xml(joint("a", "base", "l1"), link("l1")), sidecar="[joints]\narmature = 0.1\n")
+    compiler = find_compiler()
+    robot = load_robot(path)
+    key = cache_key(robot, build_controller(robot, "pd"), compiler)
+    assert key == cache_key(load_robot(path), build_controller(robot, "pd"), compiler)
+    assert key != cache_key(robot, build_controller(robot, "computed-torque"), compiler)
+    path.with_suffix(".toml").write_text("[joints]\narmature = 0.2\n")
+    assert key != cache_key(load_robot(path), build_controller(robot, "pd"), compiler)
+
+
+def test_without_a_compiler_the_tool_says_so_and_falls_back(monkeypatch):
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    try:
+        find_compiler()
+        raised = False
+    except CompilerMissing as missing:
+        raised = "no C compiler found" in str(missing)
+    assert raised
+    step, backend, note = step_for_backend(load_robot(PAPER_URDF), "pd", "auto")
+    assert step is None and backend == "casadi" and "no C compiler found" in note and "\n" not in note
