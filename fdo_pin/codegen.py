@@ -154,15 +154,37 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         f"int {p}_initial_state_from(const casadi_real* v0, const casadi_real* params, casadi_real* state,",
         f"    {p}_workspace* work);",
         "",
+        "/* The same step over one buffer io (offsets below): reads q, v, q_ref, v_ref, a_ref, state and",
+        " * params, writes tau, state_next and diagnostics, then copies state_next into state, so calling",
+        " * it once per period advances the controller with no copying by the caller. */",
+        *[f"#define {P}_IO_{name.upper()} {offset}" for name, offset in io_offsets(generated).items()],
+        f"int {p}_step_io(casadi_real* io, {p}_workspace* work);",
+        "",
         f"#endif /* {P}_STEP_H */",
         "",
     ]
     return "\n".join(lines)
 
 
+def io_offsets(generated: GeneratedController) -> dict[str, int]:
+    """Offsets of each block in the single buffer of ``<prefix>_step_io`` (and its total ``size``)."""
+    n, sizes = generated.dof, {}
+    for name in ("q", "v", "q_ref", "v_ref", "a_ref"):
+        sizes[name] = n
+    sizes.update(state=generated.state_size, params=generated.param_size, tau=n,
+                 state_next=generated.state_size, diagnostics=generated.diagnostics_size)
+    offsets, start = {}, 0
+    for name, size in sizes.items():
+        offsets[name] = start
+        start += size
+    offsets["size"] = start
+    return offsets
+
+
 def _api_source(generated: GeneratedController) -> str:
-    p = generated.prefix
+    p, P = generated.prefix, generated.prefix.upper()
     return f"""/* fdo-pin {__version__}: the API wrappers of {p}_step.h over the CasADi-generated {p}.c. */
+#include <string.h>
 #include "{p}_step.h"
 
 int {p}_step(const casadi_real* q, const casadi_real* v, const casadi_real* q_ref,
@@ -180,6 +202,13 @@ int {p}_initial_state_from(const casadi_real* v0, const casadi_real* params, cas
   work->arg[0] = v0; work->arg[1] = params;
   work->res[0] = state;
   return {p}_initial_state(work->arg, work->res, work->iw, work->w, 0);
+}}
+
+int {p}_step_io(casadi_real* io, {p}_workspace* work) {{
+  int status = {p}_step(io + {P}_IO_Q, io + {P}_IO_V, io + {P}_IO_Q_REF, io + {P}_IO_V_REF, io + {P}_IO_A_REF,
+      io + {P}_IO_STATE, io + {P}_IO_PARAMS, io + {P}_IO_TAU, io + {P}_IO_STATE_NEXT, io + {P}_IO_DIAGNOSTICS, work);
+  memcpy(io + {P}_IO_STATE, io + {P}_IO_STATE_NEXT, {P}_STATE_SIZE * sizeof(casadi_real));
+  return status;
 }}
 """
 

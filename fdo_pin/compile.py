@@ -20,8 +20,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import __version__
-from .codegen import C_FLAGS, GeneratedController, controller_prefix, describe_generated, generate_controller
+from . import __version__, codegen
+from .codegen import C_FLAGS, GeneratedController, controller_prefix, describe_generated, generate_controller, io_offsets
 from .controllers import Controller, build_controller
 from .errors import FdoPinError
 from .robot import Robot
@@ -55,8 +55,8 @@ def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
     """sha256 over everything the library depends on (gains are inputs, so not them).
 
     Besides the URDF, sidecar, locks, controller, rule base, versions, compiler and flags, the
-    key covers the serialized CasADi expression graph, so a change in fdo-pin's own code that
-    changes the generated C never loads a stale library.
+    key covers the serialized CasADi expression graph and the code generator's own source, so a
+    change in fdo-pin's code that changes the generated C never loads a stale library.
     """
     rule_base = getattr(controller.observer, "rule_base", None)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
@@ -65,6 +65,7 @@ def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
         controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
         compiler.encode(), version.encode(), " ".join(C_FLAGS + SHARED_FLAGS).encode(),
         controller.step.serialize().encode(), controller.initial.serialize().encode(),
+        Path(codegen.__file__).read_bytes(),
     ]
     return hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
 
@@ -111,7 +112,12 @@ class LibraryFunction:
 
 @dataclass
 class CompiledController:
-    """A loaded library: :meth:`step` has the simulator's StepFunction signature."""
+    """A loaded library: :meth:`step` has the simulator's StepFunction signature.
+
+    It calls ``<prefix>_step_io`` on one buffer (two ctypes arguments): inputs are written into
+    it with one ``np.concatenate``, the C side advances the state in place, and the state block
+    returned is the one passed back next period, so it is never copied.
+    """
 
     library_path: Path
     generated: GeneratedController
@@ -119,38 +125,34 @@ class CompiledController:
 
     def __post_init__(self) -> None:
         library = ctypes.CDLL(str(self.library_path))
-        g, n = self.generated, self.generated.dof
-        self._call = library[f"{g.prefix}_step"]
-        self._call.argtypes = [ctypes.c_void_p] * 11
+        g = self.generated
+        self._call = library[f"{g.prefix}_step_io"]
+        self._call.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         self._call.restype = ctypes.c_int
+        offsets = io_offsets(g)
+        self._io = np.zeros(offsets["size"])
         self._work = np.zeros(sum(max(1, g.work_sizes[k]) for k in ("arg", "res", "iw", "w")))  # 8-byte slots
-        self._inputs = [np.zeros(n) for _ in range(5)]
-        self._states = [np.zeros(g.state_size), np.zeros(g.state_size)]  # in/out, swapped every step
-        self._params = np.zeros(g.param_size)
+        n = g.dof
+        self._inputs = self._io[: 5 * n]
+        self._state = self._io[offsets["state"] : offsets["state"] + g.state_size]
+        self._params = self._io[offsets["params"] : offsets["params"] + g.param_size]
+        self._tau = self._io[offsets["tau"] : offsets["tau"] + n]
+        self._diagnostics = self._io[offsets["diagnostics"] : offsets["diagnostics"] + g.diagnostics_size]
         self._params_source: object = None
-        self._tau, self._diagnostics = np.zeros(n), np.zeros(g.diagnostics_size)
-        self._input_pointers = [buffer.ctypes.data for buffer in self._inputs]
-        self._state_pointers = [buffer.ctypes.data for buffer in self._states]
-        self._fixed_pointers = (self._params.ctypes.data, self._tau.ctypes.data)
-        self._tail_pointers = (self._diagnostics.ctypes.data, self._work.ctypes.data)
-        self._current = 0
+        self._pointers = (self._io.ctypes.data, self._work.ctypes.data)
 
     def step(self, q, v, q_ref, v_ref, a_ref, state, params):
         """One control period through the compiled C (same outputs as the CasADi Function)."""
-        for buffer, value in zip(self._inputs, (q, v, q_ref, v_ref, a_ref)):
-            buffer[:] = value
-        current = self._current
-        if state is not self._states[current]:
-            self._states[current][:] = state
+        np.concatenate((q, v, q_ref, v_ref, a_ref), out=self._inputs)
+        if state is not self._state:
+            self._state[:] = state
         if params is not self._params_source:
             self._params[:] = params
             self._params_source = params
-        status = self._call(*self._input_pointers, self._state_pointers[current], *self._fixed_pointers,
-                            self._state_pointers[1 - current], *self._tail_pointers)
+        status = self._call(*self._pointers)
         if status != 0:
-            raise RuntimeError(f"{self.generated.prefix}_step returned {status}")
-        self._current = 1 - current
-        return self._tau.copy(), self._states[1 - current], self._diagnostics.copy()
+            raise RuntimeError(f"{self.generated.prefix}_step_io returned {status}")
+        return self._tau.copy(), self._state, self._diagnostics.copy()
 
 
 BACKENDS = ("auto", "compiled", "casadi")
