@@ -6,12 +6,15 @@ and 24 joints) this generates ``<robot>_dynamics.c`` (M, C, g, nle, ddq) and the
 ``cc`` and ``fdo_pin.codegen.C_FLAGS`` (``-std=c99 -O2``, no ``-march=native``), links them into
 ``codegen_harness.c`` and times every function from C on 1000 random input sets (median over 9
 repeats of ~50 ms each). Pinocchio's C++ (``pinocchio_bench.py``, ``-O3``, the wheel's library) is
-timed in the same run on the same URDF. Ratios are Pinocchio ns / generated ns: above 1, the
-generated code is faster.
+timed in the same run on the same URDF. Both harnesses run 3 times, alternating, and each figure
+is the median of the 3 runs' medians, which keeps a burst of other load on the 2 cores out of
+the figures. Ratios are Pinocchio ns / generated ns: above 1, the generated code is faster.
 """
 
 from __future__ import annotations
 
+import os
+import statistics
 import subprocess
 import tempfile
 import time
@@ -33,6 +36,8 @@ CONTROLLER = "fdo-ntsmc"
 N_SETS = 1000
 TARGET_SECONDS = 0.05  # per repeat and kernel
 REPEATS = 9
+RUNS = 3  # harness runs per robot; reported: the median over runs of each run's median
+PIN_N_ITER = 20_000  # calls per repeat in the Pinocchio harness (1000 states cycled)
 KERNELS = ("M", "C", "g", "nle", "ddq", "step")
 SLOW_COMPILE_S = 120.0
 
@@ -100,13 +105,17 @@ def measure(name: str, robot, folder: Path, compiler: str) -> dict:
     inputs = out / "inputs.bin"
     _inputs(robot, np.random.default_rng(0)).tofile(inputs)
 
-    proc = subprocess.run([str(binary), str(inputs), str(N_SETS), str(TARGET_SECONDS), str(REPEATS)],
-                          capture_output=True, text=True, check=True)
-    generated, notes = {}, {}
-    for line in proc.stdout.splitlines():
-        parts = line.lstrip("# ").split()
-        (notes if line.startswith("#") else generated)[parts[0]] = float(parts[1])
-    pin_ns = pinocchio_cpp_timings(robot.urdf_path, list(robot.locked))
+    runs, notes = [], {}
+    for _ in range(RUNS):  # alternate the two harnesses so a burst of other load hits both alike
+        proc = subprocess.run([str(binary), str(inputs), str(N_SETS), str(TARGET_SECONDS), str(REPEATS)],
+                              capture_output=True, text=True, check=True)
+        generated = {}
+        for line in proc.stdout.splitlines():
+            parts = line.lstrip("# ").split()
+            (notes if line.startswith("#") else generated)[parts[0]] = float(parts[1])
+        runs.append((generated, pinocchio_cpp_timings(robot.urdf_path, list(robot.locked), n_iter=PIN_N_ITER)))
+    generated = {k: statistics.median(g[k] for g, _ in runs) for k in KERNELS}
+    pin_ns = {k: statistics.median(p[k] for _, p in runs) for k in runs[0][1]}
 
     dynamics = dynamics_functions(robot)
     instructions = dynamics.instruction_counts()
@@ -128,6 +137,7 @@ def exponent(dofs: list[int], values: list[float]) -> float:
 def main() -> None:
     compiler = find_compiler()
     script_started = time.perf_counter()
+    load_before = f"{os.getloadavg()[0]:.2f}"
     results = []
     with tempfile.TemporaryDirectory(prefix="fdo-pin-codegen-bench-") as tmp:
         for name, robot in benchmark_robots().items():
@@ -149,8 +159,9 @@ def main() -> None:
     if slow:
         print(f"\ncompile time above {SLOW_COMPILE_S:.0f} s for: {', '.join(slow)}")
 
-    print(f"\n## ns per call from C: generated (cc -O2) vs Pinocchio C++ (-O3), median of {REPEATS} repeats, "
-          f"{N_SETS} random input sets")
+    print(f"\n## ns per call from C: generated (cc -O2) vs Pinocchio C++ (-O3); median over {RUNS} runs of the median "
+          f"of {REPEATS} repeats; {N_SETS} random input sets; load average {load_before} before, "
+          f"{os.getloadavg()[0]:.2f} after")
     rows = []
     for r in results:
         g, p = r["generated"], r["pin"]

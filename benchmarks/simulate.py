@@ -17,6 +17,7 @@ it records q only. ``× numpy`` = fdo-pin's wall time / the baseline's (> 1: slo
 from __future__ import annotations
 
 import dataclasses
+import os
 import statistics
 import time
 
@@ -67,6 +68,7 @@ def _worst_rms(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, start: float) ->
 
 def main() -> None:
     script_started = time.perf_counter()
+    load_before = os.getloadavg()[0]
     rows, checks, paper_compiled_rt, builds = [], [], {}, []
     for robot_name, scenario_name, duration in CASES:
         robot = load_robot(robot_name)
@@ -125,7 +127,8 @@ def main() -> None:
     cached = sum(1 for _, _, from_cache in builds if from_cache)
     build_s = sum(seconds for _, seconds, _ in builds)
     print(f"compiled libraries: {cached}/{len(builds)} loaded from cache, {build_s:.1f} s to build or load (untimed)")
-    print(f"total run time {time.perf_counter() - script_started:.0f} s")
+    print(f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after; "
+          f"total run time {time.perf_counter() - script_started:.0f} s")
 
 
 if __name__ == "__main__":

@@ -81,7 +81,8 @@ class GeneratedController:
     work_sizes: dict[str, int]  # arg, res, iw, w (max over step and initial_state)
 
 
-def _array(values: np.ndarray) -> str:
+def c_array_initializer(values: np.ndarray) -> str:
+    """``{1.0, 2.5, INFINITY}``: a C initializer with every double exactly (``repr``)."""
     return "{" + ", ".join(repr(float(x)) if np.isfinite(x) else ("INFINITY" if x > 0 else "-INFINITY")
                            for x in np.asarray(values, dtype=float).reshape(-1)) + "}"
 
@@ -136,7 +137,7 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
     lines += [
         "",
         "/* Default parameters for this robot (sized for the `paper` scenario's reference). */",
-        f"#define {P}_DEFAULT_PARAMS {_array(defaults)}",
+        f"#define {P}_DEFAULT_PARAMS {c_array_initializer(defaults)}",
         "",
         "/* Caller-owned work memory, sized from CasADi's *_work() figures. */",
         "typedef struct {",

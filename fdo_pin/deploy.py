@@ -20,7 +20,7 @@ import numpy as np
 from .catalog import SHIPPED_URDF_DIR
 from .codegen import (
     GeneratedController,
-    _array,
+    c_array_initializer,
     c_identifier,
     controller_prefix,
     generate_controller,
@@ -59,13 +59,13 @@ def closed_loop_config(robot: Robot, scenario: Scenario, substeps: int) -> str:
     zeros = np.zeros(robot.dof)
     values = {
         "CL_DT": repr(scenario.dt), "CL_STEPS": str(scenario.steps), "CL_DURATION": repr(scenario.duration),
-        "CL_SUBSTEPS": str(substeps), "CL_Q0": _array(scenario.q0), "CL_V0": _array(scenario.v0),
-        "CL_SIN_OFFSET": _array(trajectory.offset), "CL_SIN_AMPLITUDE": _array(trajectory.amplitude),
+        "CL_SUBSTEPS": str(substeps), "CL_Q0": c_array_initializer(scenario.q0), "CL_V0": c_array_initializer(scenario.v0),
+        "CL_SIN_OFFSET": c_array_initializer(trajectory.offset), "CL_SIN_AMPLITUDE": c_array_initializer(trajectory.amplitude),
         "CL_SIN_FREQUENCY": repr(trajectory.frequency_rad_s),
-        "CL_VISCOUS": _array(friction.viscous if friction else zeros),
-        "CL_COULOMB": _array(friction.coulomb if friction else zeros),
+        "CL_VISCOUS": c_array_initializer(friction.viscous if friction else zeros),
+        "CL_COULOMB": c_array_initializer(friction.coulomb if friction else zeros),
         "CL_SMOOTHING": repr(friction.smoothing_velocity if friction else 1.0),
-        "CL_WAVE_AMPLITUDE": _array(wave.amplitude), "CL_WAVE_PERIOD": repr(wave.period),
+        "CL_WAVE_AMPLITUDE": c_array_initializer(wave.amplitude), "CL_WAVE_PERIOD": repr(wave.period),
         "CL_WAVE_DUTY": repr(wave.duty), "CL_WAVE_START": repr(wave.start),
         "CL_RMS_START": repr(scenario.rms_start), "CL_RMS_SAMPLES": str(scenario.rms_samples),
     }

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,14 +40,14 @@ class RunConfig:
     """A ``--config FILE.toml``: gain overrides and scenario settings (validated when applied)."""
 
     path: Path | None = None
-    controller: Mapping = None
-    scenario: Mapping = None
+    controller: Mapping = field(default_factory=dict)
+    scenario: Mapping = field(default_factory=dict)
 
 
 def load_config(path: Path | None) -> RunConfig:
     """Parse ``path`` (``[controller]`` and ``[scenario]`` tables); ``None`` gives an empty config."""
     if path is None:
-        return RunConfig(None, {}, {})
+        return RunConfig()
     if not path.is_file():
         raise FdoPinError(path, "no such config file")
     try:
@@ -113,12 +113,12 @@ def controller_values(
     robot: Robot, controller: Controller, scenario: Scenario, overrides: Mapping | None = None, source: object = "config"
 ) -> dict[str, np.ndarray]:
     """Defaults, then the sidecar's ``[controller]``, then ``overrides``; validated."""
+    for table, where in ((robot.controller_defaults, robot.sidecar_path), (overrides or {}, source)):
+        if "control_period" in table:
+            raise FdoPinError(where, "set the control period with the scenario's dt, not control_period")
     values: dict = dict(controller.default_values(design_point(robot, scenario)))
-    values["control_period"] = scenario.dt
     _apply(values, robot.controller_defaults, controller, robot.sidecar_path)
     _apply(values, overrides or {}, controller, source)
-    if "control_period" in (overrides or {}) or "control_period" in robot.controller_defaults:
-        raise FdoPinError(source, "set the control period with the scenario's dt, not control_period")
     checked_source = source if overrides else (robot.sidecar_path or robot.urdf_path)
     return controller.check(values, checked_source)
 

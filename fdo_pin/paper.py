@@ -97,10 +97,14 @@ def section7(run: Runner) -> dict:
     hf = {name: outcome.summary["torque_hf_rms"] for name, outcome in outcomes.items()}
     oscillation_reduction = _reduction(hf["fdo-ntsmc"], hf["ntsmc"])
     mean_reduction = float(np.mean(oscillation_reduction))
+    if mean_reduction < 0:
+        verdict = (f"NOT reproduced: FDO-NTSMC's high-frequency torque is {-100 * mean_reduction:.0f} % higher than "
+                   f"NTSMC's (joint mean), where the paper reports {100 * PAPER_TORQUE_OSCILLATION_REDUCTION:.0f} % lower")
+    else:
+        verdict = (f"{100 * mean_reduction:.0f} % (joint mean) against the paper's "
+                   f"{100 * PAPER_TORQUE_OSCILLATION_REDUCTION:.0f} %")
     findings = [
-        f"torque oscillation reduction of FDO-NTSMC vs NTSMC: {100 * mean_reduction:.0f} % (joint mean) "
-        f"against the paper's {100 * PAPER_TORQUE_OSCILLATION_REDUCTION:.0f} %"
-        + (" (lower than the paper's)" if mean_reduction < PAPER_TORQUE_OSCILLATION_REDUCTION else ""),
+        f"torque oscillation reduction of FDO-NTSMC vs NTSMC: {verdict}",
         "joint-2 error at 70 s: the paper's are measured on hardware with a 10 s start-up latency and 30 Hz "
         "feedback; this is a simulation of the arm with assumed inertias, so only the ordering is comparable",
     ]
@@ -137,7 +141,7 @@ def format_report(result: dict) -> str:
     for row in six["rows"]:
         lines.append(f"  {row['controller']:<20} {_fmt(row['rms']):<24} {_fmt(row['paper_rms']):<24}")
     for key, label in (("vs_fdo_pd", "FDO-PD"), ("vs_ndo_ntsmc", "NDO-NTSMC")):
-        ours = "  ".join(f"{100 * v:.2f} %" for v in six["reductions"][key])
+        ours = "  ".join(f"{100 * v:.4f} %" for v in six["reductions"][key])
         paper = "  ".join(f"{100 * v:.2f} %" for v in six["paper_reductions"][key])
         lines.append(f"  reduction vs {label:<10} fdo-pin {ours:<22} paper {paper}")
     lines += [f"  - {finding}" for finding in six["findings"]]
