@@ -6,7 +6,7 @@ Panda (``stress`` cut to ``SHORT_DURATION`` s), with the CasADi SX VM step and w
 step (``compiled_controller(...).step``, a ctypes call into the cached shared library; the library is
 built or loaded before timing). The wall time is the simulator's loop (``outcome.wall_time_s``):
 controller, RK4 plant (Pinocchio ABA on the true model), the nominal ABA for T_d and the in-memory
-record. Median over ``REPEATS`` runs.
+record. Median over 5 runs (paper arm) or 3 (UR5, Panda).
 
 Baseline, same process, same reference, plant, substeps and dt: a plain numpy loop of computed-torque
 control, ``tau = pin.rnea(model, data, q, v, a_ref - kd ė - kp e)`` on the nominal model
@@ -33,8 +33,8 @@ from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 
 SHORT_DURATION = 2.0  # s, UR5 and Panda
-CASES = (("paper_2dof", "paper", None), ("ur5", "stress", SHORT_DURATION), ("panda", "stress", SHORT_DURATION))
-REPEATS = 3
+# (robot, scenario, duration or None for the scenario's own, runs per case: the median is reported)
+CASES = (("paper_2dof", "paper", None, 5), ("ur5", "stress", SHORT_DURATION, 3), ("panda", "stress", SHORT_DURATION, 3))
 KP, KD = 400.0, 40.0
 TARGET_REAL_TIME = 20.0  # × real time, paper arm, Python-callable path
 
@@ -69,8 +69,8 @@ def _worst_rms(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, start: float) ->
 def main() -> None:
     script_started = time.perf_counter()
     load_before = os.getloadavg()[0]
-    rows, checks, paper_compiled_rt, builds = [], [], {}, []
-    for robot_name, scenario_name, duration in CASES:
+    rows, checks, paper_compiled_rt, builds, casadi_rt = [], [], {}, [], []
+    for robot_name, scenario_name, duration, repeats in CASES:
         robot = load_robot(robot_name)
         scenario = make_scenario(robot, scenario_name)
         if duration is not None:
@@ -78,7 +78,7 @@ def main() -> None:
         simulated = scenario.steps * scenario.dt + scenario.dt  # samples 0..N, each holds for dt
         label = f"{scenario_name} {scenario.duration:g} s"
         baseline_walls, baseline_rms = [], 0.0
-        for _ in range(REPEATS):
+        for _ in range(repeats):
             wall, baseline_rms = numpy_computed_torque(robot, scenario)
             baseline_walls.append(wall)
         baseline = statistics.median(baseline_walls) / simulated
@@ -91,21 +91,23 @@ def main() -> None:
             started = time.perf_counter()
             compiled = compiled_controller(robot, name)
             builds.append((f"{robot_name}/{name}", time.perf_counter() - started, compiled.from_cache))
-            per_second = {}
+            per_second, all_walls = {}, {}
             for backend in ("casadi", "compiled"):
                 step = compiled.step if backend == "compiled" else None
                 walls = []
-                for _ in range(REPEATS):
+                for _ in range(repeats):
                     outcome = run(robot, name, scenario, step_function=step, backend=backend)
                     walls.append(outcome.wall_time_s)
                 per_second[backend] = statistics.median(walls) / simulated
+                all_walls[backend] = walls
                 if name == "computed-torque" and backend == "compiled":
                     record = outcome.record
                     fdo_rms = _worst_rms(record.t, record.signals["q"], record.signals["q_ref"], scenario.rms_start)
                     checks.append(f"{robot_name}: worst joint RMS error from t = {scenario.rms_start:g} s, numpy "
                                   f"baseline {baseline_rms:.3e} rad, fdo-pin computed-torque {fdo_rms:.3e} rad")
             if robot_name == "paper_2dof":
-                paper_compiled_rt[name] = 1 / per_second["compiled"]
+                casadi_rt.append(1 / per_second["casadi"])
+                paper_compiled_rt[name] = (1 / per_second["compiled"], simulated / min(all_walls["compiled"]))
             rows.append({
                 "robot": robot_name, "scenario": label, "controller": name,
                 "casadi s/sim-s": f"{per_second['casadi']:.3f}", "casadi ×RT": f"{1 / per_second['casadi']:.1f}",
@@ -114,14 +116,16 @@ def main() -> None:
                 "compiled × numpy": f"{per_second['compiled'] / baseline:.2f}",
             })
 
-    print(f"## Wall time per simulated second (median of {REPEATS} runs; paper arm on `paper` 10 s, UR5 and Panda "
-          f"on `stress` cut to {SHORT_DURATION:g} s; ×RT = simulated s / wall s; × numpy = wall / numpy baseline wall)")
+    print(f"## Wall time per simulated second (median of 5 runs on the paper arm, `paper` 10 s; of 3 on UR5 and Panda, "
+          f"`stress` cut to {SHORT_DURATION:g} s; ×RT = simulated s / wall s; × numpy = wall / numpy baseline wall)")
     print_table(rows)
     print()
-    worst = min(paper_compiled_rt, key=paper_compiled_rt.get)
-    met = all(rt >= TARGET_REAL_TIME for rt in paper_compiled_rt.values())
+    worst = min(paper_compiled_rt, key=lambda name: paper_compiled_rt[name][0])
+    met = all(median >= TARGET_REAL_TIME for median, _ in paper_compiled_rt.values())
     print(f"target ≥ {TARGET_REAL_TIME:g}× real time on the paper arm, compiled step called from Python: "
-          f"{'met' if met else 'NOT met'} (slowest: {worst} at {paper_compiled_rt[worst]:.1f}×)")
+          f"{'met' if met else 'NOT met'} for the median of every controller (slowest: {worst} at "
+          f"{paper_compiled_rt[worst][0]:.1f}× median, {paper_compiled_rt[worst][1]:.1f}× best run); the CasADi VM "
+          f"step reaches {min(casadi_rt):.1f}–{max(casadi_rt):.1f}×")
     for line in checks:
         print(line)
     cached = sum(1 for _, _, from_cache in builds if from_cache)

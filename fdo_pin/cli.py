@@ -17,6 +17,7 @@ from .catalog import CATALOG, DEFAULT_TARGET
 from .errors import FdoPinError
 from .robot import Robot, load_robot
 from .runlog.commands import add_commands, add_log_arguments, run_log_for
+from .simulate import RunStopped
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
@@ -256,6 +257,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FdoPinError as error:
         print(f"fdo-pin: {error}", file=sys.stderr)
         return 2
+    except RunStopped as stopped:  # the run diverged: its log is closed and marked as stopped
+        print(f"fdo-pin: run stopped: {stopped}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("fdo-pin: interrupted", file=sys.stderr)
         return 130

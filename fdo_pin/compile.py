@@ -116,7 +116,8 @@ class CompiledController:
 
     It calls ``<prefix>_step_io`` on one buffer (two ctypes arguments): inputs are written into
     it with one ``np.concatenate``, the C side advances the state in place, and the state block
-    returned is the one passed back next period, so it is never copied.
+    returned is the one passed back next period, so it is never copied. That returned state is a
+    view the next call overwrites: copy it to keep it (the simulator does not keep it).
     """
 
     library_path: Path
@@ -138,7 +139,6 @@ class CompiledController:
         self._params = self._io[offsets["params"] : offsets["params"] + g.param_size]
         self._tau = self._io[offsets["tau"] : offsets["tau"] + n]
         self._diagnostics = self._io[offsets["diagnostics"] : offsets["diagnostics"] + g.diagnostics_size]
-        self._params_source: object = None
         self._pointers = (self._io.ctypes.data, self._work.ctypes.data)
 
     def step(self, q, v, q_ref, v_ref, a_ref, state, params):
@@ -146,9 +146,7 @@ class CompiledController:
         np.concatenate((q, v, q_ref, v_ref, a_ref), out=self._inputs)
         if state is not self._state:
             self._state[:] = state
-        if params is not self._params_source:
-            self._params[:] = params
-            self._params_source = params
+        self._params[:] = params  # always: a caller may change its gains in place
         status = self._call(*self._pointers)
         if status != 0:
             raise RuntimeError(f"{self.generated.prefix}_step_io returned {status}")

@@ -364,7 +364,8 @@ class Dynamics:
 
 
 def _function(name: str, inputs: dict[str, SX], output_name: str, output: SX) -> ca.Function:
-    return ca.Function(name, list(inputs.values()), [ca.densify(output)], list(inputs), [output_name])
+    """A named Function; ``ca.cse`` merges the subexpressions the recursions build twice."""
+    return ca.Function(name, list(inputs.values()), [ca.cse(ca.densify(output))], list(inputs), [output_name])
 
 
 def forward_dynamics_function(tree: TreeModel, method: str, name: str = "ddq") -> ca.Function:

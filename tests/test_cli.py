@@ -143,3 +143,12 @@ def test_argparse_errors_are_one_line_too(capfd):
         main(["sim", "--duration", "abc"])
     _, err = capfd.readouterr()
     assert exited.value.code == 2 and len(err.strip().splitlines()) == 1 and "invalid float value" in err
+
+
+def test_a_diverging_run_stops_with_one_line_and_status_1(capfd, tmp_path):
+    config = tmp_path / "wild.toml"
+    config.write_text("[controller.pd]\nkp = 1e9\nkd = 0\n[controller]\neffort_limit = inf\n")
+    status, _, err = run_cli(capfd, "sim", "--controller", "pd", "--duration", "2", "--config", str(config),
+                             "--log-dir", str(tmp_path / "logs"))
+    assert status == 1 and err.startswith("fdo-pin: run stopped: ") and len(err.strip().splitlines()) == 1
+    assert len(list((tmp_path / "logs").glob("*.mcap"))) == 1  # the log of the stopped run is kept

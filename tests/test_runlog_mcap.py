@@ -216,3 +216,53 @@ def test_log_folder_without_space_is_refused(tmp_path, monkeypatch):
 def test_log_folder_is_created_when_missing(tmp_path):
     log = open_run_log(tmp_path / "a" / "b", "paper_2dof", CONTROLLER, rrd=False)
     assert log.mcap_path.parent == tmp_path / "a" / "b" and log.rrd_path is None and len(log.sinks) == 1
+
+
+def test_bulk_chunks_match_add_message_one_by_one(robot, tmp_path):
+    """Chunks laid out in bulk: the very file ``Writer.add_message`` per message writes, read back alike."""
+    from fdo_pin.runlog import mcap_log
+    from fdo_pin.runlog.batching import BatchingSink
+
+    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=1.1)  # 4 whole batches + 1 part
+    bulk, one_by_one = mcap_log.McapWriter(tmp_path / "bulk.mcap"), mcap_log.McapWriter(tmp_path / "single.mcap")
+    one_by_one.bulk = False
+    outcome = run(robot, CONTROLLER, scenario, sinks=[BatchingSink(bulk), BatchingSink(one_by_one)])
+    assert bulk._bulk_chunks is not None and one_by_one._bulk_chunks is None  # both paths were taken
+    assert bulk.path.read_bytes() == one_by_one.path.read_bytes()
+
+    stamps = np.rint(outcome.record.t * 1e9).astype(np.int64).tolist()
+    topics = ["/joint_states", "/reference", *(a.topic for a in ARRAY_TOPICS)]
+    with open(bulk.path, "rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        summary = reader.get_summary()
+        seeking = [(channel.topic, message.log_time, message.publish_time, message.sequence, message.data)
+                   for _, channel, message in reader.iter_messages(log_time_order=False)]
+    with open(bulk.path, "rb") as stream:
+        reader = make_reader(_Unseekable(stream), validate_crcs=True)
+        non_seeking = [(channel.topic, message.log_time, message.publish_time, message.sequence, message.data)
+                       for _, channel, message in reader.iter_messages()]
+    assert seeking == non_seeking
+    # every sample's messages, one per topic in channel order, sample after sample (time order)
+    assert [row[:4] for row in seeking] == [(topic, stamp, stamp, k) for k, stamp in enumerate(stamps)
+                                            for topic in topics]
+    assert {row[0]: len(row[4]) for row in seeking} == {row[0]: len(row[4]) for row in seeking[: len(topics)]}
+
+    statistics = summary.statistics
+    assert statistics.message_count == len(topics) * len(stamps)
+    assert statistics.channel_message_counts == {channel: len(stamps) for channel in summary.channels}
+    assert (statistics.message_start_time, statistics.message_end_time) == (stamps[0], stamps[-1])
+    assert statistics.chunk_count == len(summary.chunk_indexes) == 5
+    assert [(index.message_start_time, index.message_end_time) for index in summary.chunk_indexes] == [
+        (stamps[start], stamps[min(start + 250, len(stamps)) - 1]) for start in range(0, len(stamps), 250)]
+    assert all(set(index.message_index_offsets) == set(summary.channels) for index in summary.chunk_indexes)
+    assert np.array_equal(read_run_log(bulk.path).stamps_ns, np.array(stamps))
+
+
+class _Unseekable:
+    """A file read front to back only: make_reader then uses its non-seeking reader."""
+
+    def __init__(self, stream):
+        self.read = stream.read
+
+    def seekable(self):
+        return False

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
@@ -32,15 +33,8 @@ SUMMARY_KEYS = ("robot", "controller", "scenario", "dt", "duration", "joints", "
 
 
 def cli(argv: list[str]) -> int:
-    """``fdo-pin replay|report ...`` as fdo_pin.cli.main runs a command (FdoPinError -> exit 2)."""
-    parser = argparse.ArgumentParser(prog="fdo-pin")
-    add_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.run(args)
-    except FdoPinError as error:
-        print(f"fdo-pin: {error}", file=sys.stderr)
-        return 2
+    """``fdo-pin ...`` exactly as the console script runs it."""
+    return main(argv)
 
 
 @pytest.fixture(scope="module")
@@ -187,7 +181,7 @@ def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path, capsys):
         path = Path(process.stdout.readline().strip())
         deadline = time.monotonic() + 120
         recovered = 0.0
-        while recovered < 1.5 and time.monotonic() < deadline and process.poll() is None:
+        while recovered < 2.5 and time.monotonic() < deadline and process.poll() is None:
             time.sleep(0.2)
             try:
                 recovered = read_run_log(path).recovered_until_s
@@ -196,12 +190,12 @@ def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path, capsys):
     finally:
         process.kill()  # SIGKILL: no finally, no end record, no footer
         process.wait()
-    assert process.returncode == -9 and recovered >= 1.5
+    assert process.returncode == -9 and recovered >= 2.5  # past the RMS window start (2 s)
     assert cli(["report", str(path), "--json"]) == 0
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
     assert summary["truncated"] is True and summary["status"] == TRUNCATED
-    assert 1.5 <= summary["recovered_until_s"] < 120
+    assert 2.5 <= summary["recovered_until_s"] < 120
     assert all(value > 0 for value in summary["rms"])
     assert f"{path}: truncated log" in captured.err
 
@@ -235,7 +229,7 @@ def test_log_options_of_a_run_command(tmp_path):
     quiet = run_log_for(parser.parse_args(["--no-log", "--log-dir", str(tmp_path)]), "paper_2dof", "pd")
     assert quiet.sinks == [] and quiet.paths() is None and list(tmp_path.iterdir()) == []
     logged = run_log_for(parser.parse_args(["--log-dir", str(tmp_path / "runs")]), "paper_2dof", "pd")
-    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.sinks) == 2
+    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.sinks[0].writers) == 2
 
 
 SPECIAL = np.array([np.nan, -np.nan, np.inf, -np.inf, -0.0, 5e-324, -1.7976931348623157e308, np.pi])

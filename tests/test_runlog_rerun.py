@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import subprocess
@@ -14,12 +13,12 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from fdo_pin.cli import main
 from fdo_pin.catalog import CATALOG
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
-from fdo_pin.runlog.commands import add_commands
 from fdo_pin.runlog.schema import SCALAR_ENTITIES
 from fdo_pin.runlog.view_urdf import GHOST_RGBA, ghost_view_urdf, robot_view_urdf
 from fdo_pin.scenarios import make_scenario
@@ -28,15 +27,8 @@ CONTROLLER = "fdo-ntsmc"
 
 
 def cli(argv: list[str]) -> int:
-    """``fdo-pin replay|report ...`` as fdo_pin.cli.main runs a command (FdoPinError -> exit 2)."""
-    parser = argparse.ArgumentParser(prog="fdo-pin")
-    add_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.run(args)
-    except FdoPinError as error:
-        print(f"fdo-pin: {error}", file=sys.stderr)
-        return 2
+    """``fdo-pin ...`` exactly as the console script runs it."""
+    return main(argv)
 
 
 def logged_run(name: str, scenario_name: str, duration: float, folder: Path):

@@ -170,7 +170,7 @@ def build_step(
     step = ca.Function(
         function_name or name.replace("-", "_"),
         [q, v, q_ref, v_ref, a_ref, state, params],
-        [tau, state_next, diagnostics],
+        ca.cse([tau, state_next, diagnostics]),  # M0, C0 q̇ + G0 and the placements are built more than once
         list(STEP_INPUTS),
         list(STEP_OUTPUTS),
     )

@@ -1,8 +1,8 @@
 """Samples gathered into batches of a fixed time span, so that each log is written in bulk.
 
 A :class:`BatchingSink` is a simulator sink (``begin`` / ``write`` / ``end``) that copies each sample
-into arrays sized for one batch and hands a full :class:`SampleBatch` to its :class:`BatchWriter` (MCAP or
-rerun). One batch is one MCAP chunk, so memory stays bounded by the span, whatever the run's length,
+once into arrays sized for one batch and hands a full :class:`SampleBatch` to each of its
+:class:`BatchWriter` s (MCAP and rerun). One batch is one MCAP chunk, so memory stays bounded by the span, whatever the run's length,
 and a log cut short by a crash holds whole batches only.
 """
 
@@ -67,10 +67,10 @@ class BatchWriter(Protocol):
 
 
 class BatchingSink:
-    """A simulator sink that buffers samples and writes them through ``writer`` a batch at a time."""
+    """A simulator sink that buffers samples and writes them through ``writers`` a batch at a time."""
 
-    def __init__(self, writer: BatchWriter) -> None:
-        self.writer = writer
+    def __init__(self, *writers: BatchWriter) -> None:
+        self.writers = writers
         self.started = False  # the writer opened its file
         self.ended = False
         self._times: list[float] = []
@@ -81,7 +81,8 @@ class BatchingSink:
     def begin(self, info: RunInfo) -> None:
         """Open the writer; batches span :data:`BATCH_SPAN_S` of simulation time."""
         self._capacity = batch_capacity(info.scenario.dt)
-        self.writer.open(info)
+        for writer in self.writers:
+            writer.open(info)
         self.started = True
 
     def write(self, t: float, sample: dict[str, np.ndarray]) -> None:
@@ -96,13 +97,14 @@ class BatchingSink:
             self._write_buffered()
 
     def end(self, status: str) -> None:
-        """Write the partial last batch, then close the writer with the run's ``status``."""
+        """Write the partial last batch, then close every writer with the run's ``status``."""
         self.ended = True
         try:
             if self._times:
                 self._write_buffered()
         finally:
-            self.writer.close(status)
+            for writer in self.writers:
+                writer.close(status)
 
     def _write_buffered(self) -> None:
         count = len(self._times)
@@ -113,4 +115,5 @@ class BatchingSink:
         )
         self._times = []
         self._written += count
-        self.writer.write_batch(batch)
+        for writer in self.writers:
+            writer.write_batch(batch)

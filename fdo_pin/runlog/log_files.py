@@ -51,7 +51,8 @@ class RunLog:
                  traceback: TracebackType | None) -> None:
         for sink in self.sinks:
             if not sink.started:
-                sink.writer.path.unlink(missing_ok=True)
+                for writer in sink.writers:
+                    writer.path.unlink(missing_ok=True)
             elif not sink.ended:
                 sink.end(f"incomplete: {type(error).__name__ if error else 'not ended'}")
 
@@ -121,7 +122,7 @@ def open_run_log(folder: Path, robot_name: str, controller: str, rrd: bool = Tru
         except OSError as error:
             raise FdoPinError(folder, f"cannot create a log file ({error.strerror or error})") from None
         attempt += 1
-    sinks = [BatchingSink(McapWriter(paths[0]))]
+    writers = [McapWriter(paths[0])]
     if rrd:
-        sinks.append(BatchingSink(RerunWriter(paths[1])))
-    return RunLog(paths[0], paths[1] if rrd else None, sinks)
+        writers.append(RerunWriter(paths[1]))
+    return RunLog(paths[0], paths[1] if rrd else None, [BatchingSink(*writers)])  # one copy of each sample

@@ -7,7 +7,8 @@ Layout (see :mod:`fdo_pin.runlog.schema` for the topics and metadata):
 2. one zstd-compressed chunk per :class:`~fdo_pin.runlog.batching.SampleBatch` (0.25 s of samples;
    messages interleaved in time order, log time = publish time = header stamp = simulation time in
    ns, sequence = sample index), each followed by its message indexes and flushed to the OS, so a
-   killed process leaves every finished chunk readable;
+   killed process leaves every finished chunk readable; the first chunk also holds the schema and
+   channel records (where the ``mcap`` writer puts them);
 3. at the end (also after Ctrl-C or an error) the :data:`~fdo_pin.runlog.schema.STATUS_METADATA`
    record, then the summary section (schemas, channels, statistics, chunk/attachment/metadata
    indexes) and the footer.
@@ -16,11 +17,20 @@ Layout (see :mod:`fdo_pin.runlog.schema` for the topics and metadata):
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import struct
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
+import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import Statistics
 from mcap.writer import CompressionType, Writer
+
+try:  # private module of the mcap package: used only if it looks as expected (see _bulk_internals)
+    from mcap._chunk_builder import ChunkBuilder
+except ImportError:  # pragma: no cover - another mcap version: messages go one by one
+    ChunkBuilder = None
 
 from .. import __version__
 from ..errors import FdoPinError
@@ -50,6 +60,9 @@ if TYPE_CHECKING:
 
 _NO_AUTOMATIC_CHUNKS = 2**62  # chunks end where batches end (Writer.flush), never inside one
 _MEDIA_TYPES = {".urdf": "application/xml", ".xml": "application/xml", ".toml": "application/toml"}
+# Message record: opcode u8, record length u64, channel_id u16, sequence u32, log_time u64,
+# publish_time u64, data (MCAP spec; mcap.records.Message.write)
+_MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 
 
 class McapWriter:
@@ -63,6 +76,9 @@ class McapWriter:
         self._joint_names: list[str] = []
         self._samples = 0
         self._end_time_s = 0.0
+        self._bulk_chunks: tuple[Any, Statistics] | None = None
+
+    bulk = True  # lay each batch's chunk out at once with numpy (False: Writer.add_message per message)
 
     def open(self, info: RunInfo) -> None:
         """Write the header, the run's metadata and the URDF/sidecar attachments; register the topics."""
@@ -94,6 +110,7 @@ class McapWriter:
                 array.topic, MESSAGE_ENCODING, multi_array, {"signal": array.signal, "unit": array.unit}
             )
         writer.flush()
+        self._bulk_chunks = _bulk_internals(writer) if self.bulk else None
 
     def write_batch(self, batch: SampleBatch) -> None:
         """Encode the batch in bulk and write it as one chunk, flushed to the OS."""
@@ -108,11 +125,12 @@ class McapWriter:
             encoded.append((self._channels[array.topic], messages))
         writer = self._writer
         with os_errors_as_fdo_pin_errors(self.path):
-            for row, stamp in enumerate(stamps.tolist()):
-                sequence = batch.first_index + row
-                for channel, messages in encoded:
-                    writer.add_message(channel, stamp, messages[row], stamp, sequence)
-            writer.flush()
+            if not (self._bulk_chunks and _add_chunk_in_bulk(*self._bulk_chunks, stamps, batch.first_index, encoded)):
+                for row, stamp in enumerate(stamps.tolist()):
+                    sequence = batch.first_index + row
+                    for channel, messages in encoded:
+                        writer.add_message(channel, stamp, messages[row], stamp, sequence)
+            writer.flush()  # the chunk (compressed, CRC, chunk index) and its message indexes
         self._samples += batch.size
         self._end_time_s = float(stamps[-1]) / 1e9
 
@@ -135,6 +153,101 @@ class McapWriter:
             self._file.close()
             self._file = None
         self.path.unlink(missing_ok=True)
+
+
+def _bulk_internals(writer: Writer) -> tuple[Any, Statistics] | None:
+    """The writer's chunk builder and statistics if they are what :func:`_add_chunk_in_bulk` expects.
+
+    ``Writer.add_message`` costs ~4-5 µs per message (Python record building), more than the
+    simulation's own step at 1 kHz with 9 topics; the bulk path fills the chunk builder exactly as
+    ``add_message`` would, and leaves compression, CRCs, the chunk and message index records and the
+    summary to the writer. Another layout of the (private) internals -> ``None``: one by one.
+    """
+    builder = getattr(writer, "_Writer__chunk_builder", None)
+    statistics = getattr(writer, "_Writer__statistics", None)
+    if ChunkBuilder is None or type(builder) is not ChunkBuilder or not isinstance(statistics, Statistics):
+        return None
+    needed = ("record_writer", "message_indices", "num_messages", "message_start_time", "message_end_time")
+    if not all(hasattr(builder, name) for name in needed) or not hasattr(builder.record_writer, "count"):
+        return None
+    return builder, statistics
+
+
+class _MessageIndexBytes:
+    """A MessageIndex record already encoded (what ``MessageIndex.write`` would write, in one go)."""
+
+    def __init__(self, channel_id: int, log_times: np.ndarray, offsets: np.ndarray) -> None:
+        self.channel_id = channel_id
+        entries = np.empty((log_times.size, 2), dtype="<u8")
+        entries[:, 0] = log_times
+        entries[:, 1] = offsets
+        self.records_bytes = entries.tobytes()
+        size = len(self.records_bytes)
+        self.record = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + size, channel_id, size) + self.records_bytes
+
+    def write(self, stream: Any) -> None:
+        stream.write(self.record)
+
+
+def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray, first_index: int,
+                       encoded: Sequence[tuple[int, list[bytes]]]) -> bool:
+    """Put one batch's messages into the writer's empty chunk builder, as ``add_message`` would.
+
+    Row by row (sample order, so log time order), each channel's message in ``encoded`` order; the
+    statistics and the chunk's time range and message indexes updated alike. ``False`` (nothing done)
+    if the batch does not fit the fast layout (messages of one topic of unequal length, a time or
+    sequence out of the u64/u32 range, a chunk already holding messages).
+    """
+    count = stamps.size
+    if count == 0 or builder.num_messages or builder.message_indices:
+        return False
+    stamps = np.asarray(stamps, dtype=np.int64)
+    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32:
+        return False
+    lengths = []
+    for _, messages in encoded:
+        if len(messages) != count:
+            return False
+        length = len(messages[0])
+        if any(len(message) != length for message in messages):
+            return False
+        lengths.append(length)
+
+    row_size = sum(_MESSAGE_HEADER + length for length in lengths)
+    rows = np.empty((count, row_size), dtype=np.uint8)
+    stamp_bytes = stamps.astype("<u8").view(np.uint8).reshape(count, 8)
+    sequence_bytes = np.arange(first_index, first_index + count, dtype="<u4").view(np.uint8).reshape(count, 4)
+    base = builder.record_writer.count  # schema and channel records before the first chunk's messages
+    row_offsets = base + row_size * np.arange(count, dtype=np.uint64)
+    indexes = []
+    column = 0
+    for (channel, messages), length in zip(encoded, lengths):
+        record = rows[:, column : column + _MESSAGE_HEADER + length]
+        record[:, :11] = np.frombuffer(struct.pack("<BQH", Opcode.MESSAGE, _MESSAGE_HEADER - 9 + length, channel),
+                                       dtype=np.uint8)
+        record[:, 11:15] = sequence_bytes
+        record[:, 15:23] = stamp_bytes  # log time
+        record[:, 23:31] = stamp_bytes  # publish time
+        record[:, 31:] = np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(count, length)
+        indexes.append(_MessageIndexBytes(channel, stamps, row_offsets + np.uint64(column)))
+        column += _MESSAGE_HEADER + length
+    builder.record_writer.write(rows.data)
+
+    start, end = int(stamps.min()), int(stamps.max())
+    builder.message_start_time = start
+    builder.message_end_time = max(builder.message_end_time, end)
+    builder.num_messages = count * len(encoded)
+    for index in indexes:
+        builder.message_indices[index.channel_id] = index
+    if statistics.message_count == 0:
+        statistics.message_start_time = start
+    else:
+        statistics.message_start_time = min(start, statistics.message_start_time)
+    statistics.message_end_time = max(end, statistics.message_end_time)
+    for channel, _ in encoded:
+        statistics.channel_message_counts[channel] += count
+    statistics.message_count += count * len(encoded)
+    return True
 
 
 @contextlib.contextmanager
