@@ -42,9 +42,11 @@ def switching(s: ca.SX, phi: ca.SX) -> ca.SX:
 
 
 def regularized_power(x: ca.SX, exponent: ca.SX, delta: ca.SX) -> ca.SX:
-    """``x^[a]`` where δ = 0, else ``x (x² + δ²)^{(a−1)/2}`` (smooth, same far from zero)."""
-    smooth = x * (x**2 + delta**2) ** ((exponent - 1) / 2)
-    return ca.if_else(delta > 0, smooth, signed_power(x, exponent))
+    """``x (x² + δ²)^{(a−1)/2}``: the smooth power where δ > 0, and ``x^[a]`` where δ = 0.
+
+    One ``pow`` serves both cases (for δ = 0 it is ``x |x|^{a−1}``); x = 0 gives 0 exactly.
+    """
+    return ca.if_else(x == 0, 0, x * (x**2 + delta**2) ** ((exponent - 1) / 2))
 
 
 @dataclass(frozen=True)
@@ -105,11 +107,12 @@ class AdaptiveNTSMC:
     def torque(self, inputs: LawInputs) -> tuple[ca.SX, ca.SX]:
         p, e, e_dot = inputs.p, inputs.e, inputs.e_dot
         g_over_h, p_over_q = p["exp_g"] / p["exp_h"], p["exp_p"] / p["exp_q"]
-        surface = e + signed_power(e, g_over_h) / p["alpha"] + signed_power(e_dot, p_over_q) / p["beta"]  # (16)
+        abs_e_power = ca.fabs(e) ** (g_over_h - 1)  # |e|^{g/h−1}; e^[g/h] = e |e|^{g/h−1} (one pow)
+        surface = e + e * abs_e_power / p["alpha"] + signed_power(e_dot, p_over_q) / p["beta"]  # (16)
         equivalent = (
             p["beta"] / p_over_q
             * regularized_power(e_dot, 2 - p_over_q, p["delta"])
-            * (1 + g_over_h / p["alpha"] * ca.fabs(e) ** (g_over_h - 1))
+            * (1 + g_over_h / p["alpha"] * abs_e_power)
         )  # (17)
         error_norm = ca.sum1(ca.fabs(e))  # ‖e‖₁ (D14)
         reaching = (

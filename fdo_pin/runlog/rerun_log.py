@@ -105,6 +105,9 @@ class _Model:
                                 columns=joint.compute_transform_columns(positions[:, index], clamp=False))
 
 
+SEND_SPAN_S = 2.0  # simulation time gathered per send (memory stays bounded by it)
+
+
 class RerunWriter:
     """Writes one run's ``.rrd`` at ``path`` (a :class:`~fdo_pin.runlog.batching.BatchWriter`)."""
 
@@ -112,6 +115,7 @@ class RerunWriter:
         self.path = path
         self._stream: rr.RecordingStream | None = None
         self._models: list[_Model] = []
+        self._pending: list[SampleBatch] = []  # batches not yet sent: rerun's cost is per call, not per row
 
     def open(self, info: RunInfo) -> None:
         """Start the recording for a live run."""
@@ -141,7 +145,24 @@ class RerunWriter:
             stream.log(entity, rr.SeriesLines(names=[f"{symbol} {joint}" for joint in view.joint_names]), static=True)
 
     def write_batch(self, batch: SampleBatch) -> None:
-        """Send the batch: both poses as joint-transform columns, every quantity as a Scalars column."""
+        """Queue the batch; send the queue once it spans :data:`SEND_SPAN_S` of simulation time."""
+        self._pending.append(batch)
+        span_ns = self._pending[-1].stamps_ns[-1] - self._pending[0].stamps_ns[0]
+        if span_ns >= SEND_SPAN_S * 1e9:
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        if not self._pending:
+            return
+        batches, self._pending = self._pending, []
+        self._send(SampleBatch(
+            np.concatenate([b.stamps_ns for b in batches]),
+            {name: np.concatenate([b.signals[name] for b in batches]) for name in batches[0].signals},
+            batches[0].first_index,
+        ))
+
+    def _send(self, batch: SampleBatch) -> None:
+        """Both poses as joint-transform columns, every quantity as a Scalars column."""
         stream, signals = self._stream, batch.signals
         time = rr.TimeColumn(TIMELINE, duration=batch.stamps_ns.astype("timedelta64[ns]"))
         robot, ghost = self._models
@@ -155,6 +176,7 @@ class RerunWriter:
         """Record the run's status and finish the file (footer included)."""
         if self._stream is None:
             return
+        self._send_pending()
         self._stream.send_property(STATUS_PROPERTY, rr.AnyValues(status=status))
         self._stream.flush()
         self._stream.disconnect()
