@@ -114,16 +114,20 @@ def _positive_seconds(name: str, value: float | None) -> None:
 
 def _runner(args: argparse.Namespace):
     """A function (robot, controller, scenario) -> RunOutcome, logging each run as asked."""
+    from .codegen import controller_prefix
     from .compile import step_for_backend
+    from .controllers import build_controller
     from .experiment import run
 
     def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config"):
-        step, backend, note = step_for_backend(robot, controller_name, args.backend, args.rule_base)
+        controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
+                                      function_name=controller_prefix(robot, controller_name))
+        step, backend, note = step_for_backend(robot, controller, args.backend)
         if note:
             print(f"fdo-pin: {note}", file=sys.stderr)
         with run_log_for(args, robot.name, controller_name) as log:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
-                          step_function=step, backend=backend, rule_base=args.rule_base)
+                          step_function=step, backend=backend, controller=controller)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
         return outcome

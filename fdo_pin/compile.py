@@ -156,7 +156,7 @@ class CompiledController:
 BACKENDS = ("auto", "compiled", "casadi")
 
 
-def step_for_backend(robot: Robot, controller_name: str, backend: str, rule_base: str | None = None):
+def step_for_backend(robot: Robot, controller: Controller, backend: str):
     """``(step function or None for the CasADi VM, backend used, note)`` for ``backend``.
 
     ``auto`` and ``compiled`` compile (or load from the cache); without a C compiler both fall
@@ -167,16 +167,21 @@ def step_for_backend(robot: Robot, controller_name: str, backend: str, rule_base
     if backend == "casadi":
         return None, "casadi", None
     try:
-        return compiled_controller(robot, controller_name, rule_base).step, "compiled", None
+        return compiled_controller(robot, controller.name, controller=controller).step, "compiled", None
     except CompilerMissing as missing:
         return None, "casadi", str(missing)
 
 
-def compiled_controller(robot: Robot, controller_name: str, rule_base: str | None = None) -> CompiledController:
-    """Generate, compile and load (or load from the cache) the step of ``controller_name``."""
+def compiled_controller(
+    robot: Robot, controller_name: str, rule_base: str | None = None, controller: Controller | None = None
+) -> CompiledController:
+    """Generate, compile and load (or load from the cache) the step of ``controller_name``.
+
+    ``controller``, if given, must have been built with ``function_name=controller_prefix(...)``.
+    """
     compiler = find_compiler()
     prefix = controller_prefix(robot, controller_name)
-    controller = build_controller(robot, controller_name, rule_base, function_name=prefix)
+    controller = controller or build_controller(robot, controller_name, rule_base, function_name=prefix)
     folder = cache_root() / cache_key(robot, controller, compiler)
     library = folder / f"lib{prefix}.so"
     from_cache = library.is_file()

@@ -41,5 +41,6 @@ def test_without_a_compiler_the_tool_says_so_and_falls_back(monkeypatch):
     except CompilerMissing as missing:
         raised = "no C compiler found" in str(missing)
     assert raised
-    step, backend, note = step_for_backend(load_robot(PAPER_URDF), "pd", "auto")
+    robot = load_robot(PAPER_URDF)
+    step, backend, note = step_for_backend(robot, build_controller(robot, "pd"), "auto")
     assert step is None and backend == "casadi" and "no C compiler found" in note and "\n" not in note
