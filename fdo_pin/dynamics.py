@@ -84,16 +84,28 @@ class TreeModel:
                 Joint(
                     parent=int(model.parents[i + 1]) - 1,
                     kind=robot.joint_kinds[i],
-                    axis=np.array(robot.joint_axes[i], dtype=float),
-                    placement_rotation=np.array(placement.rotation),
-                    placement_translation=np.array(placement.translation),
+                    axis=_snapped(robot.joint_axes[i]),
+                    placement_rotation=_snapped(placement.rotation),
+                    placement_translation=_snapped(placement.translation),
                     mass=float(inertia.mass),
-                    com=np.array(inertia.lever),
+                    com=_snapped(inertia.lever),
                     inertia_at_com=np.array(inertia.inertia),
                     armature=float(model.armature[i]),
                 )
             )
         return TreeModel(tuple(joints), np.array(model.gravity.linear))
+
+
+SNAP_TOLERANCE = 1e-12
+
+
+def _snapped(values: np.ndarray) -> np.ndarray:
+    """Entries within 1e-12 of 0 or ±1 made exact: a URDF rpy of ±π/2 gives 2e-16 for 0, which would
+    keep every product with it in the expression; exact zeros and ones let CasADi drop them."""
+    values = np.array(values, dtype=float)
+    for target in (0.0, 1.0, -1.0):
+        values[np.abs(values - target) < SNAP_TOLERANCE] = target
+    return values
 
 
 def _subspace(joint: Joint) -> Motion:
