@@ -43,7 +43,6 @@ from .spatial import (
     momentum_cross_matrix,
     motion_cross_matrix,
     motion_from_vector,
-    zero_motion,
 )
 
 

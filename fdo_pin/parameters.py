@@ -31,6 +31,10 @@ class Parameter:
     # one of CONSTRAINTS: "odd" = positive odd integer, "flag" = 0 or 1, "limit" = positive or +inf
     constraint: str = "positive"
 
+    def __post_init__(self) -> None:
+        if self.constraint not in CONSTRAINTS:  # a programming error, not user input
+            raise ValueError(f"parameter {self.name!r}: unknown constraint {self.constraint!r}")
+
     def length(self, dof: int) -> int:
         return dof if self.per_joint else self.size
 

@@ -9,8 +9,8 @@
   composite inertias are plain sums.
 
 Six-vectors as 6×1 SX are used where 6×6 matrices are needed (ABA's articulated inertia, the
-Coriolis matrix's composite ``B``); :func:`motion_matrix` and :func:`force_matrix` build the
-matching 6×6 transforms.
+Coriolis matrix's composite ``B``); :meth:`Placement.force_matrix` and
+:meth:`Placement.inverse_motion_matrix` build the matching 6×6 transforms.
 """
 
 from __future__ import annotations
@@ -66,10 +66,6 @@ class Force:
         return ca.vertcat(self.f, self.n)
 
 
-def zero_motion() -> Motion:
-    return Motion(SX.zeros(3, 1), SX.zeros(3, 1))
-
-
 def motion_from_vector(x: SX) -> Motion:
     return Motion(x[0:3], x[3:6])
 
@@ -84,11 +80,6 @@ class Placement:
 
     R: SX
     p: SX
-
-    def act_motion(self, m: Motion) -> Motion:
-        """Express a child-frame motion in the parent frame."""
-        w = ca.mtimes(self.R, m.w)
-        return Motion(ca.mtimes(self.R, m.nu) + ca.cross(self.p, w), w)
 
     def act_inv_motion(self, m: Motion) -> Motion:
         """Express a parent-frame motion in the child frame."""
@@ -107,10 +98,6 @@ class Placement:
         p_squared = ca.mtimes(p, p.T) - ca.dot(p, p) * SX.eye(3)
         rotated = ca.mtimes(ca.mtimes(self.R, inertia.I), self.R.T)
         return Inertia(inertia.m, rh + inertia.m * p, rotated - cross_terms - inertia.m * p_squared)
-
-    def motion_matrix(self) -> SX:
-        """6×6 ``X`` with ``X [nu; w]_child = [nu; w]_parent``."""
-        return ca.blockcat([[self.R, ca.mtimes(ca.skew(self.p), self.R)], [SX.zeros(3, 3), self.R]])
 
     def force_matrix(self) -> SX:
         """6×6 ``X*`` with ``X* [f; n]_child = [f; n]_parent`` (``X* = X⁻ᵀ``)."""

@@ -22,7 +22,7 @@ from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log
 from fdo_pin.runlog.cdr import encode_float64_multi_arrays, encode_joint_states
 from fdo_pin.runlog.cdr_decode import decode_float64_multi_arrays, decode_joint_states
-from fdo_pin.runlog.commands import add_commands, add_log_arguments, run_log_for
+from fdo_pin.runlog.commands import add_log_arguments, run_log_for
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
 from fdo_pin.scenarios import make_scenario
 from fdo_pin.simulate import SIGNALS
