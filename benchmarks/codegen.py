@@ -26,7 +26,6 @@ from common import benchmark_robots, print_table
 from fdo_pin.codegen import C_FLAGS, c_identifier, controller_prefix, generate_controller, generate_dynamics
 from fdo_pin.compile import find_compiler
 from fdo_pin.controllers import build_controller
-from fdo_pin.dynamics import dynamics_functions
 from fdo_pin.experiment import controller_values
 from fdo_pin.scenarios import make_scenario
 from pinocchio_bench import pinocchio_cpp_timings
@@ -85,7 +84,7 @@ def measure(name: str, robot, folder: Path, compiler: str) -> dict:
     prefix = controller_prefix(robot, CONTROLLER)
 
     started = time.perf_counter()
-    dyn_paths = generate_dynamics(robot, out)
+    dynamics, dyn_paths = generate_dynamics(robot, out)
     gen_dyn = time.perf_counter() - started
     started = time.perf_counter()
     scenario = make_scenario(robot, "paper")
@@ -117,7 +116,6 @@ def measure(name: str, robot, folder: Path, compiler: str) -> dict:
     generated = {k: statistics.median(g[k] for g, _ in runs) for k in KERNELS}
     pin_ns = {k: statistics.median(p[k] for _, p in runs) for k in runs[0][1]}
 
-    dynamics = dynamics_functions(robot)
     instructions = dynamics.instruction_counts()
     instructions["step"] = controller.step.n_instructions()
     return {

@@ -43,7 +43,6 @@ def _add_target(parser: argparse.ArgumentParser, required: bool = True) -> None:
         "target",
         nargs=None if required else "?",
         help="URDF path or robot name (see `fdo-pin robots`)",
-        **({} if required else {"default": None}),
     )
     parser.add_argument(
         "--lock",

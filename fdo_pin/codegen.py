@@ -26,7 +26,7 @@ import numpy as np
 from . import __version__
 from .controllers import Controller
 from .controllers.base import DIAGNOSTICS
-from .dynamics import dynamics_functions
+from .dynamics import Dynamics, dynamics_functions
 from .robot import Robot
 
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
@@ -61,12 +61,13 @@ def _write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) ->
     return [source, out_dir / f"{basename}.h"]
 
 
-def generate_dynamics(robot: Robot, out_dir: Path) -> list[Path]:
-    """``<robot>_dynamics.{c,h}`` with M, C, g, nle and ddq of the nominal model."""
+def generate_dynamics(robot: Robot, out_dir: Path) -> tuple[Dynamics, list[Path]]:
+    """``<robot>_dynamics.{c,h}`` with M, C, g, nle and ddq of the nominal model, and the Functions
+    they were generated from (named ``<robot>_M`` etc., the C symbols)."""
     prefix = c_identifier(robot.name) + "_"
     dynamics = dynamics_functions(robot, name_prefix=prefix)
     functions = [dynamics.M, dynamics.C, dynamics.g, dynamics.nle, dynamics.ddq]
-    return _write_casadi(functions, f"{prefix}dynamics", out_dir)
+    return dynamics, _write_casadi(functions, f"{prefix}dynamics", out_dir)
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,6 @@ from .codegen import (
     generate_dynamics,
 )
 from .controllers import build_controller
-from .dynamics import dynamics_functions
 from .errors import FdoPinError
 from .experiment import controller_values
 from .plant import automatic_substeps
@@ -89,7 +88,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
     except OSError as error:
         raise FdoPinError(folder, f"cannot write here ({error.strerror})") from None
     try:
-        paths = generate_dynamics(robot, scratch)
+        dynamics, paths = generate_dynamics(robot, scratch)
         generated: list[tuple[str, GeneratedController]] = []
         for name in dict.fromkeys(controller_names):
             controller = build_controller(robot, name, rule_base, function_name=controller_prefix(robot, name))
@@ -98,7 +97,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
             generated.append((name, description))
             paths += controller_paths
         first_name, first = generated[0]
-        ddq = dynamics_functions(robot).ddq
+        ddq = dynamics.ddq
         mapping = {
             "ROBOT": c_identifier(robot.name), "CONTROLLER": first_name, "PREFIX": first.prefix,
             "PREFIX_UPPER": first.prefix.upper(), "SUBSTEPS": str(substeps),

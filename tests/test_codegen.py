@@ -10,10 +10,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fdo_pin.codegen import C_FLAGS, c_identifier, controller_prefix, generate_controller, generate_dynamics
+from fdo_pin.codegen import C_FLAGS, controller_prefix, generate_controller, generate_dynamics
 from fdo_pin.compile import LibraryFunction, compile_sources, find_compiler
 from fdo_pin.controllers import build_controller
-from fdo_pin.dynamics import dynamics_functions
 from fdo_pin.experiment import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
@@ -25,18 +24,18 @@ ROBOTS = ["paper_2dof", "ur5", "panda"]
 def generated(request, tmp_path_factory):
     robot = load_robot(request.param)
     folder = tmp_path_factory.mktemp(request.param)
-    paths = generate_dynamics(robot, folder)
+    dynamics, paths = generate_dynamics(robot, folder)
     controller = build_controller(robot, "fdo-ntsmc", function_name=controller_prefix(robot, "fdo-ntsmc"))
     values = controller_values(robot, controller, make_scenario(robot, "paper"))
     _, controller_paths = generate_controller(robot, controller, controller.layout.pack(values), folder)
     paths += controller_paths
     library = folder / "libgenerated.so"
     compile_sources(find_compiler(), [p for p in paths if p.suffix == ".c"], library, shared=True)
-    return robot, controller, values, folder, paths, ctypes.CDLL(str(library))
+    return robot, dynamics, controller, values, folder, paths, ctypes.CDLL(str(library))
 
 
 def test_sources_compile_with_werror_and_contain_no_heap_allocation(generated):
-    _, _, _, folder, paths, _ = generated
+    _, _, _, _, folder, paths, _ = generated
     for path in paths:
         text = path.read_text()
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), path.name
@@ -46,8 +45,7 @@ def test_sources_compile_with_werror_and_contain_no_heap_allocation(generated):
 
 
 def test_generated_dynamics_equal_casadi_and_pinocchio(generated):
-    robot, _, _, _, _, library = generated
-    dynamics = dynamics_functions(robot, name_prefix=c_identifier(robot.name) + "_")
+    robot, dynamics, _, _, _, _, library = generated
     compiled = {name: LibraryFunction(library, f) for name, f in dynamics.functions().items() if name != "rnea"}
     model, data = robot.model, robot.model.createData()
     rng = np.random.default_rng(4)
@@ -69,7 +67,7 @@ def test_generated_dynamics_equal_casadi_and_pinocchio(generated):
 
 
 def test_generated_step_equals_the_casadi_step(generated):
-    robot, controller, values, _, _, library = generated
+    robot, _, controller, values, _, _, library = generated
     step = LibraryFunction(library, controller.step)
     params = controller.layout.pack(values)
     rng = np.random.default_rng(8)
@@ -114,7 +112,7 @@ int main(void) {
 
 
 def test_step_is_clean_under_address_and_undefined_sanitizers(generated):
-    robot, controller, _, folder, paths, _ = generated
+    robot, _, controller, _, folder, paths, _ = generated
     prefix = controller.step.name()
     harness = folder / "sanitize.c"
     harness.write_text(HARNESS % {"prefix": prefix, "PREFIX": prefix.upper()})
