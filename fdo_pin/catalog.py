@@ -1,5 +1,8 @@
 """Robots fdo-pin knows by name: the paper's arms shipped in ``urdf/`` and example-robot-data.
 
+The shipped URDFs are package data (``fdo_pin.urdf``, mapped from the repository's top-level
+``urdf/``), found with :mod:`importlib.resources` in an editable install and an installed wheel alike.
+
 example-robot-data 6 on PyPI ships URDFs only (no Python loader) under
 ``<cmeel.prefix>/share/example-robot-data/robots``; mesh URIs ``package://example-robot-data/...``
 resolve from ``<cmeel.prefix>/share``.
@@ -7,22 +10,35 @@ resolve from ``<cmeel.prefix>/share``.
 
 from __future__ import annotations
 
+import importlib.resources
 import sysconfig
 from dataclasses import dataclass, field
 from pathlib import Path
 
-SHIPPED_URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
+
+
+def package_data_dir(package: str) -> Path:
+    """The folder of a data package of fdo-pin (``fdo_pin.urdf``, ``fdo_pin.codegen_templates``).
+
+    fdo-pin is installed unzipped (a wheel or an editable install), so the resource is a real folder.
+    """
+    return Path(str(importlib.resources.files(package)))
+
+
+SHIPPED_URDF_DIR = package_data_dir("fdo_pin.urdf")
 DEFAULT_TARGET = SHIPPED_URDF_DIR / "paper_2dof.urdf"
 
 
 @dataclass(frozen=True)
 class CatalogEntry:
-    """A named robot: where its URDF is and which joints are locked by default (name -> value)."""
+    """A named robot: where its URDF is, which joints are locked by default (name -> rad or m), and
+    for an arm of a bigger robot the chain ``(base link, tip link)`` that picks it out."""
 
     name: str
     relative_path: str
     shipped: bool = False
     default_locks: dict[str, float] = field(default_factory=dict)
+    chain: tuple[str, str] | None = None
 
     @property
     def urdf_path(self) -> Path:
@@ -66,6 +82,7 @@ _ENTRIES = [
         "double_pendulum_continuous",
         "double_pendulum_description/urdf/double_pendulum_continuous.urdf",
     ),
+    CatalogEntry("baxter_left_arm", "baxter_description/urdf/baxter.urdf", chain=("torso", "left_gripper")),
     CatalogEntry("talos_left_arm", "talos_data/robots/talos_left_arm.urdf"),
     CatalogEntry("finger_edu", "finger_edu_description/robots/finger_edu.urdf"),
     CatalogEntry("asr_twodofs", "asr_twodof_description/urdf/TwoDofs.urdf"),

@@ -1,20 +1,22 @@
 """The ``fdo-pin`` command line: each subcommand validates its input here, at the edge.
 
-Bad input prints one line ``fdo-pin: <input>: <problem>`` to stderr and exits with status 2.
+Bad input prints one line ``fdo-pin: <input>: <problem>`` to stderr and exits with status 2; a run
+that stops exits with 1; ``--json`` prints one strict JSON document (:mod:`fdo_pin.output`).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from . import __version__
 from .catalog import CATALOG, DEFAULT_TARGET
 from .errors import FdoPinError
+from .output import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, add_json_argument, emit
 from .robot import Robot, load_robot
 from .runlog.commands import add_commands, add_log_arguments, run_log_for
 from .simulate import RunStopped
@@ -38,6 +40,13 @@ def _parse_lock(text: str) -> tuple[str, float]:
     return name, number
 
 
+def _parse_chain(text: str) -> tuple[str, str]:
+    base, sep, tip = text.partition(":")
+    if not (sep and base and tip):
+        raise argparse.ArgumentTypeError(f"--chain {text!r}: expected BASE_LINK:TIP_LINK")
+    return base, tip
+
+
 def _add_target(parser: argparse.ArgumentParser, required: bool = True) -> None:
     parser.add_argument(
         "target",
@@ -52,10 +61,18 @@ def _add_target(parser: argparse.ArgumentParser, required: bool = True) -> None:
         metavar="NAME[=VALUE]",
         help="lock a joint at VALUE (rad or m, default 0); repeatable",
     )
+    parser.add_argument(
+        "--chain",
+        type=_parse_chain,
+        default=None,
+        metavar="BASE_LINK:TIP_LINK",
+        help="keep the joints from BASE_LINK down to TIP_LINK, lock all others (at 0 clipped into "
+             "their limits; --lock sets another value)",
+    )
 
 
 def _load(args: argparse.Namespace, target: str) -> Robot:
-    return load_robot(target, lock=dict(args.lock))
+    return load_robot(target, lock=dict(args.lock), chain=args.chain)
 
 
 def _format_limit(value: float) -> str:
@@ -63,47 +80,77 @@ def _format_limit(value: float) -> str:
 
 
 def command_robots(args: argparse.Namespace) -> int:
-    """List the robots known by name with their DOF."""
-    print(f"{'name':<28} {'dof':>3}  urdf")
+    """List the robots known by name with their DOF (or why one is unavailable)."""
+    rows = []
     for name, entry in CATALOG.items():
         try:
-            dof = str(load_robot(name).dof)
+            dof, problem = load_robot(name).dof, None
         except FdoPinError as error:
-            dof = f"unavailable ({error.problem})"
-        print(f"{name:<28} {dof:>3}  {entry.urdf_path}")
-    return 0
+            dof, problem = None, error.problem
+        rows.append({"name": name, "dof": dof, "urdf": str(entry.urdf_path),
+                     "chain": None if entry.chain is None else ":".join(entry.chain), "problem": problem})
+    lines = [f"{'name':<28} {'dof':>3}  urdf"]
+    for row in rows:
+        dof = row["dof"] if row["problem"] is None else f"unavailable ({row['problem']})"
+        chain = f"  --chain {row['chain']}" if row["chain"] else ""
+        lines.append(f"{row['name']:<28} {dof:>3}  {row['urdf']}{chain}")
+    emit(args.json, rows, "\n".join(lines))
+    return EXIT_OK
+
+
+def describe_robot(robot: Robot) -> dict:
+    """The ``info --json`` document: the model, each joint's limits and constants (SI units; an
+    unbounded limit is ``null``), and the sizes of its CasADi functions."""
+    from .dynamics import dynamics_functions
+
+    dynamics = dynamics_functions(robot)
+    masses = robot.link_masses
+    joints = [{
+        "name": name, "type": robot.joint_kinds[i], "lower": robot.position_lower[i],
+        "upper": robot.position_upper[i], "velocity_limit": robot.velocity_limit[i],
+        "effort_limit": robot.effort_limit[i], "armature": robot.armature[i],
+        "viscous_friction": robot.viscous_friction[i], "coulomb_friction": robot.coulomb_friction[i],
+        "mass_kg": masses[name],
+    } for i, name in enumerate(robot.joint_names)]
+    return {
+        "robot": robot.name, "urdf": str(robot.urdf_path),
+        "sidecar": None if robot.sidecar_path is None else str(robot.sidecar_path),
+        "chain": None if robot.chain is None else ":".join(robot.chain),
+        "nq": robot.model.nq, "nv": robot.model.nv, "dof": robot.dof, "locked": dict(robot.locked),
+        "joints": joints, "total_moving_mass_kg": sum(masses.values()),
+        "instructions": dynamics.instruction_counts(), "forward_dynamics": dynamics.forward_dynamics_method,
+    }
+
+
+def _format_info(info: dict) -> str:
+    lines = [f"robot {info['robot']}: {info['urdf']}", f"sidecar: {info['sidecar'] or 'none'}"]
+    if info["chain"]:
+        lines.append(f"chain: {info['chain']}")
+    lines.append(f"nq = {info['nq']} (Pinocchio), nv = {info['nv']}, fdo-pin coordinates n = {info['dof']}")
+    if info["locked"]:
+        lines.append("locked: " + ", ".join(f"{k} = {v:g}" for k, v in info["locked"].items()))
+    lines.append(
+        f"{'joint':<28} {'type':<10} {'lower':>9} {'upper':>9} {'vel lim':>8} {'effort':>8} "
+        f"{'armature':>9} {'viscous':>8} {'coulomb':>8} {'mass kg':>8}"
+    )
+    for joint in info["joints"]:
+        lines.append(
+            f"{joint['name']:<28} {joint['type']:<10} {_format_limit(joint['lower']):>9} "
+            f"{_format_limit(joint['upper']):>9} {_format_limit(joint['velocity_limit']):>8} "
+            f"{_format_limit(joint['effort_limit']):>8} {joint['armature']:>9g} {joint['viscous_friction']:>8g} "
+            f"{joint['coulomb_friction']:>8g} {joint['mass_kg']:>8.4g}"
+        )
+    lines.append(f"total moving mass: {info['total_moving_mass_kg']:.4g} kg")
+    lines.append("CasADi SX instructions: " + ", ".join(f"{k} {v}" for k, v in info["instructions"].items()))
+    lines.append(f"forward dynamics (ddq) by: {info['forward_dynamics']}")
+    return "\n".join(lines)
 
 
 def command_info(args: argparse.Namespace) -> int:
     """Describe a robot: joints, limits, masses, armature and symbolic function sizes."""
-    from .dynamics import dynamics_functions
-
-    robot = _load(args, args.target)
-    model = robot.model
-    print(f"robot {robot.name}: {robot.urdf_path}")
-    print(f"sidecar: {robot.sidecar_path or 'none'}")
-    print(f"nq = {model.nq} (Pinocchio), nv = {model.nv}, fdo-pin coordinates n = {robot.dof}")
-    if robot.locked:
-        print("locked: " + ", ".join(f"{k} = {v:g}" for k, v in robot.locked.items()))
-    header = (
-        f"{'joint':<28} {'type':<10} {'lower':>9} {'upper':>9} {'vel lim':>8} {'effort':>8} "
-        f"{'armature':>9} {'viscous':>8} {'coulomb':>8} {'mass kg':>8}"
-    )
-    print(header)
-    masses = robot.link_masses
-    for i, name in enumerate(robot.joint_names):
-        print(
-            f"{name:<28} {robot.joint_kinds[i]:<10} {_format_limit(robot.position_lower[i]):>9} "
-            f"{_format_limit(robot.position_upper[i]):>9} {_format_limit(robot.velocity_limit[i]):>8} "
-            f"{_format_limit(robot.effort_limit[i]):>8} {robot.armature[i]:>9g} {robot.viscous_friction[i]:>8g} "
-            f"{robot.coulomb_friction[i]:>8g} {masses[name]:>8.4g}"
-        )
-    print(f"total moving mass: {sum(masses.values()):.4g} kg")
-    dynamics = dynamics_functions(robot)
-    counts = dynamics.instruction_counts()
-    print("CasADi SX instructions: " + ", ".join(f"{name} {count}" for name, count in counts.items()))
-    print(f"forward dynamics (ddq) by: {dynamics.forward_dynamics_method}")
-    return 0
+    info = describe_robot(_load(args, args.target))
+    emit(args.json, info, lambda: _format_info(info))
+    return EXIT_OK
 
 
 def _positive_seconds(name: str, value: float | None) -> None:
@@ -174,9 +221,8 @@ def command_sim(args: argparse.Namespace) -> int:
         settings["duration"] = args.duration
     scenario = override_scenario(scenario, settings, config.path or "--duration")
     outcome = _runner(args)(robot, args.controller, scenario, config.controller, config.path or "config")
-    summary = outcome.summary
-    print(json.dumps(summary, indent=2) if args.json else _format_summary(summary))
-    return 0
+    emit(args.json, outcome.summary, lambda: _format_summary(outcome.summary))
+    return EXIT_OK
 
 
 def command_paper(args: argparse.Namespace) -> int:
@@ -185,8 +231,13 @@ def command_paper(args: argparse.Namespace) -> int:
 
     run_one = _runner(args)
     result = {"section6": section6(run_one), "section7": section7(run_one)}
-    print(json.dumps(result, indent=2) if args.json else format_report(result))
-    return 0
+    runs = [row for section in result.values() for row in section["rows"]]
+    result["logs"] = [row["log"] for row in runs if row["log"]]
+    files = sum(1 for log in result["logs"] for path in log.values() if path)
+    where = (f"logs: {len(result['logs'])} runs, {files} files (.mcap record, .rrd view) in {args.log_dir}/"
+             if result["logs"] else "logs: none (--no-log)")
+    emit(args.json, result, lambda: f"{format_report(result)}\n{where}")
+    return EXIT_OK
 
 
 def command_codegen(args: argparse.Namespace) -> int:
@@ -194,30 +245,34 @@ def command_codegen(args: argparse.Namespace) -> int:
     from .deploy import write_deployment
 
     robot = _load(args, args.target)
-    written = write_deployment(robot, args.controller or ["fdo-ntsmc"], args.output, force=args.force,
-                               rule_base=args.rule_base)
-    for path in written:
-        print(path)
-    return 0
+    controllers = args.controller or ["fdo-ntsmc"]
+    written = write_deployment(robot, controllers, args.output, force=args.force, rule_base=args.rule_base)
+    document = {"robot": robot.name, "controllers": list(dict.fromkeys(controllers)), "output": str(args.output),
+                "files": [str(path) for path in written]}
+    emit(args.json, document, "\n".join(document["files"]))
+    return EXIT_OK
 
 
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
     parser.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint "
                         "(default: full-state up to 2 joints)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(parser)
     add_log_arguments(parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineArgumentParser(prog="fdo-pin", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"fdo-pin {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineArgumentParser)
 
     robots = commands.add_parser("robots", help="list robots known by name")
+    add_json_argument(robots)
     robots.set_defaults(run=command_robots)
 
     info = commands.add_parser("info", help="describe a robot and its symbolic dynamics")
     _add_target(info)
+    add_json_argument(info)
     info.set_defaults(run=command_info)
 
     sim = commands.add_parser("sim", help="simulate a controller in closed loop (default: the paper's arm)")
@@ -241,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="controller to generate (repeatable; default fdo-ntsmc)")
     codegen.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint")
     codegen.add_argument("--force", action="store_true", help="write into a non-empty output folder")
+    add_json_argument(codegen)
     codegen.set_defaults(run=command_codegen)
 
     add_commands(commands)
@@ -259,10 +315,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.run(args)
     except FdoPinError as error:
         print(f"fdo-pin: {error}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except RunStopped as stopped:  # the run diverged: its log is closed and marked as stopped
         print(f"fdo-pin: run stopped: {stopped}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print("fdo-pin: interrupted", file=sys.stderr)
         return 130

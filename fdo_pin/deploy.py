@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .catalog import SHIPPED_URDF_DIR
+from .catalog import package_data_dir
 from .codegen import (
     GeneratedController,
     c_array_initializer,
@@ -34,7 +34,7 @@ from .robot import Robot
 from .scenarios import Scenario, make_scenario
 from .trajectories import Sinusoid
 
-TEMPLATE_DIR = SHIPPED_URDF_DIR.parent / "codegen"
+TEMPLATE_DIR = package_data_dir("fdo_pin.codegen_templates")  # the top-level codegen/ folder
 
 
 def _check_output(folder: Path, force: bool) -> Path:

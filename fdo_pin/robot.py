@@ -4,7 +4,9 @@ A *target* is a URDF path or a name from :data:`fdo_pin.catalog.CATALOG`. Loadin
 
 1. checks the file and its XML (Pinocchio accepts several invalid models silently);
 2. builds the Pinocchio model with urdfdom's stderr noise captured, never shown;
-3. locks joints by name (defaults from the catalog, then the sidecar ``[lock]``, then the caller);
+3. locks joints by name: with a *chain* ``(base_link, tip_link)`` every movable joint off the path
+   from the base link down to the tip link (mimic joints included) at 0 clipped into its limits,
+   then the catalog's defaults, the sidecar ``[lock]`` and the caller's locks override;
 4. applies the sidecar (armature, friction, limit overrides) and checks that M(q) is positive
    definite.
 
@@ -67,6 +69,7 @@ class Robot:
     coulomb_friction: np.ndarray
     locked: dict[str, float] = field(default_factory=dict)
     controller_defaults: dict = field(default_factory=dict)
+    chain: tuple[str, str] | None = None  # (base link, tip link) the arm was picked by, if any
 
     @property
     def dof(self) -> int:
@@ -97,34 +100,43 @@ class Robot:
         return rng.uniform(low, high)
 
 
-def resolve_target(target: str | os.PathLike) -> tuple[str, Path, dict[str, float]]:
-    """``(name, urdf_path, default_locks)`` for a catalog name or a URDF path."""
+def resolve_target(target: str | os.PathLike) -> tuple[str, Path, dict[str, float], tuple[str, str] | None]:
+    """``(name, urdf_path, default_locks, chain)`` for a catalog name or a URDF path."""
     text = os.fspath(target)
     if text in CATALOG:
         entry = CATALOG[text]
-        return entry.name, entry.urdf_path, dict(entry.default_locks)
+        return entry.name, entry.urdf_path, dict(entry.default_locks), entry.chain
     looks_like_path = os.sep in text or "/" in text or text.lower().endswith((".urdf", ".xml"))
     if not looks_like_path and not Path(text).exists():
         raise FdoPinError(text, f"unknown robot name; known names: {', '.join(CATALOG)} (or give a URDF path)")
     path = Path(text)
-    return path.stem, path, {}
+    return path.stem, path, {}, None
 
 
 def load_robot(
     target: str | os.PathLike,
     lock: Mapping[str, float] | None = None,
+    chain: tuple[str, str] | None = None,
 ) -> Robot:
-    """Load and validate ``target`` (URDF path or catalog name), locking ``lock`` (name -> value)."""
-    name, urdf_path, locks = resolve_target(target)
+    """Load and validate ``target`` (URDF path or catalog name), locking ``lock`` (name -> rad or m).
+
+    ``chain = (base_link, tip_link)`` keeps only the joints on the path from ``base_link`` down to
+    ``tip_link`` (a catalog entry may name its own chain; ``chain`` replaces it) and locks the others
+    (see :func:`chain_locks`).
+    """
+    name, urdf_path, catalog_locks, catalog_chain = resolve_target(target)
+    chain = chain or catalog_chain
     root = _parse_urdf_xml(urdf_path)
     mimics = _check_urdf_xml(urdf_path, root)
     sidecar_path = sidecar_path_for(urdf_path)
     sidecar = load_sidecar(sidecar_path)
-    locks.update(sidecar.lock)
-    locks.update(lock or {})
 
     full_model = _build_pinocchio_model(urdf_path)
     joint_names = list(full_model.names)[1:]
+    locks = chain_locks(urdf_path, root, full_model, chain) if chain else {}
+    locks.update(catalog_locks)
+    locks.update(sidecar.lock)
+    locks.update(lock or {})
     for joint_name in locks:
         if joint_name not in joint_names:
             source = sidecar_path if joint_name in sidecar.lock else urdf_path
@@ -139,7 +151,39 @@ def load_robot(
                 f"(lock {follower!r}{' and ' + repr(leader) if leader not in locks else ''})",
             )
     model = _lock_joints(full_model, locks)
-    return _finish_robot(name, urdf_path, sidecar, model, locks, joint_names)
+    return _finish_robot(name, urdf_path, sidecar, model, locks, joint_names, chain)
+
+
+def chain_locks(urdf_path: Path, root: ElementTree.Element, model: pin.Model, chain: tuple[str, str]) -> dict[str, float]:
+    """The locks that pick the arm ``chain = (base_link, tip_link)`` out of a bigger robot.
+
+    Every movable joint of ``model`` (the URDF's full model) that is not on the path from
+    ``base_link`` down to ``tip_link`` is locked at 0 rad (m) clipped into its position limits, so
+    the links below the tip (a gripper) ride on it as a payload and every other branch is rigid.
+    Refuses, naming ``urdf_path``, an unknown link or a tip that is not below the base.
+    """
+    base, tip = chain
+    parent_joint = {joint.find("child").get("link"): joint for joint in root.findall("joint")
+                    if joint.find("child") is not None and joint.find("parent") is not None}
+    links = {link.get("name") for link in root.findall("link")}
+    for link in (base, tip):
+        if link not in links:
+            raise FdoPinError(urdf_path, f"--chain {base}:{tip}: no link {link!r} in this URDF")
+    on_path, link = set(), tip
+    while link != base:
+        joint = parent_joint.get(link)
+        if joint is None:
+            raise FdoPinError(urdf_path, f"--chain {base}:{tip}: link {tip!r} is not below link {base!r}")
+        on_path.add(joint.get("name"))
+        link = joint.find("parent").get("link")
+    locks = {}
+    for joint_id in range(1, model.njoints):
+        joint_name = model.names[joint_id]
+        if joint_name not in on_path:
+            index = model.joints[joint_id].idx_q
+            low, high = model.lowerPositionLimit[index], model.upperPositionLimit[index]
+            locks[joint_name] = float(np.clip(0.0, low, high)) if model.joints[joint_id].nq == 1 else 0.0
+    return locks
 
 
 def _parse_urdf_xml(path: Path) -> ElementTree.Element:
@@ -284,7 +328,8 @@ def _limits_or_inf(values: np.ndarray) -> np.ndarray:
 
 
 def _finish_robot(
-    name: str, urdf_path: Path, sidecar: Sidecar, model: pin.Model, locks: dict, all_joints: list[str]
+    name: str, urdf_path: Path, sidecar: Sidecar, model: pin.Model, locks: dict, all_joints: list[str],
+    chain: tuple[str, str] | None,
 ) -> Robot:
     if model.nv == 0:
         raise FdoPinError(urdf_path, "model has no movable joint" + (" after locking" if locks else ""))
@@ -335,6 +380,7 @@ def _finish_robot(
         coulomb_friction=coulomb,
         locked=dict(locks),
         controller_defaults=sidecar.controller,
+        chain=chain,
     )
     _check_mass_matrix(robot)
     return robot

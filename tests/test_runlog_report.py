@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
+from fdo_pin.output import plain
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log
 from fdo_pin.runlog.cdr import encode_float64_multi_arrays, encode_joint_states
@@ -71,8 +72,8 @@ def assert_same_summary(from_log: dict, printed: dict) -> None:
 def test_report_recomputes_the_printed_summary(runs, controller, capsys):
     outcome, path = runs[controller]
     assert cli(["report", str(path), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert_same_summary(summary, outcome.summary)
+    [summary] = json.loads(capsys.readouterr().out)  # a list, also for one log
+    assert_same_summary(summary, plain(outcome.summary))
     assert (summary["disturbance_estimation_rms"] is None) == (controller == "pd")
     assert summary["status"] == "complete" and summary["truncated"] is False
     assert summary["recovered_until_s"] == pytest.approx(2.0)
@@ -123,9 +124,9 @@ def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsy
     assert record.t.size == 1250 and record.recovered_until_s == pytest.approx(1.249)
     for name in SIGNALS:
         assert np.array_equal(record.signals[name], outcome.record.signals[name][:1250], equal_nan=True)
-    assert cli(["report", str(truncated), "--json"]) == 0
+    assert cli(["report", str(truncated), "--json"]) == 1  # the log records a run that did not complete
     captured = capsys.readouterr()
-    summary = json.loads(captured.out)
+    [summary] = json.loads(captured.out)
     assert summary["truncated"] is True and summary["recovered_until_s"] == pytest.approx(1.249)
     assert "truncated" in captured.err and captured.err.count("\n") == 1
 
@@ -162,6 +163,7 @@ KILLED_RUN = """
 import dataclasses, sys
 from pathlib import Path
 from fdo_pin.experiment import run
+from fdo_pin.output import plain
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log
 from fdo_pin.scenarios import make_scenario
@@ -191,9 +193,9 @@ def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path, capsys):
         process.kill()  # SIGKILL: no finally, no end record, no footer
         process.wait()
     assert process.returncode == -9 and recovered >= 2.5  # past the RMS window start (2 s)
-    assert cli(["report", str(path), "--json"]) == 0
+    assert cli(["report", str(path), "--json"]) == 1
     captured = capsys.readouterr()
-    summary = json.loads(captured.out)
+    [summary] = json.loads(captured.out)
     assert summary["truncated"] is True and summary["status"] == TRUNCATED
     assert 2.5 <= summary["recovered_until_s"] < 120
     assert all(value > 0 for value in summary["rms"])

@@ -11,13 +11,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from ..errors import FdoPinError
+from ..output import EXIT_FAILED, EXIT_OK, add_json_argument, emit
 from .log_files import RunLog, no_run_log, open_run_log
-from .reader import read_run_log
+from .reader import COMPLETE, read_run_log
 from .replay import mcap_to_rrd, open_viewer
 from .report import comparison_table, log_summary
 
@@ -45,7 +45,10 @@ def _label(path: Path, paths: list[Path]) -> str:
 
 
 def command_report(args: argparse.Namespace) -> int:
-    """Recompute each log's summary from the log alone; compare several in one table."""
+    """Recompute each log's summary from the log alone; compare several in one table.
+
+    Exit status 1 when a log records a run that did not complete (stopped, incomplete, truncated).
+    """
     paths = [Path(p) for p in args.logs]
     records = [read_run_log(path) for path in paths]
     summaries = [log_summary(record) for record in records]
@@ -61,25 +64,25 @@ def command_report(args: argparse.Namespace) -> int:
         labels = controllers if distinct else [_label(path, paths) for path in paths]
         for written in write_figures(records, labels, args.png):
             print(f"wrote {written}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(summaries[0] if len(summaries) == 1 else summaries, indent=2))
-    else:
-        print(comparison_table(summaries, [_label(path, paths) for path in paths]))
-    return 0
+    emit(args.json, summaries, lambda: comparison_table(summaries, [_label(path, paths) for path in paths]))
+    return EXIT_OK if all(summary["status"] == COMPLETE for summary in summaries) else EXIT_FAILED
 
 
 def command_replay(args: argparse.Namespace) -> int:
-    """Open the viewer on a run log, or with ``--save`` convert an MCAP to a new ``.rrd``."""
+    """Open the viewer on a run log (exit 1 if the viewer fails), or with ``--save`` convert an MCAP
+    to a new ``.rrd``."""
     log = Path(args.log)
     if args.save is None:
-        return open_viewer(log)
+        if args.json:
+            raise FdoPinError("--json", "needs --save (the viewer prints nothing to parse)")
+        return EXIT_OK if open_viewer(log) == 0 else EXIT_FAILED
     if log.suffix != ".mcap":
         raise FdoPinError(log, "--save converts an .mcap run log (this is not one)")
     if args.save.suffix != ".rrd":
         raise FdoPinError(args.save, "--save needs a .rrd file name")
     mcap_to_rrd(log, args.save)
-    print(f"wrote {args.save}", file=sys.stderr)
-    return 0
+    emit(args.json, {"mcap": str(log), "rrd": str(args.save)}, f"wrote {args.save}")
+    return EXIT_OK
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -88,11 +91,12 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("log", help="a run's .mcap record or .rrd view")
     replay.add_argument("--save", type=Path, metavar="OUT.rrd",
                         help="convert the .mcap to a new OUT.rrd instead of opening the viewer")
+    add_json_argument(replay)
     replay.set_defaults(run=command_replay)
 
     report = subparsers.add_parser("report", help="summarize run logs from the logs alone and compare them")
     report.add_argument("logs", nargs="+", metavar="LOG", help="run logs (.mcap)")
-    report.add_argument("--json", action="store_true", help="print the summaries as JSON (as sim --json)")
+    add_json_argument(report)
     report.add_argument("--png", type=Path, metavar="DIR",
                         help="write tracking, error, torque and disturbance plots (needs matplotlib)")
     report.set_defaults(run=command_report)

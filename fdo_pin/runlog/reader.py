@@ -30,6 +30,7 @@ from .schema import (
 )
 
 TRUNCATED = "truncated"  # the status of a log that has no end record
+COMPLETE = "complete"  # the status the simulator records for a run that reached its end
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,7 @@
+"""``python -m fdo_pin``: the ``fdo-pin`` command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
