@@ -6,7 +6,12 @@ For a robot ``R`` and controller ``K`` (C identifiers), :func:`generate` writes:
 * ``R_K.{c,h}``: the controller step ``R_K`` and ``R_K_initial_state`` (CasADi convention);
 * ``R_K_step.{c,h}``: the fdo-pin API: every dimension, the layout of the parameter, state and
   diagnostics vectors with default values as initializers, a caller-owned workspace struct sized
-  from CasADi's ``*_work`` figures, and ``R_K_step(...)`` / ``R_K_initial_state(...)`` wrappers.
+  from CasADi's ``*_work`` figures, and ``R_K_step(...)`` / ``R_K_initial_state(...)`` wrappers, each
+  returning a status code (:data:`API_STATUS`).
+
+Every header declares its functions inside ``extern "C"`` (CasADi's own headers already do), so the
+code links into C++ (a ``ros2_control`` plugin); :mod:`fdo_pin.deploy` adds a header-only C++17
+class over the API.
 
 The generated code allocates nothing (SX functions are straight-line code over the caller's
 work arrays) and keeps no mutable global state, so it is reentrant with one workspace per thread.
@@ -30,6 +35,20 @@ from .dynamics import Dynamics, dynamics_functions
 from .robot import Robot
 
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
+
+API_STATUS = (
+    (0, "OK", "the outputs (tau, state_next, diagnostics; or state) are valid"),
+)
+"""(value, macro suffix, meaning) of each status an API function returns; any other value means the
+outputs are not to be used (the arm must be stopped)."""
+
+
+def _status_block(P: str) -> list[str]:
+    """The header's status codes as ``<P>_STATUS_<NAME>`` macros with their meaning."""
+    lines = ["/* Status returned by every function below (an int). Any value other than these means a",
+             " * fault: do not apply tau; stop the arm (brakes or a safe stop). */"]
+    lines += [f"#define {P}_STATUS_{name} {value}  /* {meaning} */" for value, name, meaning in API_STATUS]
+    return lines + [""]
 
 
 def c_identifier(text: str) -> str:
@@ -105,6 +124,10 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         "#include <math.h>",
         f'#include "{p}.h"',
         "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
         f"#define {P}_DOF {n}",
         f"#define {P}_STATE_SIZE {generated.state_size}",
         f"#define {P}_PARAM_SIZE {generated.param_size}",
@@ -148,11 +171,14 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         f"  casadi_real w[{max(1, generated.work_sizes['w'])}];",
         f"}} {p}_workspace;",
         "",
+        *_status_block(P),
+        f"/* One control period; returns {P}_STATUS_OK when tau, state_next and diagnostics are valid. */",
         f"int {p}_step(const casadi_real* q, const casadi_real* v, const casadi_real* q_ref,",
         "    const casadi_real* v_ref, const casadi_real* a_ref, const casadi_real* state,",
         "    const casadi_real* params, casadi_real* tau, casadi_real* state_next,",
         f"    casadi_real* diagnostics, {p}_workspace* work);",
         "",
+        f"/* The observer state at start from the joint velocity v0; returns {P}_STATUS_OK when state is valid. */",
         f"int {p}_initial_state_from(const casadi_real* v0, const casadi_real* params, casadi_real* state,",
         f"    {p}_workspace* work);",
         "",
@@ -160,7 +186,11 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         " * params, writes tau, state_next and diagnostics, then copies state_next into state, so calling",
         " * it once per period advances the controller with no copying by the caller. */",
         *[f"#define {P}_IO_{name.upper()} {offset}" for name, offset in io_offsets(generated).items()],
-        f"int {p}_step_io(casadi_real* io, {p}_workspace* work);",
+        f"int {p}_step_io(casadi_real* io, {p}_workspace* work);  /* returns the status of {p}_step */",
+        "",
+        "#ifdef __cplusplus",
+        '} /* extern "C" */',
+        "#endif",
         "",
         f"#endif /* {P}_STEP_H */",
         "",

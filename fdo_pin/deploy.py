@@ -2,7 +2,9 @@
 
 Writes the generated sources (:mod:`fdo_pin.codegen`), ``closed_loop_config.h`` (the robot's
 ``paper`` scenario: sin reference, friction, square wave, RK4 substeps, RMS window) and, from the
-templates in ``codegen/``, ``closed_loop.c``, ``Makefile`` and ``CMakeLists.txt``. Everything is
+templates in ``codegen/``, ``closed_loop.c``, ``Makefile``, ``CMakeLists.txt`` (PIC static and shared
+libraries, ``install()`` and the CMake package ``<robot>_<first controller>``) and, per controller,
+``<robot>_<controller>_controller.hpp`` (a header-only C++17 class over the C API). Everything is
 written to a scratch folder first and moved in at the end, so a failure leaves nothing half-written;
 an existing non-empty folder is only written into with ``force``.
 """
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .catalog import package_data_dir
 from .codegen import (
     GeneratedController,
@@ -77,6 +80,16 @@ def _render(template: str, mapping: dict[str, str]) -> str:
     return string.Template((TEMPLATE_DIR / template).read_text()).safe_substitute(mapping)
 
 
+def cxx_class_name(prefix: str) -> str:
+    """The C++ class of a controller prefix: ``paper_2dof_fdo_ntsmc`` -> ``Paper2dofFdoNtsmc``."""
+    return "".join(part[:1].upper() + part[1:] for part in prefix.split("_") if part)
+
+
+def _controller_mapping(robot: Robot, name: str, generated: GeneratedController) -> dict[str, str]:
+    return {"ROBOT": c_identifier(robot.name), "CONTROLLER": name, "PREFIX": generated.prefix,
+            "PREFIX_UPPER": generated.prefix.upper(), "CLASS": cxx_class_name(generated.prefix)}
+
+
 def write_deployment(robot: Robot, controller_names: list[str], folder: Path, force: bool = False,
                      rule_base: str | None = None) -> list[Path]:
     """Generate everything into ``folder``; return the files written."""
@@ -96,13 +109,16 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
             description, controller_paths = generate_controller(robot, controller, defaults, scratch)
             generated.append((name, description))
             paths += controller_paths
-        first_name, first = generated[0]
+        for name, description in generated:
+            header = scratch / f"{description.prefix}_controller.hpp"
+            header.write_text(_render("controller.hpp.in", _controller_mapping(robot, name, description)))
+            paths.append(header)
         ddq = dynamics.ddq
         mapping = {
-            "ROBOT": c_identifier(robot.name), "CONTROLLER": first_name, "PREFIX": first.prefix,
-            "PREFIX_UPPER": first.prefix.upper(), "SUBSTEPS": str(substeps),
+            **_controller_mapping(robot, *generated[0]), "SUBSTEPS": str(substeps), "VERSION": __version__,
             "DYNAMICS_WORK": str(ddq.sz_w()), "DYNAMICS_IWORK": str(ddq.sz_iw()),
             "LIBRARY_SOURCES": " ".join(p.name for p in paths if p.suffix == ".c"),
+            "HEADERS": " ".join(p.name for p in paths if p.suffix in (".h", ".hpp")),
         }
         (scratch / "closed_loop_config.h").write_text(closed_loop_config(robot, scenario, substeps))
         for template, name in (("closed_loop.c.in", "closed_loop.c"), ("Makefile.in", "Makefile"),
