@@ -16,12 +16,15 @@ from mcap_ros2.decoder import DecoderFactory
 
 from fdo_pin.errors import FdoPinError
 from fdo_pin.runlog.cdr import (
-    FLOAT64_MULTI_ARRAY_SCHEMA,
-    FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
     JOINT_STATE_SCHEMA,
     JOINT_STATE_SCHEMA_NAME,
-    encode_float64_multi_arrays,
+    STRING_SCHEMA,
+    STRING_SCHEMA_NAME,
+    TF_MESSAGE_SCHEMA,
+    TF_MESSAGE_SCHEMA_NAME,
     encode_joint_states,
+    encode_string,
+    encode_tf_messages,
 )
 
 NS_PER_S = 1_000_000_000
@@ -106,10 +109,12 @@ def test_schemas_have_ros2msg_dependency_blocks_that_mcap_ros2_parses() -> None:
             ["std_msgs/Header", "builtin_interfaces/Time"],
         ),
         (
-            FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
-            FLOAT64_MULTI_ARRAY_SCHEMA,
-            ["std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension"],
+            TF_MESSAGE_SCHEMA_NAME,
+            TF_MESSAGE_SCHEMA,
+            ["geometry_msgs/TransformStamped", "std_msgs/Header", "builtin_interfaces/Time",
+             "geometry_msgs/Transform", "geometry_msgs/Vector3", "geometry_msgs/Quaternion"],
         ),
+        (STRING_SCHEMA_NAME, STRING_SCHEMA, []),
     ]:
         assert not schema.startswith(SEPARATOR)  # root definition comes first, undelimited
         for dependency in dependencies:
@@ -189,39 +194,44 @@ def test_joint_states_accept_non_native_layouts_and_one_row() -> None:
     assert single == [expected[2]]
 
 
-def reference_float64_multi_arrays(data: np.ndarray, label: str) -> list[bytes]:
-    encode = reference_encoder(FLOAT64_MULTI_ARRAY_SCHEMA_NAME, FLOAT64_MULTI_ARRAY_SCHEMA)
-    size = data.shape[1]
+def reference_tf_messages(stamps_ns: np.ndarray, frames: Sequence[tuple[str, str]], poses: np.ndarray) -> list[bytes]:
+    encode = reference_encoder(TF_MESSAGE_SCHEMA_NAME, TF_MESSAGE_SCHEMA)
     return [
-        encode(
-            {
-                "layout": {
-                    "dim": [{"label": label, "size": size, "stride": size}],
-                    "data_offset": 0,
-                },
-                "data": row.tolist(),
-            }
-        )
-        for row in data
+        encode({"transforms": [
+            {"header": {"stamp": ros_time(int(stamp)), "frame_id": parent}, "child_frame_id": child,
+             "transform": {"translation": dict(zip("xyz", pose[:3].tolist())),
+                           "rotation": dict(zip("xyzw", pose[3:].tolist()))}}
+            for (parent, child), pose in zip(frames, row)]})
+        for stamp, row in zip(stamps_ns, poses)
     ]
 
 
-@pytest.mark.parametrize("column_count", [0, 1, 2, 7])
-def test_float64_multi_arrays_equal_mcap_ros2_bytes(column_count: int) -> None:
-    data = joint_values(5, column_count, seed=7)
+@pytest.mark.parametrize("transform_count", [0, 1, 2, 7])
+@pytest.mark.parametrize("name_length", [1, 2, 3, 4, 5])
+def test_tf_messages_equal_mcap_ros2_bytes(transform_count: int, name_length: int) -> None:
+    """Frame name lengths decide the padding before each 8-aligned pose."""
+    frames = [("p" * name_length + str(j), "child_" + "c" * j) for j in range(transform_count)]
+    poses = joint_values(STAMPS_NS.size, 7 * transform_count, seed=13).reshape(STAMPS_NS.size, transform_count, 7)
+    ours = encode_tf_messages(STAMPS_NS, [p for p, _ in frames], [c for _, c in frames], poses[..., :3], poses[..., 3:])
+    expected = reference_tf_messages(STAMPS_NS, frames, poses)
+    assert ours == expected
 
-    assert encode_float64_multi_arrays(data) == reference_float64_multi_arrays(data, "joint")
+
+@pytest.mark.parametrize("text", ["", "a", "<robot name='é'/>", "x" * 1001])
+def test_string_equals_mcap_ros2_bytes(text: str) -> None:
+    assert encode_string(text) == reference_encoder(STRING_SCHEMA_NAME, STRING_SCHEMA)({"data": text})
 
 
-@pytest.mark.parametrize("label_length", range(1, 10))
-def test_float64_multi_arrays_equal_mcap_ros2_bytes_for_label_lengths(label_length: int) -> None:
-    """The label length decides whether the float64 data needs 4 bytes of padding."""
-    labels = ["j" * label_length, "k"]
-    data = joint_values(3, 2, seed=8)
-
-    ours = encode_float64_multi_arrays(data, labels)
-
-    assert ours == reference_float64_multi_arrays(data, ",".join(labels))
+@pytest.mark.parametrize(
+    "parents, children, translations, rotations",
+    [(["a"], [], np.zeros((1, 1, 3)), np.zeros((1, 1, 4))),
+     (["a"], ["b"], np.zeros((1, 1, 4)), np.zeros((1, 1, 4))),
+     (["a"], ["b"], np.zeros((2, 1, 3)), np.zeros((2, 1, 4))),
+     (["a\0"], ["b"], np.zeros((1, 1, 3)), np.zeros((1, 1, 4)))],
+)
+def test_tf_messages_refuse_bad_input(parents, children, translations, rotations) -> None:
+    with pytest.raises(FdoPinError):
+        encode_tf_messages(np.zeros(1, dtype=np.int64), parents, children, translations, rotations)
 
 
 def write_mcap(
@@ -247,27 +257,23 @@ def test_mcap_file_decodes_back_to_the_same_numbers(tmp_path: Path) -> None:
     position = joint_values(step_count, 4, seed=9)
     velocity = joint_values(step_count, 4, seed=10)
     effort = joint_values(step_count, 4, seed=11)
-    disturbance = joint_values(step_count, 4, seed=12)[:, ::-1]
+    poses = joint_values(step_count, 14, seed=12).reshape(step_count, 2, 7)
     path = tmp_path / "run.mcap"
     joint_state_messages = encode_joint_states(
         stamps_ns, names, position, velocity, effort, "base_link"
     )
-    disturbance_messages = encode_float64_multi_arrays(disturbance, names)
+    tf_messages = encode_tf_messages(stamps_ns, ["world", "shoulder"], ["shoulder", "elbow"],
+                                     poses[..., :3], poses[..., 3:])
     write_mcap(
         path,
         [
             ("/joint_states", JOINT_STATE_SCHEMA_NAME, JOINT_STATE_SCHEMA, joint_state_messages),
-            (
-                "/disturbance",
-                FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
-                FLOAT64_MULTI_ARRAY_SCHEMA,
-                disturbance_messages,
-            ),
+            ("/tf", TF_MESSAGE_SCHEMA_NAME, TF_MESSAGE_SCHEMA, tf_messages),
         ],
         stamps_ns,
     )
 
-    decoded: dict[str, list[Any]] = {"/joint_states": [], "/disturbance": []}
+    decoded: dict[str, list[Any]] = {"/joint_states": [], "/tf": []}
     with path.open("rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, message in reader.iter_decoded_messages(log_time_order=False):
@@ -285,13 +291,16 @@ def test_mcap_file_decodes_back_to_the_same_numbers(tmp_path: Path) -> None:
         np.testing.assert_array_equal(as_bits(message.velocity), as_bits(velocity[row]))
         np.testing.assert_array_equal(as_bits(message.effort), as_bits(effort[row]))
 
-    arrays = decoded["/disturbance"]
-    assert len(arrays) == step_count
-    for row, message in enumerate(arrays):
-        (dimension,) = message.layout.dim
-        assert (dimension.label, dimension.size, dimension.stride) == (",".join(names), 4, 4)
-        assert message.layout.data_offset == 0
-        np.testing.assert_array_equal(as_bits(message.data), as_bits(disturbance[row]))
+    transforms = decoded["/tf"]
+    assert len(transforms) == step_count
+    for row, message in enumerate(transforms):
+        assert [(t.header.frame_id, t.child_frame_id) for t in message.transforms] == [("world", "shoulder"),
+                                                                                     ("shoulder", "elbow")]
+        for transform, pose in zip(message.transforms, poses[row]):
+            stamp = transform.header.stamp
+            assert stamp.sec * NS_PER_S + stamp.nanosec == stamps_ns[row]
+            t, r = transform.transform.translation, transform.transform.rotation
+            np.testing.assert_array_equal(as_bits([t.x, t.y, t.z, r.x, r.y, r.z, r.w]), as_bits(pose))
 
 
 def test_negative_stamp_decodes_to_floored_seconds() -> None:
@@ -337,14 +346,3 @@ def test_joint_states_refuse_bad_input(arguments: dict[str, Any], source: str) -
         encode_joint_states(**call)
 
     assert error.value.source == source
-
-
-@pytest.mark.parametrize(
-    "data, labels",
-    [(np.zeros(3), None), (np.zeros((2, 2)), ["a"]), (np.zeros((2, 2)), ["a,b", "c"])],
-)
-def test_float64_multi_arrays_refuse_bad_input(
-    data: np.ndarray, labels: list[str] | None
-) -> None:
-    with pytest.raises(FdoPinError):
-        encode_float64_multi_arrays(data, labels)

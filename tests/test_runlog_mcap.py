@@ -11,6 +11,7 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -23,7 +24,8 @@ from fdo_pin.robot import load_robot
 from fdo_pin.runlog import log_files, open_run_log
 from fdo_pin.runlog.batching import BATCH_SPAN_S
 from fdo_pin.runlog.reader import read_run_log
-from fdo_pin.runlog.schema import ARRAY_TOPICS, sha256_hex
+from fdo_pin.runlog.schema import CONTROLLER_TOPICS, sha256_hex
+from fdo_pin.runlog.tf_tree import TfTree
 from fdo_pin.scenarios import make_scenario
 
 CONTROLLER = "fdo-ntsmc"
@@ -71,7 +73,8 @@ def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
     outcome, log = logged
     signals, t = outcome.record.signals, outcome.record.t
     messages = decoded(log.mcap_path)
-    assert sorted(messages) == sorted(["/joint_states", "/reference", *(a.topic for a in ARRAY_TOPICS)])
+    assert sorted(messages) == sorted(["/robot_description", "/tf_static", "/tf", "/joint_states", "/reference",
+                                       *(signal.topic for signal in CONTROLLER_TOPICS)])
     stamps = np.rint(t * 1e9).astype(np.int64)
     joint_states = messages["/joint_states"]
     assert len(joint_states) == t.size
@@ -86,12 +89,12 @@ def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
         reference = messages["/reference"][k][3]
         assert list(reference.position) == signals["q_ref"][k].tolist() and list(reference.effort) == []
         error = messages["/controller/tracking_error"][k][3]
-        assert list(error.data) == (signals["q"][k] - signals["q_ref"][k]).tolist()
-        assert error.layout.dim[0].label == ",".join(robot.joint_names)
+        assert list(error.position) == (signals["q"][k] - signals["q_ref"][k]).tolist()
+        assert list(error.name) == list(robot.joint_names) and list(error.velocity) == list(error.effort) == []
         command = messages["/controller/torque_command"][k][3]
-        assert list(command.data) == signals["tau_command"][k].tolist()
+        assert list(command.position) == signals["tau_command"][k].tolist()
         estimate = messages["/controller/disturbance_estimate"][k][3]
-        assert list(estimate.data) == signals["omega"][k].tolist()
+        assert list(estimate.position) == signals["omega"][k].tolist()
 
 
 def test_summary_section_chunks_metadata_and_attachments(logged, robot, scenario):
@@ -102,9 +105,9 @@ def test_summary_section_chunks_metadata_and_attachments(logged, robot, scenario
         metadata = {record.name: record.metadata for record in reader.iter_metadata()}
         attachments = {record.name: record.data for record in reader.iter_attachments()}
     samples = outcome.record.t.size
-    assert summary.statistics.message_count == 9 * samples
+    assert summary.statistics.message_count == 10 * samples + 2  # 10 topics per sample, 2 latched
     chunk_samples = round(BATCH_SPAN_S / scenario.dt)
-    assert summary.statistics.chunk_count == math.ceil(samples / chunk_samples)
+    assert summary.statistics.chunk_count == 1 + math.ceil(samples / chunk_samples)  # first: the latched topics
     assert {index.compression for index in summary.chunk_indexes} == {"zstd"}
     assert max(index.uncompressed_size for index in summary.chunk_indexes) < 2**20
     run_record = {key: json.loads(value) for key, value in metadata["fdo_pin.run"].items()}
@@ -136,6 +139,74 @@ def test_rerun_mcap_convert_gives_scalars_not_blobs(logged, tmp_path):
         rows += zip(times, batch.column("Scalars:scalars").to_pylist())
     values = np.array([value for _, value in sorted(rows)])
     assert np.array_equal(values, outcome.record.signals["q"])
+
+
+@pytest.fixture(scope="module")
+def ur5_log(tmp_path_factory):
+    """A 0.3 s UR5 stress run logged to MCAP only: (robot, outcome, MCAP path)."""
+    robot = load_robot("ur5")
+    scenario = dataclasses.replace(make_scenario(robot, "stress"), duration=0.3)
+    with open_run_log(tmp_path_factory.mktemp("ur5"), robot.name, CONTROLLER, rrd=False) as log:
+        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks)
+    return robot, outcome, log.mcap_path
+
+
+def test_robot_description_and_tf_are_the_robot_for_foxglove(ur5_log):
+    robot, outcome, path = ur5_log
+    messages = decoded(path)
+    with open(path, "rb") as stream:
+        channels = {channel.topic: channel.metadata for channel in make_reader(stream).get_summary().channels.values()}
+    assert all("offered_qos_profiles" in metadata for metadata in channels.values())  # ROS 2 profile: required
+    for topic in ("/robot_description", "/tf_static"):
+        [(log_time, _, _, message)] = messages[topic]  # one message at the start, latched the ROS 2 way
+        assert log_time == 0
+        assert "  depth: 1\n  reliability: reliable\n  durability: transient_local\n" in channels[topic][
+            "offered_qos_profiles"]
+    assert "durability: volatile" in channels["/tf"]["offered_qos_profiles"]
+    assert messages["/robot_description"][0][3].data == robot.urdf_path.read_text()
+
+    static = messages["/tf_static"][0][3].transforms
+    assert {(t.header.frame_id, t.child_frame_id) for t in static} >= {("wrist_3_link", "ee_link")}
+    q = outcome.record.signals["q"]
+    assert len(messages["/tf"]) == q.shape[0]
+    model, data = robot.model, robot.model.createData()
+    for k in (0, 150, q.shape[0] - 1):  # compose every link's pose from the transforms; compare with Pinocchio
+        _, _, _, message = messages["/tf"][k]
+        edges = {t.child_frame_id: (t.header.frame_id, t.transform) for t in [*static, *message.transforms]}
+        assert all(t.header.stamp.sec * 10**9 + t.header.stamp.nanosec == round(k * 1e6) for t in message.transforms)
+
+        def pose(link):
+            if link not in edges:
+                return pin.SE3.Identity()
+            parent, transform = edges[link]
+            r, p = transform.rotation, transform.translation
+            return pose(parent) * pin.SE3(pin.Quaternion(r.w, r.x, r.y, r.z).matrix(), np.array([p.x, p.y, p.z]))
+
+        pin.framesForwardKinematics(model, data, robot.pinocchio_q(q[k]))
+        for link in edges:
+            assert np.allclose(pose(link).homogeneous, data.oMf[model.getFrameId(link, pin.BODY)].homogeneous,
+                               atol=1e-12), link
+
+
+def test_rerun_mcap_convert_shows_the_transforms_and_named_controller_series(ur5_log, tmp_path):
+    robot, outcome, path = ur5_log
+    converted = tmp_path / "ur5.rrd"
+    subprocess.run([sys.executable, "-m", "rerun_cli", "mcap", "convert", str(path), "-o", str(converted)],
+                   check=True, capture_output=True)
+    chunks = {}
+    for chunk in RrdReader(converted).stream().to_chunks():
+        chunks.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    children = [frame for batch in chunks["/tf"] if "Transform3D:child_frame" in batch.schema.names
+                for row in batch.column("Transform3D:child_frame").to_pylist() for frame in row]
+    samples = outcome.record.t.size
+    assert sorted(set(children)) == sorted(TfTree.of_robot(robot).children) and len(children) == samples * robot.dof
+    translations = [row for batch in chunks["/tf"] if "Transform3D:translation" in batch.schema.names
+                    for row in batch.column("Transform3D:translation").to_pylist()]
+    assert len(translations) == samples * robot.dof and all(len(row) == 1 and len(row[0]) == 3 for row in translations)
+    assert any(path.startswith("/ur5") for path in chunks)  # the robot model from /robot_description
+    names = {tuple(row) for batch in chunks["/controller/tracking_error/position"]
+             if "SeriesLines:names" in batch.schema.names for row in batch.column("SeriesLines:names").to_pylist()}
+    assert names == {robot.joint_names}
 
 
 def test_second_identical_run_adds_files(logged, robot, scenario):
@@ -231,30 +302,36 @@ def test_bulk_chunks_match_add_message_one_by_one(robot, tmp_path):
     assert bulk.path.read_bytes() == one_by_one.path.read_bytes()
 
     stamps = np.rint(outcome.record.t * 1e9).astype(np.int64).tolist()
-    topics = ["/joint_states", "/reference", *(a.topic for a in ARRAY_TOPICS)]
+    topics = ["/joint_states", "/reference", *(signal.topic for signal in CONTROLLER_TOPICS), "/tf"]
     with open(bulk.path, "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
         summary = reader.get_summary()
         seeking = [(channel.topic, message.log_time, message.publish_time, message.sequence, message.data)
                    for _, channel, message in reader.iter_messages(log_time_order=False)]
+    latched, seeking = seeking[:2], seeking[2:]  # the first chunk: /robot_description and /tf_static at t = 0
+    assert [row[:4] for row in latched] == [("/robot_description", 0, 0, 0), ("/tf_static", 0, 0, 1)]
     with open(bulk.path, "rb") as stream:
         reader = make_reader(_Unseekable(stream), validate_crcs=True)
         non_seeking = [(channel.topic, message.log_time, message.publish_time, message.sequence, message.data)
                        for _, channel, message in reader.iter_messages()]
-    assert seeking == non_seeking
+    assert latched + seeking == non_seeking
     # every sample's messages, one per topic in channel order, sample after sample (time order)
     assert [row[:4] for row in seeking] == [(topic, stamp, stamp, k) for k, stamp in enumerate(stamps)
                                             for topic in topics]
     assert {row[0]: len(row[4]) for row in seeking} == {row[0]: len(row[4]) for row in seeking[: len(topics)]}
 
     statistics = summary.statistics
-    assert statistics.message_count == len(topics) * len(stamps)
-    assert statistics.channel_message_counts == {channel: len(stamps) for channel in summary.channels}
-    assert (statistics.message_start_time, statistics.message_end_time) == (stamps[0], stamps[-1])
-    assert statistics.chunk_count == len(summary.chunk_indexes) == 5
-    assert [(index.message_start_time, index.message_end_time) for index in summary.chunk_indexes] == [
+    assert statistics.message_count == len(topics) * len(stamps) + 2
+    latched_channels = {channel for channel, record in summary.channels.items() if record.topic in
+                        ("/robot_description", "/tf_static")}
+    assert statistics.channel_message_counts == {channel: 1 if channel in latched_channels else len(stamps)
+                                                 for channel in summary.channels}
+    assert (statistics.message_start_time, statistics.message_end_time) == (0, stamps[-1])
+    assert statistics.chunk_count == len(summary.chunk_indexes) == 6
+    assert [(index.message_start_time, index.message_end_time) for index in summary.chunk_indexes[1:]] == [
         (stamps[start], stamps[min(start + 250, len(stamps)) - 1]) for start in range(0, len(stamps), 250)]
-    assert all(set(index.message_index_offsets) == set(summary.channels) for index in summary.chunk_indexes)
+    assert all(set(index.message_index_offsets) == set(summary.channels) - latched_channels
+               for index in summary.chunk_indexes[1:])
     assert np.array_equal(read_run_log(bulk.path).stamps_ns, np.array(stamps))
 
 

@@ -21,8 +21,8 @@ from fdo_pin.experiment import run
 from fdo_pin.output import plain
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log
-from fdo_pin.runlog.cdr import encode_float64_multi_arrays, encode_joint_states
-from fdo_pin.runlog.cdr_decode import decode_float64_multi_arrays, decode_joint_states
+from fdo_pin.runlog.cdr import encode_joint_states
+from fdo_pin.runlog.cdr_decode import decode_joint_states
 from fdo_pin.runlog.commands import add_log_arguments, run_log_for
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
 from fdo_pin.scenarios import make_scenario
@@ -118,7 +118,8 @@ def cut(path: Path, size: int, folder: Path) -> Path:
 def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsys):
     outcome, path = runs["fdo-ntsmc"]
     offsets = chunk_offsets(path)
-    truncated = cut(path, offsets[5] + 200, tmp_path)  # chunks 0-4 whole (5 × 250 samples), chunk 5 cut
+    # chunk 0: the latched topics; chunks 1-5 whole (5 × 250 samples), chunk 6 cut
+    truncated = cut(path, offsets[6] + 200, tmp_path)
     record = read_run_log(truncated)
     assert record.truncated and record.status == TRUNCATED
     assert record.t.size == 1250 and record.recovered_until_s == pytest.approx(1.249)
@@ -135,7 +136,7 @@ def test_a_damaged_chunk_ends_what_is_read(runs, tmp_path):
     _, path = runs["fdo-ntsmc"]
     offsets = chunk_offsets(path)
     data = bytearray(path.read_bytes())
-    data[offsets[2] + 120] ^= 0xFF  # inside chunk 2's compressed records
+    data[offsets[3] + 120] ^= 0xFF  # inside chunk 3's compressed records (samples 500-749)
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(bytes(data))
     record = read_run_log(damaged)
@@ -147,7 +148,8 @@ def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, caps
     offsets = chunk_offsets(path)
     cases = {
         cut(path, offsets[0] + 10, tmp_path): "before its first complete chunk",
-        cut(path, offsets[1], tmp_path): "before the 1 s",
+        cut(path, offsets[1] + 10, tmp_path): "before its first complete chunk",  # the latched chunk only
+        cut(path, offsets[2], tmp_path): "before the 1 s",
         cut(path, 20, tmp_path): "not a readable MCAP",
         tmp_path / "missing.mcap": "no such file",
     }
@@ -253,10 +255,6 @@ def test_cdr_decoding_is_bit_exact():
         assert np.array_equal(bits(decoded), bits(original))
     empty = decode_joint_states(encode_joint_states(stamps, names, position, velocity, None), "t")
     assert empty.effort.shape == (stamps.size, 0)
-    data = rng.normal(size=(5, 3))
-    data[0] = SPECIAL[:3]
-    assert np.array_equal(bits(decode_float64_multi_arrays(encode_float64_multi_arrays(data, ["x", "y", "z"]), "t")),
-                          bits(data))
 
 
 def test_cdr_decoding_refuses_mixed_layouts():

@@ -84,7 +84,7 @@ def check_view(rrd: Path, outcome, robot_name: str, link_component: tuple[str, s
     signals = outcome.record.signals
     for entity in SCALAR_ENTITIES:
         assert "Scalars:scalars" in components(chunks[entity]), entity
-    error = np.array(temporal_column(chunks["/controller/tracking_error"], "Scalars:scalars"))
+    error = np.array(temporal_column(chunks["/controller/tracking_error/position"], "Scalars:scalars"))
     assert np.array_equal(error, signals["q"] - signals["q_ref"])
     link, component = link_component
     assert component in components(chunks[f"/robot/{robot_name}/visual_geometries/{link}/visual_0"])

@@ -38,7 +38,8 @@ import numpy.typing as npt
 from fdo_pin.errors import FdoPinError
 
 JOINT_STATE_SCHEMA_NAME = "sensor_msgs/msg/JointState"
-FLOAT64_MULTI_ARRAY_SCHEMA_NAME = "std_msgs/msg/Float64MultiArray"
+STRING_SCHEMA_NAME = "std_msgs/msg/String"
+TF_MESSAGE_SCHEMA_NAME = "tf2_msgs/msg/TFMessage"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 
@@ -98,62 +99,67 @@ int32 sec
 uint32 nanosec
 """
 
-_FLOAT64_MULTI_ARRAY_MSG = """\
+_STRING_MSG = """\
 # This was originally provided as an example message.
 # It is deprecated as of Foxy
 # It is recommended to create your own semantically meaningful message.
 # However if you would like to continue using this please use the equivalent in example_msgs.
 
-# Please look at the MultiArrayLayout message definition for
-# documentation on all multiarrays.
-
-MultiArrayLayout  layout        # specification of data layout
-float64[]         data          # array of data
+string data
 """
 
-_MULTI_ARRAY_LAYOUT_MSG = """\
-# This was originally provided as an example message.
-# It is deprecated as of Foxy
-# It is recommended to create your own semantically meaningful message.
-# However if you would like to continue using this please use the equivalent in example_msgs.
-
-# The multiarray declares a generic multi-dimensional array of a
-# particular data type.  Dimensions are ordered from outer most
-# to inner most.
-#
-# Accessors should ALWAYS be written in terms of dimension stride
-# and specified outer-most dimension first.
-#
-# multiarray(i,j,k) = data[data_offset + dim_stride[1]*i + dim_stride[2]*j + k]
-#
-# A standard, 3-channel 640x480 image with interleaved color channels
-# would be specified as:
-#
-# dim[0].label  = "height"
-# dim[0].size   = 480
-# dim[0].stride = 3*640*480 = 921600  (note dim[0] stride is just size of image)
-# dim[1].label  = "width"
-# dim[1].size   = 640
-# dim[1].stride = 3*640 = 1920
-# dim[2].label  = "channel"
-# dim[2].size   = 3
-# dim[2].stride = 3
-#
-# multiarray(i,j,k) refers to the ith row, jth column, and kth channel.
-
-MultiArrayDimension[] dim # Array of dimension properties
-uint32 data_offset        # padding bytes at front of data
+_TF_MESSAGE_MSG = """\
+geometry_msgs/TransformStamped[] transforms
 """
 
-_MULTI_ARRAY_DIMENSION_MSG = """\
-# This was originally provided as an example message.
-# It is deprecated as of Foxy
-# It is recommended to create your own semantically meaningful message.
-# However if you would like to continue using this please use the equivalent in example_msgs.
+_TRANSFORM_STAMPED_MSG = """\
+# This expresses a transform from coordinate frame header.frame_id
+# to the coordinate frame child_frame_id at the time of header.stamp
+#
+# This message is mostly used by the
+# <a href="https://docs.ros.org/en/rolling/p/tf2/">tf2</a> package.
+# See its documentation for more information.
+#
+# The child_frame_id is necessary in addition to the frame_id
+# in the Header to communicate the full reference for the transform
+# in a self contained message.
 
-string label   # label of given dimension
-uint32 size    # size of given dimension (in type units)
-uint32 stride  # stride of given dimension
+# The frame id in the header is used as the reference frame of this transform.
+std_msgs/Header header
+
+# The frame id of the child frame to which this transform points.
+string child_frame_id
+
+# Translation and rotation in 3-dimensions of child_frame_id from header.frame_id.
+Transform transform
+"""
+
+_TRANSFORM_MSG = """\
+# This represents the transform between two coordinate frames in free space.
+
+Vector3 translation
+Quaternion rotation
+"""
+
+_VECTOR3_MSG = """\
+# This represents a vector in free space.
+
+# This is semantically different than a point.
+# A vector is always anchored at the origin.
+# When a transform is applied to a vector, only the rotational component is applied.
+
+float64 x
+float64 y
+float64 z
+"""
+
+_QUATERNION_MSG = """\
+# This represents an orientation in free space in quaternion form.
+
+float64 x 0
+float64 y 0
+float64 z 0
+float64 w 1
 """
 
 
@@ -171,14 +177,21 @@ JOINT_STATE_SCHEMA: str = _concatenate_msgdefs(
 )
 """``ros2msg`` text of ``sensor_msgs/msg/JointState`` with its dependencies."""
 
-FLOAT64_MULTI_ARRAY_SCHEMA: str = _concatenate_msgdefs(
-    _FLOAT64_MULTI_ARRAY_MSG,
+STRING_SCHEMA: str = _STRING_MSG
+"""``ros2msg`` text of ``std_msgs/msg/String`` (no dependencies)."""
+
+TF_MESSAGE_SCHEMA: str = _concatenate_msgdefs(
+    _TF_MESSAGE_MSG,
     [
-        ("std_msgs/MultiArrayLayout", _MULTI_ARRAY_LAYOUT_MSG),
-        ("std_msgs/MultiArrayDimension", _MULTI_ARRAY_DIMENSION_MSG),
+        ("geometry_msgs/TransformStamped", _TRANSFORM_STAMPED_MSG),
+        ("std_msgs/Header", _HEADER_MSG),
+        ("builtin_interfaces/Time", _TIME_MSG),
+        ("geometry_msgs/Transform", _TRANSFORM_MSG),
+        ("geometry_msgs/Vector3", _VECTOR3_MSG),
+        ("geometry_msgs/Quaternion", _QUATERNION_MSG),
     ],
 )
-"""``ros2msg`` text of ``std_msgs/msg/Float64MultiArray`` with its dependencies."""
+"""``ros2msg`` text of ``tf2_msgs/msg/TFMessage`` with its dependencies."""
 
 _ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 """CDR encapsulation header: kind CDR_LE (0x0001, big endian) and options 0."""
@@ -345,50 +358,56 @@ def encode_joint_states(
     return _split_rows(messages)
 
 
-def encode_float64_multi_arrays(
-    data: npt.ArrayLike, labels: Sequence[str] | None = None
+def encode_tf_messages(
+    stamps_ns: npt.ArrayLike,
+    parents: Sequence[str],
+    children: Sequence[str],
+    translations: npt.ArrayLike,
+    rotations: npt.ArrayLike,
 ) -> list[bytes]:
-    """Encode one ``std_msgs/msg/Float64MultiArray`` CDR_LE message per row of ``data``.
+    """Encode one ``tf2_msgs/msg/TFMessage`` CDR_LE message per stamp, m transforms each.
 
-    The layout has one dimension (size m, stride m) and ``data_offset`` 0. Its label is
-    ``"joint"`` when ``labels`` is ``None``; otherwise ``labels`` names the m columns
-    (e.g. joint names) and the label is them joined with ``","``, the only place the
-    message has for column names.
+    Transform j of every message goes from frame ``parents[j]`` (``header.frame_id``) to frame
+    ``children[j]`` (``child_frame_id``) and is stamped with the message's stamp.
 
-    :param data: (N, m) values, in the unit of the logged quantity.
-    :param labels: m column names without ``","``, or ``None``.
+    :param stamps_ns: (N,) integer stamps, simulation time in ns.
+    :param translations: (N, m, 3) translation of the child frame in the parent frame, m.
+    :param rotations: (N, m, 4) unit quaternion (x, y, z, w) of the child frame in the parent frame.
     :return: N messages, each with the 4-byte encapsulation header, ready for MCAP
-        (schema :data:`FLOAT64_MULTI_ARRAY_SCHEMA`, message encoding ``cdr``).
+        (schema :data:`TF_MESSAGE_SCHEMA`, message encoding ``cdr``).
     """
-    array = np.asarray(data)
-    if array.ndim != 2:
-        raise FdoPinError("data", f"shape {array.shape} is not (N, m) (steps, columns)")
-    step_count, column_count = array.shape
-    if labels is None:
-        dimension_label = "joint"
-    else:
-        labels = list(labels)
-        if len(labels) != column_count:
-            raise FdoPinError("labels", f"{len(labels)} labels for {column_count} columns")
-        if any("," in label for label in labels):
-            raise FdoPinError("labels", "a label contains ',', the column separator")
-        dimension_label = ",".join(labels)
-
+    parents, children = list(parents), list(children)
+    if len(parents) != len(children):
+        raise FdoPinError("children", f"{len(children)} child frames for {len(parents)} parent frames")
+    stamp_bytes = _stamp_bytes(stamps_ns)
+    step_count, transform_count = stamp_bytes.shape[0], len(parents)
     builder = _TemplateBuilder()
-    builder.uint32(1)  # layout.dim: one MultiArrayDimension
-    builder.string(dimension_label, "labels")
-    builder.uint32(column_count)  # size
-    builder.uint32(column_count)  # stride
-    builder.uint32(0)  # layout.data_offset
-    data_offset = builder.float64_sequence(column_count)
+    builder.uint32(transform_count)
+    stamp_offsets, pose_offsets = [], []
+    for parent, child in zip(parents, children):
+        stamp_offsets.append(builder.reserve(8, 4))  # header.stamp: int32 sec, uint32 nanosec
+        builder.string(parent, "parent frame")
+        builder.string(child, "child frame")
+        pose_offsets.append(builder.reserve(8 * 7, 8))  # translation x y z, rotation x y z w
     template = builder.template()
-
+    translations, rotations = np.asarray(translations), np.asarray(rotations)
+    if translations.shape != (step_count, transform_count, 3) or rotations.shape != (step_count, transform_count, 4):
+        raise FdoPinError("translations", f"shapes {translations.shape} and {rotations.shape} are not "
+                                          f"({step_count}, {transform_count}, 3) and (..., 4)")
+    poses = np.concatenate([translations, rotations], axis=-1)
     messages = np.empty((step_count, template.size), dtype=np.uint8)
     messages[:] = template
-    messages[:, data_offset : data_offset + 8 * column_count] = _float64_rows(
-        array, "data", step_count, column_count
-    )
+    for j, (stamp_offset, pose_offset) in enumerate(zip(stamp_offsets, pose_offsets)):
+        messages[:, stamp_offset : stamp_offset + 8] = stamp_bytes
+        messages[:, pose_offset : pose_offset + 56] = _float64_rows(poses[:, j], "poses", step_count, 7)
     return _split_rows(messages)
+
+
+def encode_string(text: str) -> bytes:
+    """One ``std_msgs/msg/String`` CDR_LE message holding ``text`` (schema :data:`STRING_SCHEMA`)."""
+    builder = _TemplateBuilder()
+    builder.string(text, "string data")
+    return builder.template().tobytes()
 
 
 def _benchmark_joint_states(

@@ -104,17 +104,3 @@ def decode_joint_states(messages: list[bytes], source: object) -> JointStates:
     stamps = time[:, 0].view("<i4").astype(np.int64) * _NS_PER_S + time[:, 1].astype(np.int64)
     position, velocity, effort = (_floats(rows, offset, count) for offset, count in fields)
     return JointStates(stamps, names, position, velocity, effort)
-
-
-def decode_float64_multi_arrays(messages: list[bytes], source: object) -> np.ndarray:
-    """Decode N ``std_msgs/msg/Float64MultiArray`` messages of one layout into their (N, m) data."""
-    cursor = _Cursor(messages[0], source)
-    for _ in range(cursor.uint32()):  # layout.dim: label, size, stride
-        cursor.string()
-        cursor.uint32()
-        cursor.uint32()
-    cursor.uint32()  # layout.data_offset
-    offset, count = cursor.float64_sequence()
-    rows = _message_rows(messages, source)
-    _check_constant(rows, [(offset, 8 * count)], source)
-    return _floats(rows, offset, count)

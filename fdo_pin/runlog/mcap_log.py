@@ -3,7 +3,8 @@
 Layout (see :mod:`fdo_pin.runlog.schema` for the topics and metadata):
 
 1. header (profile ``ros2``), the :data:`~fdo_pin.runlog.schema.RUN_METADATA` record, the URDF and its
-   sidecar as attachments; flushed to the OS before the first sample;
+   sidecar as attachments, and a first chunk with the latched ``/robot_description`` and
+   ``/tf_static`` messages (log time 0); flushed to the OS before the first sample;
 2. one zstd-compressed chunk per :class:`~fdo_pin.runlog.batching.SampleBatch` (0.25 s of samples;
    messages interleaved in time order, log time = publish time = header stamp = simulation time in
    ns, sequence = sample index), each followed by its message indexes and flushed to the OS, so a
@@ -36,24 +37,34 @@ from .. import __version__
 from ..errors import FdoPinError
 from .batching import SampleBatch
 from .cdr import (
-    FLOAT64_MULTI_ARRAY_SCHEMA,
-    FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
     JOINT_STATE_SCHEMA,
     JOINT_STATE_SCHEMA_NAME,
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
-    encode_float64_multi_arrays,
+    STRING_SCHEMA,
+    STRING_SCHEMA_NAME,
+    TF_MESSAGE_SCHEMA,
+    TF_MESSAGE_SCHEMA_NAME,
     encode_joint_states,
+    encode_string,
+    encode_tf_messages,
 )
 from .schema import (
-    ARRAY_TOPICS,
+    CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
+    LATCHED,
+    ROBOT_DESCRIPTION_TOPIC,
     RUN_METADATA,
     STATUS_METADATA,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    VOLATILE,
     encode_metadata,
+    offered_qos_profiles,
     run_metadata,
     topic_values,
 )
+from .tf_tree import TfTree
 
 if TYPE_CHECKING:
     from ..simulate import RunInfo
@@ -74,6 +85,7 @@ class McapWriter:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._joint_names: list[str] = []
+        self._tf: TfTree | None = None
         self._samples = 0
         self._end_time_s = 0.0
         self._bulk_chunks: tuple[Any, Statistics] | None = None
@@ -99,16 +111,30 @@ class McapWriter:
         for path in [robot.urdf_path] + ([robot.sidecar_path] if robot.sidecar_path else []):
             media_type = _MEDIA_TYPES.get(path.suffix, "text/plain")
             writer.add_attachment(path.stat().st_mtime_ns, 0, path.name, media_type, path.read_bytes())
-        joint_state = writer.register_schema(JOINT_STATE_SCHEMA_NAME, SCHEMA_ENCODING, JOINT_STATE_SCHEMA.encode())
-        multi_array = writer.register_schema(
-            FLOAT64_MULTI_ARRAY_SCHEMA_NAME, SCHEMA_ENCODING, FLOAT64_MULTI_ARRAY_SCHEMA.encode()
-        )
+        schemas = {name: writer.register_schema(name, SCHEMA_ENCODING, text.encode()) for name, text in (
+            (JOINT_STATE_SCHEMA_NAME, JOINT_STATE_SCHEMA), (STRING_SCHEMA_NAME, STRING_SCHEMA),
+            (TF_MESSAGE_SCHEMA_NAME, TF_MESSAGE_SCHEMA))}
+
+        def channel(topic: str, schema: str, durability: str, depth: int, **metadata: str) -> None:
+            self._channels[topic] = writer.register_channel(
+                topic, MESSAGE_ENCODING, schemas[schema],
+                {"offered_qos_profiles": offered_qos_profiles(durability, depth), **metadata})
+
+        channel(ROBOT_DESCRIPTION_TOPIC, STRING_SCHEMA_NAME, LATCHED, 1)
+        channel(TF_STATIC_TOPIC, TF_MESSAGE_SCHEMA_NAME, LATCHED, 1)
+        channel(TF_TOPIC, TF_MESSAGE_SCHEMA_NAME, VOLATILE, 100)
         for topic in JOINT_STATE_TOPICS:
-            self._channels[topic] = writer.register_channel(topic, MESSAGE_ENCODING, joint_state)
-        for array in ARRAY_TOPICS:
-            self._channels[array.topic] = writer.register_channel(
-                array.topic, MESSAGE_ENCODING, multi_array, {"signal": array.signal, "unit": array.unit}
-            )
+            channel(topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10)
+        for signal in CONTROLLER_TOPICS:
+            channel(signal.topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10, signal=signal.signal, unit=signal.unit)
+        self._tf = TfTree.of_robot(robot)
+        tf = self._tf
+        latched = [(ROBOT_DESCRIPTION_TOPIC, encode_string(robot.urdf_path.read_text(encoding="utf-8"))),
+                   (TF_STATIC_TOPIC, encode_tf_messages(np.zeros(1, dtype=np.int64), tf.static_parents,
+                                                        tf.static_children, tf.static_translations[None],
+                                                        tf.static_rotations[None])[0])]
+        for sequence, (topic, message) in enumerate(latched):
+            writer.add_message(self._channels[topic], 0, message, 0, sequence)
         writer.flush()
         self._bulk_chunks = _bulk_internals(writer) if self.bulk else None
 
@@ -120,9 +146,12 @@ class McapWriter:
             messages = encode_joint_states(stamps, self._joint_names, signals[position], signals[velocity],
                                            None if effort is None else signals[effort])
             encoded.append((self._channels[topic], messages))
-        for array in ARRAY_TOPICS:
-            messages = encode_float64_multi_arrays(topic_values(signals, array.signal), self._joint_names)
-            encoded.append((self._channels[array.topic], messages))
+        for signal in CONTROLLER_TOPICS:
+            messages = encode_joint_states(stamps, self._joint_names, topic_values(signals, signal.signal), None, None)
+            encoded.append((self._channels[signal.topic], messages))
+        translations, rotations = self._tf.moving(signals["q"])
+        encoded.append((self._channels[TF_TOPIC],
+                        encode_tf_messages(stamps, self._tf.parents, self._tf.children, translations, rotations)))
         writer = self._writer
         with os_errors_as_fdo_pin_errors(self.path):
             if not (self._bulk_chunks and _add_chunk_in_bulk(*self._bulk_chunks, stamps, batch.first_index, encoded)):

@@ -19,10 +19,11 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ..errors import FdoPinError
-from .cdr_decode import decode_float64_multi_arrays, decode_joint_states
+from .cdr_decode import decode_joint_states
 from .schema import (
-    ARRAY_TOPICS,
+    CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
+    JOINT_STATES_TOPIC,
     RUN_METADATA,
     STATUS_METADATA,
     TRACKING_ERROR,
@@ -119,7 +120,8 @@ def read_run_log(path: Path) -> RunRecord:
     contents = _scan(path)
     if RUN_METADATA not in contents.metadata:
         raise FdoPinError(path, f"no {RUN_METADATA} metadata: not an fdo-pin run log")
-    if not contents.messages:
+    if not any(contents.messages.get(channel) for channel, topic in contents.topics.items()
+               if topic == JOINT_STATES_TOPIC):
         raise FdoPinError(path, "the log ends before its first complete chunk: no samples to read")
     signals: dict[str, np.ndarray] = {}
     stamps: list[np.ndarray] = []
@@ -129,11 +131,10 @@ def read_run_log(path: Path) -> RunRecord:
         for name, values in zip(names, (states.position, states.velocity, states.effort)):
             if name is not None:
                 signals[name] = values
-    for array in ARRAY_TOPICS:
-        if array.signal != TRACKING_ERROR:  # derived: q − q_ref
-            signals[array.signal] = decode_float64_multi_arrays(
-                _messages(contents, array.topic, path), f"{path} {array.topic}"
-            )
+    for signal in CONTROLLER_TOPICS:
+        if signal.signal != TRACKING_ERROR:  # derived: q − q_ref
+            signals[signal.signal] = decode_joint_states(
+                _messages(contents, signal.topic, path), f"{path} {signal.topic}").position
     counts = {values.shape[0] for values in signals.values()} | {s.size for s in stamps}
     if len(counts) != 1 or not all(np.array_equal(stamps[0], other) for other in stamps[1:]):
         raise FdoPinError(path, "the topics do not hold the same samples")

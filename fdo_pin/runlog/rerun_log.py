@@ -74,9 +74,10 @@ def default_blueprint(robot_name: str) -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin="/controller/tracking_error"),
                 rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/",
-                                   contents=["/joint_states/effort", "/controller/torque_command"]),
+                                   contents=["/joint_states/effort", "/controller/torque_command/position"]),
                 rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/",
-                                   contents=["/controller/true_disturbance", "/controller/disturbance_estimate"]),
+                                   contents=["/controller/true_disturbance/position",
+                                             "/controller/disturbance_estimate/position"]),
                 rrb.TimeSeriesView(name="sliding surface s (rad)", origin="/controller/sliding_surface"),
             ),
         ),

@@ -1,15 +1,23 @@
 """What a run log holds and where: the MCAP topics, the rerun entities that mirror them, the metadata.
 
-Topics (ROS 2 CDR, one message per control sample, stamped with the simulation time):
+Topics (ROS 2 CDR, stamped with the simulation time; every channel carries the ``offered_qos_profiles``
+of the ROS 2 MCAP profile, written as rosbag2 writes them, :func:`offered_qos_profiles`):
 
-* ``/joint_states`` (``sensor_msgs/msg/JointState``): position q (rad or m), velocity q̇, effort = the
-  applied (saturated) torque τ (N·m or N);
+* ``/robot_description`` (``std_msgs/msg/String``, once, at t = 0): the URDF text, latched the ROS 2
+  way (transient-local durability, depth 1, as ``robot_state_publisher`` offers it);
+* ``/tf_static`` (``tf2_msgs/msg/TFMessage``, once, latched): fixed and locked joints, parent link ->
+  child link; ``/tf`` (``TFMessage``, every sample): the moving joints (:mod:`.tf_tree`), so
+  Foxglove's 3D panel and ``rerun mcap convert`` draw the robot from the MCAP alone;
+* ``/joint_states`` (``sensor_msgs/msg/JointState``, every sample): position q (rad or m), velocity
+  q̇, effort = the applied (saturated) torque τ (N·m or N);
 * ``/reference`` (``JointState``): position q_ref, velocity q̇_ref, no effort;
-* ``/controller/<name>`` (``std_msgs/msg/Float64MultiArray``, one value per joint, the dimension label
-  lists the joint names): see :data:`ARRAY_TOPICS`.
+* ``/controller/<name>`` (``JointState``, every sample): one value per *named* joint in ``position``,
+  in the topic's unit (channel metadata ``signal`` and ``unit``): see :data:`CONTROLLER_TOPICS`.
+  JointState, not a bare array, because its ``name`` field is what tools show: ``rerun mcap convert``
+  names each series after it, and Foxglove lists it beside the values.
 
-The rerun ``.rrd`` uses the same names as entity paths (``/joint_states/position``, ...,
-``/controller/tracking_error``), as ``rerun mcap convert`` does, so both views read alike.
+The rerun ``.rrd`` uses the names ``rerun mcap convert`` gives (``/joint_states/position``, ...,
+``/controller/tracking_error/position``) as entity paths, so both views read alike.
 
 Metadata records: :data:`RUN_METADATA` (written first) and :data:`STATUS_METADATA` (written at the
 end; missing when the process was killed). Every value is a JSON text; see :func:`run_metadata`.
@@ -31,6 +39,9 @@ if TYPE_CHECKING:  # the log reads the run's description; it never imports the s
 
 JOINT_STATES_TOPIC = "/joint_states"
 REFERENCE_TOPIC = "/reference"
+ROBOT_DESCRIPTION_TOPIC = "/robot_description"
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
 TRACKING_ERROR = "tracking_error"  # the one logged quantity that is not a simulator signal: q − q_ref
 
 RUN_METADATA = "fdo_pin.run"
@@ -38,8 +49,8 @@ STATUS_METADATA = "fdo_pin.status"
 
 
 @dataclass(frozen=True)
-class ArrayTopic:
-    """A per-joint ``Float64MultiArray`` topic: its name, the sample signal it carries and the unit."""
+class SignalTopic:
+    """A per-joint controller topic (JointState, values in ``position``): name, sample signal, unit."""
 
     topic: str
     signal: str  # key of the simulator's sample dict, or TRACKING_ERROR
@@ -47,14 +58,14 @@ class ArrayTopic:
     unit: str
 
 
-ARRAY_TOPICS = (
-    ArrayTopic("/controller/desired_acceleration", "a_ref", "q̈_ref", "rad/s²"),
-    ArrayTopic("/controller/tracking_error", TRACKING_ERROR, "e", "rad"),
-    ArrayTopic("/controller/sliding_surface", "s", "s", "rad (NaN without a sliding surface)"),
-    ArrayTopic("/controller/disturbance_estimate", "omega", "Ω", "rad/s²"),
-    ArrayTopic("/controller/true_disturbance", "td", "T_d", "rad/s²"),
-    ArrayTopic("/controller/torque_command", "tau_command", "τ_cmd", "N·m (before saturation)"),
-    ArrayTopic("/controller/weight_norm", "weight_norm", "‖W‖", "rad/s² (observer weight norm)"),
+CONTROLLER_TOPICS = (
+    SignalTopic("/controller/desired_acceleration", "a_ref", "q̈_ref", "rad/s²"),
+    SignalTopic("/controller/tracking_error", TRACKING_ERROR, "e", "rad"),
+    SignalTopic("/controller/sliding_surface", "s", "s", "rad (NaN without a sliding surface)"),
+    SignalTopic("/controller/disturbance_estimate", "omega", "Ω", "rad/s²"),
+    SignalTopic("/controller/true_disturbance", "td", "T_d", "rad/s²"),
+    SignalTopic("/controller/torque_command", "tau_command", "τ_cmd", "N·m (before saturation)"),
+    SignalTopic("/controller/weight_norm", "weight_norm", "‖W‖", "rad/s² (observer weight norm)"),
 )
 
 # JointState topics: topic -> (position, velocity, effort) signal names (None: field left empty).
@@ -63,15 +74,33 @@ JOINT_STATE_TOPICS: dict[str, tuple[str, str, str | None]] = {
     REFERENCE_TOPIC: ("q_ref", "v_ref", None),
 }
 
-# rerun entity -> (signal, legend symbol): the JointState fields as ``<topic>/<field>``, then the arrays.
+# rerun entity -> (signal, legend symbol): each JointState field as ``<topic>/<field>``.
 SCALAR_ENTITIES: dict[str, tuple[str, str]] = {
     f"{JOINT_STATES_TOPIC}/position": ("q", "q"),
     f"{JOINT_STATES_TOPIC}/velocity": ("v", "q̇"),
     f"{JOINT_STATES_TOPIC}/effort": ("tau", "τ"),
     f"{REFERENCE_TOPIC}/position": ("q_ref", "q_ref"),
     f"{REFERENCE_TOPIC}/velocity": ("v_ref", "q̇_ref"),
-    **{array.topic: (array.signal, array.label) for array in ARRAY_TOPICS},
+    **{f"{topic.topic}/position": (topic.signal, topic.label) for topic in CONTROLLER_TOPICS},
 }
+
+# MCAP channel -> (durability, history depth) it is offered with: latched topics keep their one
+# message for late subscribers (transient local, as robot_state_publisher and tf2's static
+# broadcaster offer them); the streams are volatile with tf2's and rclcpp's usual depths.
+LATCHED, VOLATILE = "transient_local", "volatile"
+
+
+def offered_qos_profiles(durability: str, depth: int) -> str:
+    """The ``offered_qos_profiles`` channel metadata of the ROS 2 MCAP profile, as rosbag2 writes it.
+
+    One reliable keep-last publisher of the given durability (``transient_local`` or ``volatile``) and
+    history depth, every duration infinite (``RMW_DURATION_INFINITE``), in the YAML of rosbag2's
+    storage (``rosbag2_storage/qos.cpp``, policy names as strings, bag format version ≥ 9).
+    """
+    infinite = "\n    sec: 9223372036\n    nsec: 854775807"
+    return (f"- history: keep_last\n  depth: {depth}\n  reliability: reliable\n  durability: {durability}\n"
+            f"  deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: automatic\n"
+            f"  liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false")
 
 
 def topic_values(signals: dict[str, np.ndarray], signal: str) -> np.ndarray:
