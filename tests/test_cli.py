@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import xml.etree.ElementTree as ElementTree
 
 import pytest
 
+from fdo_pin import __version__, paper
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.cli import main
+from fdo_pin.robot import load_robot
 
 from conftest import PAPER_URDF, joint, link, robot_xml
+from test_output import strict_loads
+
+BAXTER = example_robot_data_dir() / "baxter_description" / "urdf" / "baxter.urdf"
 
 
 def run_cli(capfd, *args: str) -> tuple[int, str, str]:
@@ -152,3 +158,106 @@ def test_a_diverging_run_stops_with_one_line_and_status_1(capfd, tmp_path):
                              "--log-dir", str(tmp_path / "logs"))
     assert status == 1 and err.startswith("fdo-pin: run stopped: ") and len(err.strip().splitlines()) == 1
     assert len(list((tmp_path / "logs").glob("*.mcap"))) == 1  # the log of the stopped run is kept
+
+
+def test_every_subcommand_prints_strict_json(capfd, tmp_path, monkeypatch):
+    documents = {}
+
+    def run_json(name, *args):
+        status, out, err = run_cli(capfd, name, *args, "--json")
+        assert status == 0, err
+        documents[name] = strict_loads(out)  # NaN / Infinity tokens would be refused here
+        return documents[name]
+
+    robots = run_json("robots")
+    assert {"name": "panda", "dof": 7} .items() <= next(r for r in robots if r["name"] == "panda").items()
+    info = run_json("info", "kinova")
+    assert info["nq"] == 9 and info["dof"] == 6 and info["joints"][0]["lower"] is None  # continuous: unbounded
+    summary = run_json("sim", "--duration", "1.2", "--controller", "pd", "--log-dir", str(tmp_path / "logs"))
+    assert summary["disturbance_estimation_rms"] is None and summary["rms"] == [None, None]  # no RMS window yet
+    [logged] = run_json("report", summary["log"]["mcap"])
+    assert logged["controller"] == "pd" and logged["max_abs_error_after_1s"] == summary["max_abs_error_after_1s"]
+    converted = run_json("replay", summary["log"]["mcap"], "--save", str(tmp_path / "copy.rrd"))
+    assert converted == {"mcap": summary["log"]["mcap"], "rrd": str(tmp_path / "copy.rrd")}
+    generated = run_json("codegen", "paper_2dof", "-o", str(tmp_path / "out"))
+    assert generated["robot"] == "paper_2dof" and str(tmp_path / "out" / "Makefile") in generated["files"]
+    monkeypatch.setattr(paper, "section6", lambda run: {"rows": [{"log": summary["log"], "rms": [float("nan")]}]})
+    monkeypatch.setattr(paper, "section7", lambda run: {"rows": [{"log": None}]})
+    reproduced = run_json("paper", "--no-log")
+    assert reproduced["section6"]["rows"][0]["rms"] == [None] and reproduced["logs"] == [summary["log"]]
+
+
+def test_paper_says_where_its_logs_went(capfd, tmp_path, monkeypatch):
+    logs = [{"mcap": str(tmp_path / f"{k}.mcap"), "rrd": str(tmp_path / f"{k}.rrd")} for k in range(3)]
+    monkeypatch.setattr(paper, "section6", lambda run: {"rows": [{"log": log} for log in logs[:2]]})
+    monkeypatch.setattr(paper, "section7", lambda run: {"rows": [{"log": logs[2]}]})
+    monkeypatch.setattr(paper, "format_report", lambda result: "the tables")
+    status, out, _ = run_cli(capfd, "paper", "--log-dir", str(tmp_path))
+    assert status == 0 and out.splitlines() == ["the tables", f"logs: 3 runs, 6 files (.mcap record, .rrd view) in {tmp_path}/"]
+
+
+@pytest.mark.parametrize("args", [
+    ["robots", "--bogus"], ["info", "no_such_robot"], ["sim", "--scenario", "moon"], ["paper", "--backend", "gpu"],
+    ["codegen", "no_such_robot", "-o", "x"], ["report", "missing.mcap"], ["replay", "missing.mcap", "--json"],
+    ["replay", "missing.mcap"],
+])
+def test_bad_input_is_status_2_on_every_subcommand(capfd, tmp_path, monkeypatch, args):
+    monkeypatch.chdir(tmp_path)
+    try:
+        status = main(args)
+    except SystemExit as exited:  # argparse refuses an unknown option itself
+        status = exited.code
+    out, err = capfd.readouterr()
+    assert status == 2 and out == "" and err.startswith("fdo-pin: ") and len(err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_version_and_python_dash_m(tmp_path):
+    for command in ([sys.executable, "-m", "fdo_pin", "--version"], [sys.executable, "-m", "fdo_pin.cli", "--version"]):
+        result = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, check=False)
+        assert result.returncode == 0 and result.stdout.strip() == f"fdo-pin {__version__}"
+
+
+def test_chain_picks_baxters_left_arm_and_locks_the_rest(capfd):
+    status, out, err = run_cli(capfd, "info", str(BAXTER), "--chain", "torso:left_gripper", "--lock", "head_pan=0.5",
+                               "--json")
+    assert status == 0, err
+    info = strict_loads(out)
+    assert [j["name"] for j in info["joints"]] == ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1",
+                                                   "left_w2"]
+    assert info["locked"]["head_pan"] == 0.5 and info["locked"]["right_s1"] == 0.0  # --lock overrides the default
+    assert {"l_gripper_l_finger_joint", "l_gripper_r_finger_joint"} <= set(info["locked"])  # the mimic pair too
+    robot = load_robot("baxter_left_arm")
+    assert robot.chain == ("torso", "left_gripper") and robot.joint_names == tuple(j["name"] for j in info["joints"])
+    wrist = ElementTree.parse(BAXTER).getroot().find("link[@name='left_wrist']/inertial/mass")
+    assert robot.link_masses["left_w2"] > float(wrist.get("value")) + 0.1  # hand and gripper ride on it as a payload
+
+
+def test_chain_default_lock_is_zero_clipped_into_the_limits(write_urdf):
+    path = write_urdf(robot_xml(joint("a", "base", "l1"), link("l1"),
+                                joint("side", "base", "l2", extra="").replace('lower="-1.5"', 'lower="0.2"'), link("l2")))
+    robot = load_robot(path, chain=("base", "l1"))
+    assert robot.joint_names == ("a",) and robot.locked == {"side": 0.2}
+
+
+@pytest.mark.parametrize("chain, message", [
+    ("torso:no_such_link", "no link 'no_such_link'"),
+    ("left_gripper:torso", "link 'torso' is not below link 'left_gripper'"),
+    ("right_wrist:left_gripper", "link 'left_gripper' is not below link 'right_wrist'"),
+    ("torso", "expected BASE_LINK:TIP_LINK"),
+])
+def test_bad_chains_are_one_line_and_status_2(capfd, chain, message):
+    try:
+        status = main(["info", str(BAXTER), "--chain", chain])
+    except SystemExit as exited:
+        status = exited.code
+    out, err = capfd.readouterr()
+    assert status == 2 and message in err and len(err.strip().splitlines()) == 1 and out == ""
+
+
+def test_baxter_left_arm_runs_the_stress_scenario(capfd):
+    status, out, err = run_cli(capfd, "sim", "baxter_left_arm", "--scenario", "stress", "--duration", "1.2",
+                               "--no-log", "--json")
+    assert status == 0, err
+    summary = strict_loads(out)
+    assert summary["robot"] == "baxter_left_arm" and len(summary["joints"]) == 7

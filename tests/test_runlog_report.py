@@ -24,6 +24,7 @@ from fdo_pin.runlog import open_run_log
 from fdo_pin.runlog.cdr import encode_joint_states
 from fdo_pin.runlog.cdr_decode import decode_joint_states
 from fdo_pin.runlog.commands import add_log_arguments, run_log_for
+from fdo_pin.runlog.figures import LOG_SCALE_SPAN, spans_decades
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
 from fdo_pin.scenarios import make_scenario
 from fdo_pin.simulate import SIGNALS
@@ -216,6 +217,28 @@ def test_png_writes_the_four_figures_and_never_overwrites(runs, tmp_path, capsys
     assert cli(["report", *paths, "--png", str(figures)]) == 2
     assert "already holds" in capsys.readouterr().err
     assert {name: (figures / name).read_bytes() for name in names} == contents
+
+
+def test_png_draws_each_robot_on_its_own_axes(runs, tmp_path, capsys):
+    robot = load_robot("paper_3joint", lock={"joint3": 0.0})
+    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=1.1)
+    with open_run_log(tmp_path / "logs", robot.name, "pd", rrd=False) as log:
+        run(robot, "pd", scenario, sinks=log.sinks)
+    figures = tmp_path / "figures"
+    assert cli(["report", str(runs["pd"][1]), str(log.mcap_path), "--png", str(figures)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in figures.iterdir()) == ["paper_2dof", "paper_3joint"]
+    for folder in figures.iterdir():
+        assert sorted(p.name for p in folder.iterdir()) == ["disturbance.png", "error.png", "torque.png", "tracking.png"]
+
+
+def test_error_plots_turn_logarithmic_when_errors_span_decades(runs):
+    records = {name: read_run_log(path) for name, (_, path) in runs.items()}  # the panels from 1 s on
+    e = {name: (r.signals["q"] - r.signals["q_ref"])[r.t >= 1.0, 0] for name, r in records.items()}
+    rms = {name: float(np.sqrt(np.mean(values**2))) for name, values in e.items()}
+    assert rms["pd"] > LOG_SCALE_SPAN * rms["fdo-ntsmc"]  # PD against FDO-NTSMC on the paper arm
+    assert spans_decades([e["fdo-ntsmc"], e["pd"]])
+    assert not spans_decades([e["pd"], 3 * e["pd"]]) and not spans_decades([e["pd"]])
 
 
 def test_png_without_matplotlib_is_one_line(runs, tmp_path, monkeypatch, capsys):

@@ -20,7 +20,8 @@ from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
 from fdo_pin.runlog.schema import SCALAR_ENTITIES
-from fdo_pin.runlog.view_urdf import GHOST_RGBA, ghost_view_urdf, robot_view_urdf
+from fdo_pin.runlog.rerun_log import camera, link_bounds
+from fdo_pin.runlog.view_urdf import GHOST_RGBA, GHOST_SCALE, ghost_view_urdf, robot_view_urdf
 from fdo_pin.scenarios import make_scenario
 
 CONTROLLER = "fdo-ntsmc"
@@ -130,6 +131,35 @@ def test_view_urdfs_use_absolute_meshes_and_a_translucent_ghost():
     assert ghost_meshes and all("/collision/" in name and Path(name).is_file() for name in ghost_meshes)
     colours = {color.get("rgba") for visual in ghost.iter("visual") for color in visual.iter("color")}
     assert colours == {GHOST_RGBA} and float(GHOST_RGBA.split()[3]) < 1
+    robot_scales = {mesh.get("scale") for mesh in robot_view_urdf(text, urdf.parent, urdf).iter("mesh")}
+    assert robot_scales == {None} and {mesh.get("scale") for mesh in ghost.iter("mesh")} == {
+        " ".join([repr(GHOST_SCALE)] * 3)}  # slightly larger than the robot: no z-fighting where they coincide
+
+
+def test_ghost_primitives_are_scaled_about_their_origin():
+    text = ('<robot name="r"><link name="a"><visual><geometry><box size="1 2 3"/></geometry></visual>'
+            '<visual><geometry><cylinder radius="0.5" length="2"/></geometry></visual></link></robot>')
+    ghost = ghost_view_urdf(text, None, "r")
+    assert [float(x) for x in ghost.find(".//box").get("size").split()] == pytest.approx([1.03, 2.06, 3.09])
+    cylinder = ghost.find(".//cylinder")
+    assert (float(cylinder.get("radius")), float(cylinder.get("length"))) == pytest.approx((0.515, 2.06))
+
+
+@pytest.mark.parametrize("name", ["ur5", "paper_2dof"])
+def test_the_camera_frames_every_link_from_outside(name):
+    import pinocchio as pin
+
+    robot = load_robot(name)
+    low, high = link_bounds(robot)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.pinocchio_q(np.zeros(robot.dof)))
+    for placement in data.oMf:
+        assert np.all(low - 1e-12 <= placement.translation) and np.all(placement.translation <= high + 1e-12)
+    eye = camera((low, high))
+    position = np.array(eye.position.as_arrow_array().to_pylist()[0])
+    target = np.array(eye.look_target.as_arrow_array().to_pylist()[0])
+    assert np.allclose(target, (low + high) / 2)
+    assert np.linalg.norm(position - target) >= 2 * np.linalg.norm(high - low) / 2  # the whole box in view
 
 
 def test_unfound_mesh_keeps_its_uri():

@@ -8,6 +8,7 @@ every logged quantity as a time series.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import tempfile
 from pathlib import Path
 
 from ..errors import FdoPinError
+from ..robot import load_robot
 from .batching import batch_capacity, split_into_batches
 from .reader import read_run_log
 from .rerun_log import RerunWriter, RobotView
@@ -27,8 +29,12 @@ def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> None:
     urdf = record.attachments.get(str(run["urdf_attachment"]))
     if urdf is None:
         raise FdoPinError(mcap_path, f"the URDF attachment {run['urdf_attachment']!r} is missing")
-    view = RobotView(str(run["robot"]), urdf.decode("utf-8"), Path(str(run["urdf_path"])).parent,
-                     tuple(run["joints"]), dict(run["locked"]))
+    with tempfile.TemporaryDirectory(prefix="fdo-pin-replay-") as folder:  # the logged robot, for the camera
+        copy = Path(folder) / Path(str(run["urdf_path"])).name
+        copy.write_bytes(urdf)
+        robot = load_robot(copy, lock=dict(run["locked"]))
+        view = RobotView.of_robot(robot, urdf_dir=Path(str(run["urdf_path"])).parent)
+    view = dataclasses.replace(view, name=str(run["robot"]))
     try:
         os.close(os.open(rrd_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
     except FileExistsError:

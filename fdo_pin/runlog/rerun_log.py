@@ -12,8 +12,8 @@ What it holds (timeline ``sim_time``, a duration, = simulation time):
   (:data:`fdo_pin.runlog.schema.SCALAR_ENTITIES`), each with one series per joint;
 * recording properties ``fdo_pin`` (the run's metadata, JSON texts) and, at the end,
   ``fdo_pin_status`` (``complete`` / ``stopped: ...`` / ``incomplete: ...``);
-* a default blueprint: the 3D view beside plots of tracking error, torque (applied and commanded),
-  disturbance vs estimate, and the sliding surface.
+* a default blueprint: the 3D view, its camera framing the robot (:func:`camera`), beside plots of
+  tracking error, torque (applied and commanded), disturbance vs estimate, and the sliding surface.
 
 Data is sent in columns, a batch at a time; rerun writes it to the file from a background thread.
 """
@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 from rerun.urdf import UrdfTree
@@ -48,29 +49,55 @@ RUN_PROPERTY = "fdo_pin"
 STATUS_PROPERTY = "fdo_pin_status"
 
 
+def link_bounds(robot: Robot, samples: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper corners (m, base frame) of the box holding every link frame's origin, by
+    Pinocchio's forward kinematics at q = 0 and at ``samples`` random configurations within the limits."""
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(0)
+    bodies = [index for index, frame in enumerate(model.frames) if frame.type == pin.FrameType.BODY]
+    points = []
+    for q in [np.zeros(robot.dof)] + [robot.sample_configuration(rng) for _ in range(samples)]:
+        pin.framesForwardKinematics(model, data, robot.pinocchio_q(q))
+        points += [data.oMf[index].translation.copy() for index in bodies]  # oMf is overwritten by the next call
+    return np.min(points, axis=0), np.max(points, axis=0)
+
+
+def camera(bounds: tuple[np.ndarray, np.ndarray]) -> rrb.EyeControls3D:
+    """An orbiting camera looking at the centre of ``bounds`` from outside it, z up: at 2.5 bounding-sphere
+    radii (at least 0.3 m) along a diagonal from the front right, so that the whole box is in view."""
+    low, high = (np.asarray(corner, dtype=float) for corner in bounds)
+    center, radius = (low + high) / 2, max(float(np.linalg.norm(high - low)) / 2, 0.3)
+    direction = np.array([1.0, -1.0, 0.6]) / np.linalg.norm([1.0, -1.0, 0.6])
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=center + 2.5 * radius * direction,
+                             look_target=center, eye_up=(0.0, 0.0, 1.0))
+
+
 @dataclass(frozen=True)
 class RobotView:
-    """What the viewer needs of a robot: its URDF text and folder, joint order, locked joints."""
+    """What the viewer needs of a robot: its URDF text and folder, joint order, locked joints, and the
+    box its links occupy (:func:`link_bounds`) for the camera."""
 
     name: str
     urdf_text: str
     urdf_dir: Path | None  # for relative mesh paths; None if unknown
     joint_names: tuple[str, ...]
+    bounds: tuple[np.ndarray, np.ndarray]  # m
     locked: dict[str, float] = field(default_factory=dict)  # joint -> rad or m
 
     @classmethod
-    def of_robot(cls, robot: Robot) -> RobotView:
-        """The view of a loaded :class:`~fdo_pin.robot.Robot`."""
-        return cls(robot.name, robot.urdf_path.read_text(encoding="utf-8"), robot.urdf_path.parent,
-                   tuple(robot.joint_names), dict(robot.locked))
+    def of_robot(cls, robot: Robot, urdf_dir: Path | None = None) -> RobotView:
+        """The view of a loaded :class:`~fdo_pin.robot.Robot` (meshes relative to ``urdf_dir``, default
+        the URDF's folder)."""
+        return cls(robot.name, robot.urdf_path.read_text(encoding="utf-8"), urdf_dir or robot.urdf_path.parent,
+                   tuple(robot.joint_names), link_bounds(robot), dict(robot.locked))
 
 
-def default_blueprint(robot_name: str) -> rrb.Blueprint:
-    """The 3D view beside plots of tracking error, torque, disturbance vs estimate, and s."""
+def default_blueprint(view: RobotView) -> rrb.Blueprint:
+    """The 3D view, framing the robot, beside plots of tracking error, torque, disturbance vs estimate, and s."""
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"{robot_name}: robot, reference ghost", origin="/",
-                              contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"]),
+            rrb.Spatial3DView(name=f"{view.name}: robot, reference ghost", origin="/",
+                              contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"], eye_controls=camera(view.bounds)),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin="/controller/tracking_error"),
                 rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/",
@@ -125,7 +152,7 @@ class RerunWriter:
     def start(self, view: RobotView, metadata: dict[str, object]) -> None:
         """Open the file, send the blueprint, the run's metadata and both robot models."""
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        stream.save(self.path, default_blueprint=default_blueprint(view.name))
+        stream.save(self.path, default_blueprint=default_blueprint(view))
         self._stream = stream
         stream.send_property(RUN_PROPERTY, rr.AnyValues(**encode_metadata(metadata)))
         with tempfile.TemporaryDirectory(prefix="fdo-pin-view-") as folder:

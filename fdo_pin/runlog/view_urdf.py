@@ -8,7 +8,8 @@ keeps its URI (rerun then warns and draws that link without it).
 
 The *ghost* copy (the reference pose) draws each link's collision shapes where it has any (much
 lighter than the visual meshes: 136 KB against 11 MB for the Panda), else its visuals, all in one
-translucent colour.
+translucent colour and :data:`GHOST_SCALE` times larger, so that where it coincides with the robot
+(zero tracking error) its surfaces lie just outside the robot's instead of z-fighting with them.
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ from ..catalog import package_dirs
 from ..errors import FdoPinError
 
 GHOST_RGBA = "0.25 0.55 1.0 0.3"  # linear RGB and alpha of the reference-pose ghost
+GHOST_SCALE = 1.03  # ghost geometry scaled about each shape's own origin
+_SIZE_ATTRIBUTES = {"mesh": ("scale",), "box": ("size",), "cylinder": ("radius", "length"), "sphere": ("radius",),
+                    "capsule": ("radius", "length")}
 
 
 def resolve_mesh_uri(uri: str, urdf_dir: Path | None, search_dirs: list[Path]) -> str:
@@ -61,8 +65,13 @@ def robot_view_urdf(urdf_text: str, urdf_dir: Path | None, source: object) -> El
     return root
 
 
+def _scaled(text: str | None, default: str, factor: float) -> str:
+    return " ".join(repr(float(value) * factor) for value in (text or default).split())
+
+
 def ghost_view_urdf(urdf_text: str, urdf_dir: Path | None, source: object) -> ElementTree.Element:
-    """The reference ghost: collision shapes drawn as visuals where a link has them, one translucent colour."""
+    """The reference ghost: collision shapes drawn as visuals where a link has them, one translucent
+    colour, every shape :data:`GHOST_SCALE` times larger (mesh ``scale``, box ``size``, radii, lengths)."""
     root = _parse(urdf_text, source)
     for link in root.iter("link"):
         collisions = link.findall("collision")
@@ -76,6 +85,10 @@ def ghost_view_urdf(urdf_text: str, urdf_dir: Path | None, source: object) -> El
                 visual.remove(material)
             material = ElementTree.SubElement(visual, "material", name="fdo_pin_reference_ghost")
             ElementTree.SubElement(material, "color", rgba=GHOST_RGBA)
+            for shape in visual.iter():
+                for attribute in _SIZE_ATTRIBUTES.get(shape.tag, ()):
+                    if shape.get(attribute) is not None or attribute == "scale":  # a mesh's scale defaults to 1
+                        shape.set(attribute, _scaled(shape.get(attribute), "1 1 1", GHOST_SCALE))
     _resolve_meshes(root, urdf_dir)
     return root
 
