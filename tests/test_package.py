@@ -30,9 +30,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="session")
 def wheel(tmp_path_factory) -> Path:
-    """The wheel of this tree, built once per session."""
-    out = tmp_path_factory.mktemp("wheel")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", str(ROOT), "-w", str(out)],
+    """The wheel of this tree, built once per session from a clean copy of it (setuptools' in-tree
+    ``build/`` could otherwise carry a module deleted since into the wheel)."""
+    source, out = tmp_path_factory.mktemp("source") / "fdo-pin", tmp_path_factory.mktemp("wheel")
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "*.egg-info", "logs", "out", "__pycache__", ".pytest_cache"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", str(source), "-w", str(out)],
                    check=True, capture_output=True)
     [built] = out.glob("fdo_pin-*.whl")
     return built

@@ -5,6 +5,7 @@
 * :mod:`.schema`: what is recorded where (topics, rerun entities, metadata);
 * :mod:`.batching`: samples gathered into 0.25 s batches, written in bulk;
 * :mod:`.cdr` / :mod:`.cdr_decode`: bulk CDR encoding and exact decoding of the fixed layouts;
+* :mod:`.tf_tree`: the robot's link transforms for ``/tf_static`` and ``/tf``, in bulk;
 * :mod:`.mcap_log`, :mod:`.rerun_log` (with :mod:`.view_urdf`): the two writers;
 * :mod:`.reader`: an MCAP back to arrays, truncated logs included;
 * :mod:`.report`, :mod:`.figures`, :mod:`.replay`: summaries, plots and the viewer, from logs alone;
