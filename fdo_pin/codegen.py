@@ -25,7 +25,7 @@ import numpy as np
 
 from . import __version__
 from .controllers import Controller
-from .controllers.base import DIAGNOSTICS
+from .controllers.base import STATUS_TEXT
 from .dynamics import Dynamics, dynamics_functions
 from .robot import Robot
 
@@ -98,6 +98,12 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         f" * {p}_step(q, v, q_ref, v_ref, a_ref, state, params, tau, state_next, diagnostics, work)",
         " * is one control period: tau is the saturated torque to hold until the next call. It allocates",
         " * nothing and touches no global state; give each thread its own workspace.",
+        " *",
+        " * Every entry point returns a status:",
+        *[f" *   {code}: {text}" for code, text in STATUS_TEXT.items()],
+        " * On a non-zero status tau is the safe torque 0 on every joint and state_next = state: no NaN",
+        " * or Inf ever becomes a torque. Treat it as a fault and stop the arm (brakes / safe stop).",
+        " * -1 means the CasADi-generated code itself failed (it never does for these functions).",
         " */",
         f"#ifndef {P}_STEP_H",
         f"#define {P}_STEP_H",
@@ -133,8 +139,8 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         lines.append(f"#define {P}_STATE_Z 0  /* [{n}] rad/s^2: NDO state z, T_hat = z + L v (D21) */")
     lines.append("")
     lines.append("/* Diagnostics vector. */")
-    for index, name in enumerate(DIAGNOSTICS):
-        lines.append(f"#define {P}_DIAGNOSTICS_{name.upper()} {index * n}  /* [{n}] */")
+    for index, signal in enumerate(controller.diagnostics):
+        lines.append(f"#define {P}_DIAGNOSTICS_{signal.name.upper()} {index * n}  /* [{n}] {signal.unit}: {signal.doc} */")
     lines += [
         "",
         "/* Default parameters for this robot (sized for the `paper` scenario's reference). */",
@@ -157,8 +163,8 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
         f"    {p}_workspace* work);",
         "",
         "/* The same step over one buffer io (offsets below): reads q, v, q_ref, v_ref, a_ref, state and",
-        " * params, writes tau, state_next and diagnostics, then copies state_next into state, so calling",
-        " * it once per period advances the controller with no copying by the caller. */",
+        " * params, writes tau, state_next, diagnostics and the status (as a double), then copies state_next",
+        " * into state, so calling it once per period advances the controller with no copying by the caller. */",
         *[f"#define {P}_IO_{name.upper()} {offset}" for name, offset in io_offsets(generated).items()],
         f"int {p}_step_io(casadi_real* io, {p}_workspace* work);",
         "",
@@ -174,7 +180,7 @@ def io_offsets(generated: GeneratedController) -> dict[str, int]:
     for name in ("q", "v", "q_ref", "v_ref", "a_ref"):
         sizes[name] = n
     sizes.update(state=generated.state_size, params=generated.param_size, tau=n,
-                 state_next=generated.state_size, diagnostics=generated.diagnostics_size)
+                 state_next=generated.state_size, diagnostics=generated.diagnostics_size, status=1)
     offsets, start = {}, 0
     for name, size in sizes.items():
         offsets[name] = start
@@ -193,10 +199,12 @@ int {p}_step(const casadi_real* q, const casadi_real* v, const casadi_real* q_re
     const casadi_real* v_ref, const casadi_real* a_ref, const casadi_real* state,
     const casadi_real* params, casadi_real* tau, casadi_real* state_next,
     casadi_real* diagnostics, {p}_workspace* work) {{
+  casadi_real status = 0;
   work->arg[0] = q; work->arg[1] = v; work->arg[2] = q_ref; work->arg[3] = v_ref;
   work->arg[4] = a_ref; work->arg[5] = state; work->arg[6] = params;
-  work->res[0] = tau; work->res[1] = state_next; work->res[2] = diagnostics;
-  return {p}(work->arg, work->res, work->iw, work->w, 0);
+  work->res[0] = tau; work->res[1] = state_next; work->res[2] = diagnostics; work->res[3] = &status;
+  if ({p}(work->arg, work->res, work->iw, work->w, 0)) return -1;
+  return (int)status;
 }}
 
 int {p}_initial_state_from(const casadi_real* v0, const casadi_real* params, casadi_real* state,
@@ -210,6 +218,7 @@ int {p}_step_io(casadi_real* io, {p}_workspace* work) {{
   int status = {p}_step(io + {P}_IO_Q, io + {P}_IO_V, io + {P}_IO_Q_REF, io + {P}_IO_V_REF, io + {P}_IO_A_REF,
       io + {P}_IO_STATE, io + {P}_IO_PARAMS, io + {P}_IO_TAU, io + {P}_IO_STATE_NEXT, io + {P}_IO_DIAGNOSTICS, work);
   memcpy(io + {P}_IO_STATE, io + {P}_IO_STATE_NEXT, {P}_STATE_SIZE * sizeof(casadi_real));
+  io[{P}_IO_STATUS] = status;
   return status;
 }}
 """
@@ -223,7 +232,7 @@ def describe_generated(controller: Controller) -> GeneratedController:
         "iw": max(f.sz_iw() for f in functions), "w": max(f.sz_w() for f in functions),
     }
     return GeneratedController(controller.step.name(), controller.dof, controller.state_size, controller.layout.size,
-                               len(DIAGNOSTICS) * controller.dof, sizes)
+                               len(controller.diagnostics) * controller.dof, sizes)
 
 
 def generate_controller(robot: Robot, controller: Controller, defaults: np.ndarray, out_dir: Path) -> tuple[

@@ -142,15 +142,16 @@ class CompiledController:
         self._pointers = (self._io.ctypes.data, self._work.ctypes.data)
 
     def step(self, q, v, q_ref, v_ref, a_ref, state, params):
-        """One control period through the compiled C (same outputs as the CasADi Function)."""
+        """One control period through the compiled C: ``(τ, state, diagnostics, status)`` as the
+        CasADi Function gives them."""
         np.concatenate((q, v, q_ref, v_ref, a_ref), out=self._inputs)
         if state is not self._state:
             self._state[:] = state
         self._params[:] = params  # always: a caller may change its gains in place
         status = self._call(*self._pointers)
-        if status != 0:
+        if status < 0:
             raise RuntimeError(f"{self.generated.prefix}_step_io returned {status}")
-        return self._tau.copy(), self._state, self._diagnostics.copy()
+        return self._tau.copy(), self._state, self._diagnostics.copy(), status
 
 
 BACKENDS = ("auto", "compiled", "casadi")

@@ -4,8 +4,9 @@ Per control sample k (t_k = k·dt):
 
 1. measure: q, q̇ of the plant (plus seeded noise and encoder quantization, if any);
    a NaN or Inf measurement stops the run;
-2. control: ``τ_k, state_{k+1}, diagnostics = step(q, q̇, q_ref, q̇_ref, q̈_ref, state_k, params)``;
-   a NaN torque stops the run and is never applied;
+2. control: ``τ_k, state_{k+1}, diagnostics, status = step(q, q̇, q_ref, q̇_ref, q̈_ref, state_k, params)``;
+   a non-zero status (non-finite input or command) or a non-finite torque stops the run, and that
+   torque is never applied;
 3. plant: RK4 over ``[t_k, t_{k+1}]`` with τ_k held;
 4. record: the sample goes to the sink. The true lumped disturbance ``T_d = q̈_true − f0 − b0 τ``
    (rad/s², equations.md §1) is computed from the plant's acceleration at t_k and the nominal model.
@@ -27,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from .controllers import Controller
+from .controllers.base import STATUS_OK, STATUS_TEXT
 from .plant import Plant, automatic_substeps
 from .robot import Robot
 from .scenarios import Scenario
@@ -89,18 +91,26 @@ class MemorySink:
         self.signals = {name: values[: self.count] for name, values in self.signals.items()}
 
 
-StepFunction = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]
+StepFunction = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]
 
 
 def casadi_step(controller: Controller) -> StepFunction:
-    """The controller step through CasADi's SX virtual machine, numpy in and out."""
+    """The controller step through CasADi's SX virtual machine: numpy in, ``(τ, state, diagnostics,
+    status)`` out."""
     function = controller.step
 
     def call(q, v, q_ref, v_ref, a_ref, state, params):
-        tau, state_next, diagnostics = function(q, v, q_ref, v_ref, a_ref, state, params)
-        return np.asarray(tau).ravel(), np.asarray(state_next).ravel(), np.asarray(diagnostics).ravel()
+        tau, state_next, diagnostics, status = function(q, v, q_ref, v_ref, a_ref, state, params)
+        return (np.asarray(tau).ravel(), np.asarray(state_next).ravel(), np.asarray(diagnostics).ravel(),
+                int(status))
 
     return call
+
+
+def split_diagnostics(controller: Controller, diagnostics: np.ndarray) -> dict[str, np.ndarray]:
+    """``name -> n values`` for the blocks of a step's diagnostics output (:attr:`Controller.diagnostics`)."""
+    n = controller.dof
+    return {signal.name: diagnostics[i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)}
 
 
 def simulate(
@@ -152,7 +162,10 @@ def simulate(
             if not math.isfinite(q_measured.sum() + v_measured.sum()):  # a NaN or ±inf anywhere
                 bad = int(np.flatnonzero(~(np.isfinite(q_measured) & np.isfinite(v_measured)))[0])
                 raise RunStopped(f"measured state is not finite at t = {t:.4f} s (joint {nominal.joint_names[bad]!r})")
-            tau, state, diagnostics = step(q_measured, v_measured, q_ref[k], v_ref[k], a_ref[k], state, params)
+            tau, state, diagnostics, code = step(q_measured, v_measured, q_ref[k], v_ref[k], a_ref[k], state, params)
+            if code != STATUS_OK:
+                raise RunStopped(f"controller step failed at t = {t:.4f} s: {STATUS_TEXT.get(code, code)}; "
+                                 "its torque was not applied")
             if not math.isfinite(tau.sum()):
                 bad = int(np.flatnonzero(~np.isfinite(tau))[0])
                 raise RunStopped(
@@ -164,8 +177,7 @@ def simulate(
             nominal_acceleration = pin.aba(nominal.model, nominal_data, q_pin, v, tau)
             sample = {
                 "q": q, "v": v, "q_ref": q_ref[k], "v_ref": v_ref[k], "a_ref": a_ref[k], "tau": tau,
-                "s": diagnostics[:n], "omega": diagnostics[n : 2 * n], "tau_command": diagnostics[2 * n : 3 * n],
-                "weight_norm": diagnostics[3 * n : 4 * n], "td": acceleration - nominal_acceleration,
+                "td": acceleration - nominal_acceleration, **split_diagnostics(controller, diagnostics),
             }
             for sink in sinks:
                 sink.write(t, sample)

@@ -102,8 +102,12 @@ int main(void) {
   for (int k = 0; k < 10000; ++k) {
     for (int i = 0; i < 5; ++i) for (int j = 0; j < %(PREFIX)s_DOF; ++j) in[i][j] = sample(k + i + j);
     for (int j = 0; j < %(PREFIX)s_STATE_SIZE; ++j) st[j] = sample(k + j);
-    if (%(prefix)s_step(in[0], in[1], in[2], in[3], in[4], st, params, tau, out, diagnostics, &work)) return 1;
-    for (int j = 0; j < %(PREFIX)s_DOF; ++j) checksum += isfinite(tau[j]) ? tau[j] : 0.0;
+    const int status = %(prefix)s_step(in[0], in[1], in[2], in[3], in[4], st, params, tau, out, diagnostics, &work);
+    if (status < 0 || status > 2) return 1;
+    for (int j = 0; j < %(PREFIX)s_DOF; ++j) {
+      if (!isfinite(tau[j]) || (status != 0 && tau[j] != 0.0)) return 2;  /* never a non-finite torque */
+      checksum += tau[j];
+    }
   }
   printf("%%g\n", checksum);
   return 0;

@@ -17,7 +17,7 @@ def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):
     first = compiled_controller(robot, "pd")
     second = compiled_controller(robot, "pd")
     assert not first.from_cache and second.from_cache and first.library_path == second.library_path
-    tau, _, _ = second.step(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(0),
+    tau, _, _, _ = second.step(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(0),
                             np.array([1e-3, 100, 100, 400, 400, 100, 100, 0]))
     assert np.allclose(tau, [100.0, 100.0])  # −k_P e = +400 N·m, saturated at the 100 N·m limit
 

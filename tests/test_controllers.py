@@ -82,7 +82,7 @@ def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scena
         q_ref, v_ref, a_ref = q + rng.normal(0, 0.05, n), v + rng.normal(0, 0.05, n), rng.normal(size=n)
         mu, weights = v + rng.normal(0, 0.01, n), rng.normal(0, 5, (rules, n))
         state = np.concatenate([mu, weights.reshape(-1, order="F")])
-        tau, state_next, diagnostics = (np.asarray(x).ravel() for x in controller.step(
+        tau, state_next, diagnostics, _ = (np.asarray(x).ravel() for x in controller.step(
             q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values)))
         expected = hand_fdo_ntsmc(robot, values, kind, q, v, q_ref, v_ref, a_ref, mu, weights)
         for ours, theirs in zip((tau, state_next, diagnostics), expected):
@@ -120,7 +120,7 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
         controller = build_controller(robot, name)
         values = controller_values(robot, controller, scenario)
         state = np.zeros(controller.state_size)
-        tau, _, diagnostics = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
+        tau, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
         return np.asarray(tau).ravel(), np.asarray(diagnostics).ravel(), values
 
     tau, _, p = step("pd")
@@ -147,7 +147,7 @@ def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
     values = controller_values(robot, controller, make_scenario(robot, "stress"))
     values["kp"] = np.full(6, 1e4)
     q = np.zeros(6)
-    tau, _, diagnostics = controller.step(q, q, q + 1.0, q, q, np.zeros(0), controller.layout.pack(values))
+    tau, _, diagnostics, _ = controller.step(q, q, q + 1.0, q, q, np.zeros(0), controller.layout.pack(values))
     assert np.allclose(np.asarray(tau).ravel(), robot.effort_limit)
     assert np.allclose(np.asarray(diagnostics).ravel()[12:18], 1e4)
 
@@ -177,5 +177,32 @@ def test_every_registered_controller_builds_a_step_with_the_contract():
     for name in REGISTRY:
         controller = build_controller(robot, name)
         assert controller.step.name_in() == ["q", "v", "q_ref", "v_ref", "a_ref", "state", "params"]
-        assert controller.step.name_out() == ["tau", "state_next", "diagnostics"]
+        assert controller.step.name_out() == ["tau", "state_next", "diagnostics", "status"]
         assert controller.step.size1_out(2) == 4 * robot.dof
+
+
+@pytest.mark.parametrize("name", list(REGISTRY))
+def test_a_non_finite_input_gives_the_fault_status_and_the_safe_zero_torque(name):
+    robot = load_robot("ur5")
+    controller = build_controller(robot, name)
+    values = controller_values(robot, controller, make_scenario(robot, "stress"))
+    params = controller.layout.pack(values)
+    rng = np.random.default_rng(11)
+    n = robot.dof
+    inputs = [robot.sample_configuration(rng), rng.normal(size=n), *(rng.normal(size=n) for _ in range(3)),
+              np.asarray(controller.initial_state(np.zeros(n), values), dtype=float)]
+    tau, state_next, _, status = controller.step(*inputs, params)
+    assert int(status) == 0 and np.all(np.isfinite(np.asarray(tau)))
+    for slot in range(len(inputs)):
+        if inputs[slot].size == 0:
+            continue
+        for bad in (np.nan, np.inf, -np.inf):
+            broken = [x.copy() for x in inputs]
+            broken[slot][rng.integers(broken[slot].size)] = bad
+            tau, state_next, _, status = controller.step(*broken, params)
+            assert int(status) == 1, (slot, bad)
+            assert np.all(np.asarray(tau) == 0.0)
+            assert np.array_equal(np.asarray(state_next).ravel(), broken[5], equal_nan=True)
+    nan_gain = params.copy()
+    nan_gain[-1] = np.nan
+    assert int(controller.step(*inputs, nan_gain)[3]) == 1

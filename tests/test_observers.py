@@ -41,7 +41,7 @@ def _track_constant_disturbance(name, steps):
     data = robot.model.createData()
     history = []
     for _ in range(steps):
-        tau, state, diagnostics = controller.step(q, v, q, v, np.zeros(2), state, params)
+        tau, state, diagnostics, _ = controller.step(q, v, q, v, np.zeros(2), state, params)
         tau, state = np.asarray(tau).ravel(), np.asarray(state).ravel()
         history.append(np.asarray(diagnostics).ravel()[2:4])
         acceleration = pin.aba(robot.model, data, q, v, tau) + td

@@ -45,14 +45,25 @@ def test_nan_torque_stops_the_run_and_is_never_applied():
     calls = []
 
     def failing(*args):
-        tau, state, diagnostics = honest(*args)
+        tau, state, diagnostics, status = honest(*args)
         calls.append(1)
-        return (np.full_like(tau, np.nan) if len(calls) == 50 else tau), state, diagnostics
+        return (np.full_like(tau, np.nan) if len(calls) == 50 else tau), state, diagnostics, status
 
     sink = RecordingSink()
     with pytest.raises(RunStopped, match="non-finite torque at t = 0.0490 s .*not applied"):
         simulate(robot, controller, values, _short(robot), [sink], failing)
     assert sink.count == 49 and sink.status.startswith("stopped")
+
+
+def test_a_step_that_reports_a_fault_stops_the_run_and_its_torque_is_never_applied():
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, _short(robot))
+    values["k"] = np.full(2, np.inf)  # accepted by no validation; here it makes the command non-finite
+    sink = RecordingSink()
+    with pytest.raises(RunStopped, match="step failed at t = 0.0000 s: the torque command is not finite"):
+        simulate(robot, controller, values, _short(robot), [sink])
+    assert sink.count == 0 and sink.status.startswith("stopped")
 
 
 def test_nan_measured_state_stops_the_run():

@@ -2,13 +2,20 @@
 
 A controller is a pure discrete-time step, one CasADi Function::
 
-    step(q, v, q_ref, v_ref, a_ref, state, params) -> (tau, state_next, diagnostics)
+    step(q, v, q_ref, v_ref, a_ref, state, params) -> (tau, state_next, diagnostics, status)
 
 * ``tau`` (N·m) is the saturated torque to apply, held for one control period;
 * ``state`` is the observer's state (empty without an observer);
 * ``params`` packs every gain (:mod:`fdo_pin.parameters`), so gains change without new code;
-* ``diagnostics`` is ``[s; Ω; τ_command; ‖ŵ‖]``, n each: the sliding surface (NaN for laws
-  without one), the disturbance estimate (rad/s²), the unsaturated torque and the weight norms.
+* ``diagnostics`` stacks the controller's :attr:`Controller.diagnostics`, n values each (today
+  ``[s; Ω; τ_command; ‖ŵ‖]``: the sliding surface, NaN for laws without one, the disturbance
+  estimate in rad/s², the unsaturated torque and the weight norms);
+* ``status`` is :data:`STATUS_OK`, or :data:`STATUS_BAD_INPUT` when q, q̇, a reference or the state
+  holds a NaN or ±Inf (or a parameter is NaN), or :data:`STATUS_BAD_COMMAND` when the command came
+  out non-finite. On either error ``tau`` is the safe torque **zero** and ``state_next = state``:
+  nothing non-finite becomes a torque or poisons the observer. Zero, not the last good torque,
+  because the step keeps no memory of it and a fault means the caller must stop the arm anyway
+  (brakes or a safe stop); a stale torque held by a step that no longer sees the arm is not safe.
 
 Every law computes its torque from the nominal ``M0, C0 q̇ + G0`` of the robot; an observer's
 estimate enters as ``−M0 Ω`` (eq. 22 torque form, D20, D22), and the observer then advances
@@ -28,9 +35,31 @@ from ..dynamics import TreeModel, crba, rnea, tree_solve
 from ..observers import Observer, ObserverInputs
 from ..parameters import Parameter, ParameterLayout
 
-DIAGNOSTICS = ("s", "omega", "tau_command", "weight_norm")
 STEP_INPUTS = ("q", "v", "q_ref", "v_ref", "a_ref", "state", "params")
-STEP_OUTPUTS = ("tau", "state_next", "diagnostics")
+STEP_OUTPUTS = ("tau", "state_next", "diagnostics", "status")
+STATUS_OK, STATUS_BAD_INPUT, STATUS_BAD_COMMAND = 0, 1, 2
+STATUS_TEXT = {
+    STATUS_OK: "ok",
+    STATUS_BAD_INPUT: "a measured state, reference or controller state is not finite (or a parameter is NaN)",
+    STATUS_BAD_COMMAND: "the torque command is not finite",
+}
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A per-joint signal a controller publishes at every sample (n values)."""
+
+    name: str
+    unit: str
+    doc: str
+
+
+DIAGNOSTICS = (
+    Signal("s", "rad", "sliding surface (NaN for laws without one)"),
+    Signal("omega", "rad/s²", "disturbance estimate Ω (zero without an observer)"),
+    Signal("tau_command", "N·m", "torque command before saturation"),
+    Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (zero without weights)"),
+)
 
 COMMON_PARAMETERS = (
     Parameter("control_period", "s", "sample time h of the discrete step (observers integrate over it)"),
@@ -93,6 +122,25 @@ def saturate(x: ca.SX, limit: ca.SX) -> ca.SX:
     return ca.fmin(ca.fmax(x, -limit), limit)
 
 
+def all_finite(x: ca.SX) -> ca.SX:
+    """1 if every entry of ``x`` is finite, else 0 (a NaN or ±Inf anywhere).
+
+    ``Σ 2⁻¹⁰⁰⁰ |x_i|`` is NaN or Inf exactly when some entry is (the scale keeps finite sums from
+    overflowing), and ``< inf`` is false for both. CasADi folds ``x == x`` to 1, so a direct NaN
+    test would vanish from the graph; this one survives into the generated C (tested there).
+    """
+    if x.numel() == 0:
+        return ca.SX(1)
+    return ca.sum1(ca.fabs(ca.vec(x)) * 2.0**-1000) < np.inf
+
+
+def not_nan(x: ca.SX) -> ca.SX:
+    """1 if no entry of ``x`` is NaN (±Inf allowed: an unlimited effort is +inf)."""
+    if x.numel() == 0:
+        return ca.SX(1)
+    return ca.sum1(ca.fabs(ca.vec(x)) <= np.inf) == x.numel()  # every comparison with NaN is false
+
+
 def signed_power(x: ca.SX, exponent: ca.SX) -> ca.SX:
     """``x^[a] = sgn(x) |x|^a`` (equations.md notation)."""
     return ca.sign(x) * ca.fabs(x) ** exponent
@@ -110,6 +158,7 @@ class Controller:
     state_size: int
     step: ca.Function
     initial: ca.Function  # (v0, params) -> state at t = 0
+    diagnostics: tuple[Signal, ...] = DIAGNOSTICS  # the blocks of the step's diagnostics output, in order
 
     def check(self, values: Mapping[str, object], source: object) -> dict[str, np.ndarray]:
         """Validate a full set of parameter values (CLI/TOML edge)."""
@@ -165,12 +214,18 @@ def build_step(
         tau = saturate(tau_command, p["effort_limit"])
         nominal_acceleration = tree_solve(tree, mass_matrix, tau - nonlinear_effects)  # f0 + b0 u (eq. 4)
         state_next, weight_norms = observer.step(state, ObserverInputs(q, v, nominal_acceleration, dt, p))
+    inputs_ok = ca.logic_and(all_finite(ca.vertcat(q, v, q_ref, v_ref, a_ref, state)), not_nan(params))
+    status = ca.if_else(inputs_ok, ca.if_else(all_finite(tau_command), STATUS_OK, STATUS_BAD_COMMAND),
+                        STATUS_BAD_INPUT)
+    ok = status == STATUS_OK
+    tau = ca.if_else(ok, tau, zeros)  # the safe torque (see the module docstring)
+    state_next = ca.if_else(ok, state_next, state)
     surface = surface if surface is not None else ca.SX(np.full((n, 1), np.nan))
     diagnostics = ca.vertcat(surface, omega, tau_command, weight_norms)
     step = ca.Function(
         function_name or name.replace("-", "_"),
         [q, v, q_ref, v_ref, a_ref, state, params],
-        ca.cse([tau, state_next, diagnostics]),  # M0, C0 q̇ + G0 and the placements are built more than once
+        ca.cse([tau, state_next, diagnostics, status]),  # M0, C0 q̇ + G0 and the placements are built more than once
         list(STEP_INPUTS),
         list(STEP_OUTPUTS),
     )
