@@ -89,7 +89,7 @@ def measure(name: str, robot, folder: Path, compiler: str) -> dict:
     started = time.perf_counter()
     scenario = make_scenario(robot, "paper")
     controller = build_controller(robot, CONTROLLER, function_name=prefix)
-    params = controller.layout.pack(controller_values(robot, controller, scenario))
+    params = controller.layout.pack(controller_values(robot, controller, scenario.dt))
     _, ctrl_paths = generate_controller(robot, controller, params, out)
     gen_step = time.perf_counter() - started
 

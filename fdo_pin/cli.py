@@ -118,7 +118,7 @@ def _runner(args: argparse.Namespace):
     from .controllers import build_controller
     from .experiment import run
 
-    def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config"):
+    def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
                                       function_name=controller_prefix(robot, controller_name))
         step, backend, note = step_for_backend(robot, controller, args.backend)
@@ -126,7 +126,7 @@ def _runner(args: argparse.Namespace):
             print(f"fdo-pin: {note}", file=sys.stderr)
         with run_log_for(args, robot.name, controller_name) as log:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
-                          step_function=step, backend=backend, controller=controller)
+                          step_function=step, backend=backend, controller=controller, where=where)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
         return outcome
@@ -173,7 +173,8 @@ def command_sim(args: argparse.Namespace) -> int:
     if args.duration is not None:
         settings["duration"] = args.duration
     scenario = override_scenario(scenario, settings, config.path or "--duration")
-    outcome = _runner(args)(robot, args.controller, scenario, config.controller, config.path or "config")
+    outcome = _runner(args)(robot, args.controller, scenario, config.controller, config.path or "config",
+                            config.range_for(robot))
     summary = outcome.summary
     print(json.dumps(summary, indent=2) if args.json else _format_summary(summary))
     return 0

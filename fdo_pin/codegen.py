@@ -128,15 +128,11 @@ def _api_header(robot: Robot, controller: Controller, generated: GeneratedContro
     lines.append("/* State vector. */")
     if controller.observer is None:
         lines.append("/* (empty: this controller has no observer) */")
-    elif controller.observer.name == "fdo":
-        rules = controller.observer.rule_base.rules
-        lines += [
-            f"#define {P}_STATE_MU 0  /* [{n}] rad/s: FDO state mu (eq. 7) */",
-            f"#define {P}_STATE_WEIGHTS {n}  /* [{rules}x{n}] rad/s^2: W-hat, column-major, one column per joint "
-            f"({controller.observer.rule_base.kind} rule base, {rules} rules) */",
-        ]
-    else:
-        lines.append(f"#define {P}_STATE_Z 0  /* [{n}] rad/s^2: NDO state z, T_hat = z + L v (D21) */")
+    offset = 0
+    for block in controller.observer.state_blocks() if controller.observer is not None else ():
+        shape = f"{n}" if block.rows == 1 else f"{block.rows}x{n}"
+        lines.append(f"#define {P}_STATE_{block.name.upper()} {offset}  /* [{shape}] {block.unit}: {block.doc} */")
+        offset += block.rows * n
     lines.append("")
     lines.append("/* Diagnostics vector. */")
     for index, signal in enumerate(controller.diagnostics):

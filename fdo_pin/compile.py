@@ -54,15 +54,15 @@ def _file_bytes(path: Path | None) -> bytes:
 def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
     """sha256 over everything the library depends on (gains are inputs, so not them).
 
-    Besides the URDF, sidecar, locks, controller, rule base, versions, compiler and flags, the
-    key covers the serialized CasADi expression graph and the code generator's own source, so a
-    change in fdo-pin's code that changes the generated C never loads a stale library.
+    Besides the URDF, sidecar, locks, controller, versions, compiler and flags, the key covers
+    the serialized CasADi expression graph (so the observer's structure, e.g. its rule base) and
+    the code generator's own source, so a change in fdo-pin's code that changes the generated C
+    never loads a stale library.
     """
-    rule_base = getattr(controller.observer, "rule_base", None)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
     parts = [
         _file_bytes(robot.urdf_path), _file_bytes(robot.sidecar_path), repr(sorted(robot.locked.items())).encode(),
-        controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
+        controller.name.encode(), __version__.encode(), ca.__version__.encode(),
         compiler.encode(), version.encode(), " ".join(C_FLAGS + SHARED_FLAGS).encode(),
         controller.step.serialize().encode(), controller.initial.serialize().encode(),
         Path(codegen.__file__).read_bytes(),

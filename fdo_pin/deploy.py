@@ -92,7 +92,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
         generated: list[tuple[str, GeneratedController]] = []
         for name in dict.fromkeys(controller_names):
             controller = build_controller(robot, name, rule_base, function_name=controller_prefix(robot, name))
-            defaults = controller.layout.pack(controller_values(robot, controller, scenario))
+            defaults = controller.layout.pack(controller_values(robot, controller, scenario.dt))
             description, controller_paths = generate_controller(robot, controller, defaults, scratch)
             generated.append((name, description))
             paths += controller_paths

@@ -1,8 +1,9 @@
 """One run, assembled: robot + controller + gains + scenario -> closed loop -> summary.
 
-Gains come from, in order: the controller's defaults for this robot (torque-scaled, see
-:class:`~fdo_pin.controllers.base.DesignPoint`), the sidecar's ``[controller]`` table (shared keys,
-then ``[controller.<name>]``), then the user's config. All are validated here, once.
+Gains come from, in order: the controller's defaults for this robot (sized from the robot over its
+operating range and the control period, :mod:`fdo_pin.design`), the sidecar's ``[controller]``
+table (shared keys, then ``[controller.<name>]``), then the user's config. All are validated here,
+once.
 """
 
 from __future__ import annotations
@@ -13,15 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from . import __version__
-from .controllers import REGISTRY, Controller, DesignPoint, build_controller
+from .controllers import REGISTRY, Controller, build_controller, parameter_catalog
 from .controllers.base import COMMON_PARAMETERS
+from .design import OperatingRange, design_point, operating_range
 from .errors import FdoPinError
-from .fuzzy import RuleBase
 from .metrics import summarize
-from .observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver
 from .robot import Robot
 from .scenarios import Scenario
 from .simulate import MemorySink, Sink, StepFunction, simulate
@@ -32,16 +31,22 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-CONFIG_SECTIONS = ("controller", "scenario")
+CONFIG_SECTIONS = ("controller", "scenario", "operating_range")
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """A ``--config FILE.toml``: gain overrides and scenario settings (validated when applied)."""
+    """A ``--config FILE.toml``: gain overrides, scenario settings and the operating range the
+    default gains are sized over (each validated when applied)."""
 
     path: Path | None = None
     controller: Mapping = field(default_factory=dict)
     scenario: Mapping = field(default_factory=dict)
+    operating_range: Mapping = field(default_factory=dict)
+
+    def range_for(self, robot: Robot) -> OperatingRange:
+        """The operating range for ``robot``: its full range, narrowed by ``[operating_range]``."""
+        return operating_range(robot, self.operating_range, self.path or "config")
 
 
 def load_config(path: Path | None) -> RunConfig:
@@ -60,40 +65,13 @@ def load_config(path: Path | None) -> RunConfig:
     for section in CONFIG_SECTIONS:
         if not isinstance(document.get(section, {}), dict):
             raise FdoPinError(path, f"[{section}] must be a table")
-    return RunConfig(path, document.get("controller", {}), document.get("scenario", {}))
-
-
-def design_point(robot: Robot, scenario: Scenario) -> DesignPoint:
-    """Where default gains are sized: M0_ii at the reference's start, the reference's range."""
-    times = np.arange(scenario.steps + 1) * scenario.dt
-    q_ref, v_ref, _ = scenario.trajectory.evaluate(times)
-    data = robot.model.createData()
-    mass_matrix = pin.crba(robot.model, data, robot.pinocchio_q(q_ref[0]))
-    return DesignPoint(
-        dof=robot.dof,
-        inertia_scale=np.diag(mass_matrix).copy(),
-        effort_limit=robot.effort_limit.copy(),
-        control_period=scenario.dt,
-        position_low=q_ref.min(axis=0),
-        position_high=q_ref.max(axis=0),
-        speed_max=np.abs(v_ref).max(axis=0),
-    )
-
-
-def _all_parameter_names(dof: int) -> set[str]:
-    names = {p.name for p in COMMON_PARAMETERS}
-    for law, _, _ in REGISTRY.values():
-        names |= {p.name for p in law.parameters(dof)}
-    observers = (FuzzyDisturbanceObserver(RuleBase("per-joint", dof)), NonlinearDisturbanceObserver())
-    for observer in observers:
-        names |= {p.name for p in observer.parameters(dof)}
-    return names
+    return RunConfig(path, *(document.get(section, {}) for section in CONFIG_SECTIONS))
 
 
 def _apply(values: dict, table: Mapping, controller: Controller, source: object) -> None:
     """Shared keys apply where the controller has them; ``[<controller name>]`` sub-tables must match."""
     known = {p.name for p in controller.layout.parameters}
-    everything = _all_parameter_names(controller.dof)
+    everything = set(parameter_catalog(controller.dof)) | {p.name for p in COMMON_PARAMETERS}
     for key, value in table.items():
         if isinstance(value, Mapping):
             if key not in REGISTRY:
@@ -110,13 +88,15 @@ def _apply(values: dict, table: Mapping, controller: Controller, source: object)
 
 
 def controller_values(
-    robot: Robot, controller: Controller, scenario: Scenario, overrides: Mapping | None = None, source: object = "config"
+    robot: Robot, controller: Controller, control_period: float, overrides: Mapping | None = None,
+    source: object = "config", where: OperatingRange | None = None,
 ) -> dict[str, np.ndarray]:
-    """Defaults, then the sidecar's ``[controller]``, then ``overrides``; validated."""
-    for table, where in ((robot.controller_defaults, robot.sidecar_path), (overrides or {}, source)):
+    """Defaults for ``robot`` at ``control_period`` (s) over ``where`` (default: the full range),
+    then the sidecar's ``[controller]``, then ``overrides``; validated."""
+    for table, origin in ((robot.controller_defaults, robot.sidecar_path), (overrides or {}, source)):
         if "control_period" in table:
-            raise FdoPinError(where, "set the control period with the scenario's dt, not control_period")
-    values: dict = dict(controller.default_values(design_point(robot, scenario)))
+            raise FdoPinError(origin, "set the control period with the scenario's dt, not control_period")
+    values: dict = dict(controller.default_values(design_point(robot, control_period, where)))
     _apply(values, robot.controller_defaults, controller, robot.sidecar_path)
     _apply(values, overrides or {}, controller, source)
     checked_source = source if overrides else (robot.sidecar_path or robot.urdf_path)
@@ -141,10 +121,11 @@ def run(
     backend: str = "casadi",
     rule_base: str | None = None,
     controller: Controller | None = None,
+    where: OperatingRange | None = None,
 ) -> RunOutcome:
     """Simulate one controller on one scenario and summarize it from the record."""
     controller = controller or build_controller(robot, controller_name, rule_base)
-    values = controller_values(robot, controller, scenario, overrides, source)
+    values = controller_values(robot, controller, scenario.dt, overrides, source, where)
     memory = MemorySink(scenario.steps + 1, robot.dof)
     wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend)
     summary = run_summary(robot, controller, values, scenario, memory)

@@ -3,6 +3,13 @@
 ``Ω(x | ŵ) = ŵᵀ ξ(x)`` with normalized basis functions
 ``ξ_j(x) = Π_i μ_{A_i^j}(x_i) / Σ_j Π_i μ_{A_i^j}(x_i)`` and ``μ(x) = exp(−((x − c)/b)²)``.
 
+The normalization is computed with each input's largest membership factored out (the
+log-sum-exp shift): ``μ̃_is = exp(−(d_is − min_s d_is))`` with ``d_is = ((x_i − c_is)/b_i)²``.
+The factor ``exp(−min_s d_is)`` is common to every rule's product, so it cancels in the ratio and
+ξ is the same function (to rounding) where the plain form is representable; but some rule now
+always fires with μ̃ = 1, so the denominator is ≥ 1 and a state far outside every set gives the
+edge rules' ξ, finite, where the plain form underflows to 0/0 = NaN.
+
 Two rule bases (equations.md §8):
 
 * ``full-state``: the paper's, over x = (q, q̇) with every combination of sets, ``S^(2n)`` rules
@@ -28,6 +35,11 @@ RULE_BASES = ("full-state", "per-joint")
 MAX_RULES = 10_000
 MIN_POSITION_HALF_SPAN_RAD = 0.1
 MIN_VELOCITY_SPAN_RAD_S = 0.1
+
+
+def default_rule_base(dof: int) -> str:
+    """The paper's full-state rule base for up to 2 joints, per-joint above (equations.md §8)."""
+    return "full-state" if dof <= 2 else "per-joint"
 
 
 @dataclass(frozen=True)
@@ -65,14 +77,22 @@ class RuleBase:
     def basis(self, q: ca.SX, v: ca.SX, centres: ca.SX, widths: ca.SX) -> ca.SX:
         """``Ξ(x)`` (R×n), columns normalized to sum to one (eq. 6)."""
         x = ca.vertcat(q, v)
-        memberships = [
-            ca.exp(-(((x[i] - centres[i * self.sets : (i + 1) * self.sets]) / widths[i]) ** 2))
-            for i in range(2 * self.dof)
-        ]
+        memberships = [_shifted_memberships(x[i], centres[i * self.sets : (i + 1) * self.sets], widths[i])
+                       for i in range(2 * self.dof)]
         if self.kind == "full-state":
             column = _normalized_product(memberships)
             return ca.repmat(column, 1, self.dof)
         return ca.horzcat(*[_normalized_product([memberships[i], memberships[self.dof + i]]) for i in range(self.dof)])
+
+
+def _shifted_memberships(x: ca.SX, centres: ca.SX, width: ca.SX) -> ca.SX:
+    """``exp(−(d_s − min_s d_s))``, ``d_s = ((x − c_s)/b)²``: the input's Gaussian memberships divided by
+    the largest of them, so the best-matching set is exactly 1 however far x is from every set."""
+    distances = ((x - centres) / width) ** 2
+    closest = distances[0]
+    for s in range(1, distances.numel()):
+        closest = ca.fmin(closest, distances[s])
+    return ca.exp(closest - distances)
 
 
 def _normalized_product(memberships: list[ca.SX]) -> ca.SX:

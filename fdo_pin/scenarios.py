@@ -2,8 +2,9 @@
 
 * ``paper``: Section 6 (equations.md §5): q_d = sin(0.2πt) on every joint, q(0) = q_d(0) + 0.1 rad,
   friction (the robot's sidecar values), the 0/5 N·m square wave of period 4 s from t = 1 s, 10 s at
-  1 kHz, RMS over 641 samples in [2, 10] s. On another arm the sine is centred in each joint's range
-  with amplitude min(1 rad, 40 % of the half-range); disturbances are capped per joint (see _capped).
+  1 kHz, RMS over 641 samples in [2, 10] s. The sine is centred in each joint's range with amplitude
+  min(1 rad, 40 % of the half-range), which is the paper's sin(0.2πt) on its ±π arm; disturbances
+  are capped per joint (see _capped).
 * ``paper-mismatch``: ``paper`` with the true last-link mass 1.2 × nominal (the paper's config B).
 * ``stress``: a quintic out and back spanning 1 rad on every joint in 5 s, a 20 % payload mismatch
   (the true last link, which carries the load, is 1.2 × its nominal mass and inertia, as the paper's
@@ -91,23 +92,32 @@ def _ranges(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (low + high), 0.5 * (high - low)
 
 
+def _mass_matrix(robot: Robot, q: np.ndarray) -> np.ndarray:
+    mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q))
+    return np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+
+
 def _inertia(robot: Robot, q: np.ndarray) -> np.ndarray:
     """``1 / (M0⁻¹)_ii``: the inertia joint i's own torque sees (≤ M0_ii when joints couple)."""
-    mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q))
-    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
-    return 1.0 / np.diag(np.linalg.inv(mass_matrix))
+    return 1.0 / np.diag(np.linalg.inv(_mass_matrix(robot, q)))
 
 
-def _capped(robot: Robot, amplitude_nm: float, q: np.ndarray) -> np.ndarray:
-    """``amplitude_nm`` per joint, capped by half the effort limit and 1000 rad/s² × 1/(M0⁻¹)_ii(q).
+def _capped(robot: Robot, amplitude_nm: float, path: np.ndarray) -> np.ndarray:
+    """``amplitude_nm`` per joint, so that no joint is accelerated by more than 1000 rad/s².
 
-    A bare UR10 wrist (3·10⁻⁴ kg·m², no armature in its URDF) would otherwise see 16,000 rad/s².
+    Per joint: capped by half the effort limit and by 1000 rad/s² × 1/(M0⁻¹)_ii (a bare UR10 wrist,
+    3·10⁻⁴ kg·m², would otherwise see 16,000 rad/s²). Then the whole vector d is scaled down so that
+    ``max_j |(M0⁻¹(q) d)_j| ≤ 1000 rad/s²`` at every configuration q of ``path`` (k × n): torques on
+    the shoulder of a light arm accelerate its wrist through the off-diagonal terms of M0⁻¹ (on
+    SO-100 the gripper saw 3400 rad/s² from its own cap alone).
     """
-    return np.minimum.reduce([
+    amplitude = np.minimum.reduce([
         np.full(robot.dof, amplitude_nm),
         DISTURBANCE_EFFORT_FRACTION * robot.effort_limit,
-        DISTURBANCE_ACCELERATION_RAD_S2 * _inertia(robot, q),
+        DISTURBANCE_ACCELERATION_RAD_S2 * _inertia(robot, path[0]),
     ])
+    worst = max(np.max(np.abs(np.linalg.solve(_mass_matrix(robot, q), amplitude))) for q in path)
+    return amplitude * min(1.0, DISTURBANCE_ACCELERATION_RAD_S2 / worst)
 
 
 def _friction(robot: Robot, at_least_default: bool, q: np.ndarray) -> Friction | None:
@@ -122,16 +132,19 @@ def _friction(robot: Robot, at_least_default: bool, q: np.ndarray) -> Friction |
     return Friction(viscous, coulomb) if np.any(viscous > 0) or np.any(coulomb > 0) else None
 
 
+def _path(trajectory, duration: float, samples: int = 21) -> np.ndarray:
+    """Reference positions at ``samples`` evenly spaced times in [0, duration] (samples × n)."""
+    return trajectory.evaluate(np.linspace(0.0, duration, samples))[0]
+
+
 def make_scenario(robot: Robot, name: str) -> Scenario:
     """Build scenario ``name`` for ``robot`` (see the module docstring)."""
     n = robot.dof
     middle, half_range = _ranges(robot)
     if name in ("paper", "paper-mismatch"):
-        paper_arm = robot.name == "paper_2dof"
-        offset = np.zeros(n) if paper_arm else middle
-        amplitude = np.ones(n) if paper_arm else np.minimum(1.0, 0.4 * half_range)
+        offset, amplitude = middle, np.minimum(1.0, 0.4 * half_range)  # the paper's arm: 0 and 1 rad
         trajectory = Sinusoid(offset, amplitude, 0.2 * math.pi)
-        wave = SquareWave(_capped(robot, STEP_AMPLITUDE_NM, offset), period=4.0, duty=0.5, start=1.0)
+        wave = SquareWave(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 10.0)), period=4.0, duty=0.5, start=1.0)
         mismatch = Mismatch(last_link_mass_scale=1.2) if name == "paper-mismatch" else Mismatch()
         return Scenario(name, trajectory, offset + 0.1, np.zeros(n), 10.0, 1e-3, mismatch=mismatch,
                         friction=_friction(robot, False, offset), external=(wave,), rms_start=2.0, rms_samples=641)
@@ -140,11 +153,11 @@ def make_scenario(robot: Robot, name: str) -> Scenario:
         start = middle - 0.5 * span
         waypoints = np.stack([start, start + span, start])
         trajectory = QuinticSegments(waypoints, np.array([0.0, 2.5, 5.0]))
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, start), start=3.0, duration=0.5)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 5.0)), start=3.0, duration=0.5)
         return Scenario(name, trajectory, start.copy(), np.zeros(n), 5.0, 1e-3, mismatch=Mismatch(last_link_mass_scale=1.2),
                         friction=_friction(robot, True, start), external=(step,))
     if name == "hold":
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, middle), start=2.0, duration=0.5)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, middle[None, :]), start=2.0, duration=0.5)
         return Scenario(name, Hold(middle.copy()), middle.copy(), np.zeros(n), 5.0, 1e-3,
                         friction=_friction(robot, True, middle), external=(step,))
     if name == "section7":
@@ -152,7 +165,7 @@ def make_scenario(robot: Robot, name: str) -> Scenario:
         times = np.arange(0.0, 81.0, 10.0)
         waypoints = middle + rng.uniform(-0.5, 0.5, (times.size, n)) * np.minimum(1.0, half_range)
         waypoints[0] = 0.0
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints[0]), start=40.0, duration=0.5)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints), start=40.0, duration=0.5)
         return Scenario(name, QuinticSegments(waypoints, times), np.zeros(n), np.zeros(n), 80.0, 3e-3,
                         friction=_friction(robot, True, waypoints[0]), external=(step,), rms_start=1.0)
     raise FdoPinError(name, f"unknown scenario; choose from {', '.join(SCENARIOS)}")

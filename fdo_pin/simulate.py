@@ -107,10 +107,18 @@ def casadi_step(controller: Controller) -> StepFunction:
     return call
 
 
+# What the record holds for a signal the controller does not publish: s is NaN without a sliding
+# surface, Ω and the weight norms are zero without an observer.
+ABSENT_DIAGNOSTICS = {"s": np.nan, "omega": 0.0, "weight_norm": 0.0}
+
+
 def split_diagnostics(controller: Controller, diagnostics: np.ndarray) -> dict[str, np.ndarray]:
-    """``name -> n values`` for the blocks of a step's diagnostics output (:attr:`Controller.diagnostics`)."""
+    """``name -> n values`` for the blocks of a step's diagnostics output (:attr:`Controller.diagnostics`),
+    with :data:`ABSENT_DIAGNOSTICS` for the recorded signals the controller does not publish."""
     n = controller.dof
-    return {signal.name: diagnostics[i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)}
+    out = {name: np.full(n, value) for name, value in ABSENT_DIAGNOSTICS.items()}
+    out.update({signal.name: diagnostics[i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)})
+    return out
 
 
 def simulate(

@@ -26,7 +26,7 @@ def generated(request, tmp_path_factory):
     folder = tmp_path_factory.mktemp(request.param)
     dynamics, paths = generate_dynamics(robot, folder)
     controller = build_controller(robot, "fdo-ntsmc", function_name=controller_prefix(robot, "fdo-ntsmc"))
-    values = controller_values(robot, controller, make_scenario(robot, "paper"))
+    values = controller_values(robot, controller, 1e-3)
     _, controller_paths = generate_controller(robot, controller, controller.layout.pack(values), folder)
     paths += controller_paths
     library = folder / "libgenerated.so"

@@ -8,6 +8,7 @@ import pytest
 
 from fdo_pin.controllers import REGISTRY, build_controller
 from fdo_pin.errors import FdoPinError
+from fdo_pin.design import design_point
 from fdo_pin.experiment import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
@@ -52,7 +53,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     s = e + spow(e, gh) / p["alpha"] + spow(e_dot, pq) / p["beta"]
     power = (e_dot * (e_dot**2 + p["delta"] ** 2) ** ((1 - pq) / 2)) if np.all(p["delta"] > 0) else spow(e_dot, 2 - pq)
     equivalent = p["beta"] / pq * power * (1 + gh / p["alpha"] * np.abs(e) ** (gh - 1))
-    norm = np.abs(e).sum()
+    norm = min(np.abs(e).sum(), p["error_norm_limit"][0])
     switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
     reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
     basis = fuzzy_basis(kind, q, v, p["fuzzy_centres"], p["fuzzy_widths"])
@@ -61,19 +62,29 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     norms = np.linalg.norm(weights_next, axis=0)
     weights_next *= np.minimum(1, p["weight_bound"] / norms)[None, :]
     omega = (weights_next * basis).sum(axis=0)
-    tau_command = mass_matrix @ (a_ref - equivalent - reaching - omega) + nle
-    tau = np.clip(tau_command, -p["effort_limit"], p["effort_limit"])
+    feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
+    tau_command = feedforward + feedback
+    tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
     nominal_acceleration = pin.aba(robot.model, robot.model.createData(), q, v, tau)
     mu_next = mu + p["control_period"] * (p["sigma"] * varsigma + nominal_acceleration + omega)
     return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
-        [s, omega, tau_command, np.linalg.norm(weights_next, axis=0)])
+        [s, omega, np.linalg.norm(weights_next, axis=0), tau_command])
+
+
+def directional_by_hand(feedforward, feedback, limit):
+    """The largest λ in [0, 1] with |ff + λ fb| ≤ L on every joint whose |ff| ≤ L, then a clip."""
+    scale = 1.0
+    for ff, fb, bound in zip(feedforward, feedback, limit):
+        if abs(ff) <= bound and fb != 0:
+            scale = min(scale, (bound - np.sign(fb) * ff) / abs(fb))
+    return np.clip(feedforward + max(scale, 0.0) * feedback, -limit, limit)
 
 
 @pytest.mark.parametrize("target, scenario_name", [(str(PAPER_URDF), "paper"), ("panda", "stress")])
 def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scenario_name):
     robot = load_robot(target)
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, make_scenario(robot, scenario_name))
+    values = controller_values(robot, controller, 1e-3)
     kind = controller.observer.rule_base.kind
     rng = np.random.default_rng(5)
     n, rules = robot.dof, controller.observer.rule_base.rules
@@ -92,19 +103,19 @@ def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scena
 def test_paper_arm_uses_the_paper_gains_and_full_state_rule_base():
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, make_scenario(robot, "paper"))
+    values = controller_values(robot, controller, 1e-3)
     assert controller.observer.rule_base.kind == "full-state" and controller.observer.rule_base.rules == 81
     assert values["epsilon"].tolist() == [0.3, 0.3] and values["phi"].tolist() == [0.0, 0.0]
     assert values["sigma"].tolist() == [250.0, 250.0] and values["eta"].tolist() == [2e5, 2e5]
 
 
-def test_default_gains_are_torque_scaled_by_the_nominal_inertia():
+def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     robot = load_robot("panda")
-    scenario = make_scenario(robot, "stress")
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, scenario)
-    mass_matrix, _, _ = nominal_terms(robot, scenario.trajectory.evaluate(np.zeros(1))[0][0], np.zeros(7))
-    assert np.allclose(values["epsilon"] * np.diag(mass_matrix), 5.0)  # ε_i = ε_τ / M0_ii
+    values = controller_values(robot, controller, 1e-3)
+    inertia = design_point(robot, 1e-3).inertia_scale
+    assert np.allclose(values["epsilon"] * inertia, 5.0)  # ε_i = ε_τ / M0_ii
+    assert np.allclose(values["k"], 0.5 * 300.0**2) and np.allclose(values["phi"], 2 * values["epsilon"] / 300.0**2)
     assert controller.observer.rule_base.kind == "per-joint"
 
 
@@ -118,17 +129,20 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
 
     def step(name):
         controller = build_controller(robot, name)
-        values = controller_values(robot, controller, scenario)
+        values = controller_values(robot, controller, scenario.dt)
         state = np.zeros(controller.state_size)
         tau, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
         return np.asarray(tau).ravel(), np.asarray(diagnostics).ravel(), values
 
+    limit = np.full(2, 100.0)
     tau, _, p = step("pd")
-    assert np.allclose(tau, np.clip(-p["kp"] * e - p["kd"] * e_dot, -100, 100))
+    assert np.allclose(tau, directional_by_hand(np.zeros(2), -p["kp"] * e - p["kd"] * e_dot, limit))
     tau, _, p = step("computed-torque")
-    assert np.allclose(tau, np.clip(mass_matrix @ (a_ref - p["kd"] * e_dot - p["kp"] * e) + nle, -100, 100))
+    omega, zeta = p["natural_frequency"], p["damping_ratio"]
+    feedback = -mass_matrix @ (2 * zeta * omega * e_dot + omega**2 * e)
+    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit))
     _, diagnostics, p = step("ndo-ntsmc")
-    ratio = p["beta"][0] / p["alpha"][0]
+    ratio = p["exp_beta"][0] / p["exp_alpha"][0]
     s = e + p["c1"] * spow(e_dot, ratio)
     u1 = -mass_matrix @ (spow(e_dot, 2 - ratio) / p["c1"]) / ratio
     a_matrix = np.diag(p["c1"] * np.abs(e_dot) ** (ratio - 1)) @ np.linalg.inv(mass_matrix)
@@ -144,12 +158,30 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
 def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
     robot = load_robot("ur5")
     controller = build_controller(robot, "pd")
-    values = controller_values(robot, controller, make_scenario(robot, "stress"))
+    values = controller_values(robot, controller, 1e-3)
     values["kp"] = np.full(6, 1e4)
     q = np.zeros(6)
     tau, _, diagnostics, _ = controller.step(q, q, q + 1.0, q, q, np.zeros(0), controller.layout.pack(values))
-    assert np.allclose(np.asarray(tau).ravel(), robot.effort_limit)
-    assert np.allclose(np.asarray(diagnostics).ravel()[12:18], 1e4)
+    # 10⁴ N·m asked of every joint: scaled as a whole to the tightest limit (28 N·m), direction kept
+    assert np.allclose(np.asarray(tau).ravel(), 28.0)
+    assert [signal.name for signal in controller.diagnostics] == ["tau_command"]
+    assert np.allclose(np.asarray(diagnostics).ravel(), 1e4)
+
+
+def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
+    import casadi as ca
+
+    from fdo_pin.controllers.base import directional_saturation
+
+    ff, fb = ca.SX.sym("ff", 3), ca.SX.sym("fb", 3)
+    function = ca.Function("sat", [ff, fb], [directional_saturation(ff, fb, ca.DM([10.0, 10.0, np.inf]))])
+    cases = [
+        ([1.0, -2.0, 0.0], [4.0, 3.0, 100.0], [5.0, 1.0, 100.0]),  # within limits: unchanged
+        ([5.0, 0.0, 0.0], [10.0, -2.0, 7.0], [10.0, -1.0, 3.5]),  # joint 1 allows λ = 0.5
+        ([12.0, 0.0, 0.0], [1.0, 20.0, 1.0], [10.0, 10.0, 0.5]),  # joint 1's ff alone is over: clipped
+    ]
+    for feedforward, feedback, expected in cases:
+        assert np.allclose(np.asarray(function(feedforward, feedback)).ravel(), expected)
 
 
 @pytest.mark.parametrize(
@@ -163,13 +195,15 @@ def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
         ({"k": float("nan")}, "NaN"),
         ({"alpha": [1.0, 2.0, 3.0]}, "needs 2 value"),
         ({"nonsense": 1.0}, "unknown parameter"),
+        ({"sigma": 2500.0}, "unstable at the control period"),
+        ({"eta": 4e6}, "unstable at the control period"),
     ],
 )
 def test_invalid_gains_are_refused(overrides, message):
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
     with pytest.raises(FdoPinError, match=message):
-        controller_values(robot, controller, make_scenario(robot, "paper"), overrides, "test.toml")
+        controller_values(robot, controller, 1e-3, overrides, "test.toml")
 
 
 def test_every_registered_controller_builds_a_step_with_the_contract():
@@ -178,14 +212,26 @@ def test_every_registered_controller_builds_a_step_with_the_contract():
         controller = build_controller(robot, name)
         assert controller.step.name_in() == ["q", "v", "q_ref", "v_ref", "a_ref", "state", "params"]
         assert controller.step.name_out() == ["tau", "state_next", "diagnostics", "status"]
-        assert controller.step.size1_out(2) == 4 * robot.dof
+        assert controller.step.size1_out(2) == len(controller.diagnostics) * robot.dof
+    published = {name: [signal.name for signal in build_controller(robot, name).diagnostics] for name in REGISTRY}
+    assert published["fdo-ntsmc"] == ["s", "omega", "weight_norm", "tau_command"]
+    assert published["ndo-ntsmc"] == ["s", "omega", "tau_command"]
+    assert published["pd"] == published["computed-torque"] == ["tau_command"]
+
+
+def test_a_parameter_name_means_one_thing_with_one_unit_everywhere():
+    seen = {}
+    for name in REGISTRY:
+        for parameter in build_controller(load_robot(PAPER_URDF), name).layout.parameters:
+            meaning = (parameter.unit, parameter.constraint, parameter.per_joint, parameter.size)
+            assert seen.setdefault(parameter.name, meaning) == meaning, (name, parameter.name)
 
 
 @pytest.mark.parametrize("name", list(REGISTRY))
 def test_a_non_finite_input_gives_the_fault_status_and_the_safe_zero_torque(name):
     robot = load_robot("ur5")
     controller = build_controller(robot, name)
-    values = controller_values(robot, controller, make_scenario(robot, "stress"))
+    values = controller_values(robot, controller, 1e-3)
     params = controller.layout.pack(values)
     rng = np.random.default_rng(11)
     n = robot.dof

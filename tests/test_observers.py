@@ -16,7 +16,7 @@ from conftest import PAPER_URDF
 def _setup(name):
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, name)
-    values = controller_values(robot, controller, make_scenario(robot, "paper"))
+    values = controller_values(robot, controller, 1e-3)
     return robot, controller, values
 
 

@@ -40,7 +40,7 @@ def _short(robot, duration=0.3):
 def test_nan_torque_stops_the_run_and_is_never_applied():
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "pd")
-    values = controller_values(robot, controller, _short(robot))
+    values = controller_values(robot, controller, 1e-3)
     honest = casadi_step(controller)
     calls = []
 
@@ -58,7 +58,7 @@ def test_nan_torque_stops_the_run_and_is_never_applied():
 def test_a_step_that_reports_a_fault_stops_the_run_and_its_torque_is_never_applied():
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, _short(robot))
+    values = controller_values(robot, controller, 1e-3)
     values["k"] = np.full(2, np.inf)  # accepted by no validation; here it makes the command non-finite
     sink = RecordingSink()
     with pytest.raises(RunStopped, match="step failed at t = 0.0000 s: the torque command is not finite"):

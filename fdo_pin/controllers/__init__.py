@@ -1,51 +1,73 @@
 """Controllers: a control law, optionally with a disturbance observer, as one CasADi step.
 
-Adding a controller means one law file and one registry line below.
+Adding a controller means one law file and one registry line below (an observer is a name from
+:data:`fdo_pin.observers.OBSERVERS`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ..dynamics import TreeModel
 from ..errors import FdoPinError
-from ..fuzzy import RuleBase
-from ..observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver
+from ..observers import OBSERVERS
+from ..parameters import Parameter
 from ..robot import Robot
 from .adaptive_ntsmc import AdaptiveNTSMC
-from .base import Controller, DesignPoint, build_step
+from .base import Controller, DesignPoint, Law, LawInputs, LawTorque, build_step
 from .computed_torque import ComputedTorque
 from .feng_ntsmc import FengNTSMC
 from .pd import PD
 
-# name -> (law, observer kind, what it is)
-REGISTRY = {
-    "fdo-ntsmc": (AdaptiveNTSMC(), "fdo", "the proposed law (eqs. 16–22) with the FDO"),
-    "ntsmc": (AdaptiveNTSMC(), None, "the proposed law without an observer"),
-    "fdo-pd": (PD(), "fdo", "PD with the FDO (D22)"),
-    "ndo-ntsmc": (FengNTSMC(), "ndo", "Feng-type NTSMC with the NDO (D17–D21)"),
-    "ndo-adaptive-ntsmc": (AdaptiveNTSMC(), "ndo", "ablation: the proposed law with the NDO in place of the FDO"),
-    "pd": (PD(), None, "conventional PD (D22 without observer)"),
-    "computed-torque": (ComputedTorque(), None, "computed torque on the nominal model"),
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A registry entry: the law, the observer's name (or None) and one line saying what it is."""
+
+    law: Law
+    observer: str | None
+    description: str
+
+
+REGISTRY: dict[str, ControllerSpec] = {
+    "fdo-ntsmc": ControllerSpec(AdaptiveNTSMC(), "fdo", "the proposed law (eqs. 16–22) with the FDO"),
+    "ntsmc": ControllerSpec(AdaptiveNTSMC(), None, "the proposed law without an observer"),
+    "fdo-pd": ControllerSpec(PD(), "fdo", "PD with the FDO (D22)"),
+    "ndo-ntsmc": ControllerSpec(FengNTSMC(), "ndo", "Feng-type NTSMC with the NDO (D17–D21)"),
+    "ndo-adaptive-ntsmc": ControllerSpec(AdaptiveNTSMC(), "ndo",
+                                         "ablation: the proposed law with the NDO in place of the FDO"),
+    "pd": ControllerSpec(PD(), None, "conventional PD (D22 without observer)"),
+    "computed-torque": ControllerSpec(ComputedTorque(), None, "computed torque on the nominal model"),
 }
 
 
-def default_rule_base(dof: int) -> str:
-    """The paper's full-state rule base for up to 2 joints, per-joint above (equations.md §8)."""
-    return "full-state" if dof <= 2 else "per-joint"
+def controller_spec(name: str) -> ControllerSpec:
+    """The registry entry of ``name``; an unknown name is refused in one line."""
+    if name not in REGISTRY:
+        raise FdoPinError(name, f"unknown controller; choose from {', '.join(REGISTRY)}")
+    return REGISTRY[name]
 
 
 def build_controller(
     robot: Robot, name: str, rule_base: str | None = None, function_name: str | None = None
 ) -> Controller:
     """Build controller ``name`` over ``robot``'s nominal model (see :data:`REGISTRY`)."""
-    if name not in REGISTRY:
-        raise FdoPinError(name, f"unknown controller; choose from {', '.join(REGISTRY)}")
-    law, observer_kind, _ = REGISTRY[name]
-    observer = None
-    if observer_kind == "fdo":
-        observer = FuzzyDisturbanceObserver(RuleBase(rule_base or default_rule_base(robot.dof), robot.dof))
-    elif observer_kind == "ndo":
-        observer = NonlinearDisturbanceObserver()
-    return build_step(name, TreeModel.from_robot(robot), law, observer, function_name)
+    spec = controller_spec(name)
+    observer = OBSERVERS[spec.observer].for_robot(robot.dof, rule_base) if spec.observer else None
+    return build_step(name, TreeModel.from_robot(robot), spec.law, observer, function_name)
 
 
-__all__ = ["REGISTRY", "Controller", "DesignPoint", "build_controller", "default_rule_base"]
+def parameter_catalog(dof: int) -> dict[str, Parameter]:
+    """Every parameter name of every registered controller and observer (one meaning each: a test
+    checks that a name shared by two of them has the same unit and constraint)."""
+    catalog: dict[str, Parameter] = {}
+    for name in REGISTRY:
+        spec = REGISTRY[name]
+        observer = OBSERVERS[spec.observer].for_robot(dof) if spec.observer else None
+        for parameter in (*spec.law.parameters(dof), *(observer.parameters(dof) if observer else ())):
+            catalog.setdefault(parameter.name, parameter)
+    return catalog
+
+
+__all__ = ["REGISTRY", "Controller", "ControllerSpec", "DesignPoint", "Law", "LawInputs", "LawTorque",
+           "build_controller", "controller_spec", "parameter_catalog"]

@@ -8,11 +8,12 @@ Torque form of (22) with the nominal model (the observer adds ``−M0 Ω``, D13)
           − ε/(1 + c‖e‖₁) sw(s) − (k + c‖e‖₁) s] + C0 q̇ + G0``
 
 * the adaptive exponential reaching law (20) with ``‖e‖₁ = Σ|e_i|`` (D14), applied on the ë
-  channel (D15);
+  channel (D15); the adaptive gain is bounded: ‖e‖₁ enters (20) clipped at ``error_norm_limit``;
 * ``sw(s) = sgn(s)`` as printed, or ``sat(s/φ)`` when the boundary layer φ > 0 (equations.md §7);
 * ``ė^[2−p/q]`` exactly as printed, or regularized ``ė (ė² + δ²)^{(1−p/q)/2}`` when δ > 0 (§7);
   the printed power is non-Lipschitz at ė = 0 and chatters under a zero-order hold.
 
+Feedforward ``M0 q̈_d + C0 q̇ + G0``; feedback ``−M0 [equivalent + reaching]``.
 Units: e in rad; α in rad^{g/h−1}; β in (rad/s)^{p/q}/rad; ε in rad/s²; k in s⁻²; c in s⁻²/rad.
 Defaults for an arbitrary robot: see :meth:`AdaptiveNTSMC.default_values`.
 """
@@ -20,20 +21,22 @@ Defaults for an arbitrary robot: see :meth:`AdaptiveNTSMC.default_values`.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from ..errors import FdoPinError
 from ..parameters import Parameter
-from .base import DesignPoint, LawInputs, signed_power
+from ..signals import Signal
+from .base import DesignPoint, Law, LawInputs, LawTorque, signed_power
 
 # Defaults for robots without [controller] gains in their sidecar (see default_values).
 EPSILON_TORQUE_NM = 5.0
 BANDWIDTH_TIMES_PERIOD = 0.3  # ω_c h: the loop's linear bandwidth as a fraction of the sample rate
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
+ERROR_NORM_LIMIT_RAD = 1.0
+SURFACE = Signal("s", "rad", "sliding surface s (eq. 16)")
 
 
 def switching(s: ca.SX, phi: ca.SX) -> ca.SX:
@@ -42,16 +45,19 @@ def switching(s: ca.SX, phi: ca.SX) -> ca.SX:
 
 
 def regularized_power(x: ca.SX, exponent: ca.SX, delta: ca.SX) -> ca.SX:
-    """``x (x² + δ²)^{(a−1)/2}``: the smooth power where δ > 0, and ``x^[a]`` where δ = 0.
+    """``x (x² + δ²)^{(a−1)/2}`` where δ > 0 (smooth), ``x^[a] = sgn(x)|x|^a`` where δ = 0 (exact).
 
-    One ``pow`` serves both cases (for δ = 0 it is ``x |x|^{a−1}``); x = 0 gives 0 exactly.
+    Both forms are finite for every finite x: the smooth one because x² + δ² ≥ δ² > 0, the exact
+    one because a = 2 − p/q > 0. (Writing the exact case as ``x (x²)^{(a−1)/2}`` would give
+    ``1e-200 · 0^{−1/3} = inf`` once x² underflows.)
     """
-    return ca.if_else(x == 0, 0, x * (x**2 + delta**2) ** ((exponent - 1) / 2))
+    smooth = x * (x**2 + delta**2) ** ((exponent - 1) / 2)
+    return ca.if_else(delta > 0, smooth, signed_power(x, exponent))
 
 
-@dataclass(frozen=True)
-class AdaptiveNTSMC:
-    name: str = "adaptive-ntsmc"
+class AdaptiveNTSMC(Law):
+    name = "adaptive-ntsmc"
+    diagnostics = (SURFACE,)
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
         return (
@@ -64,6 +70,7 @@ class AdaptiveNTSMC:
             Parameter("epsilon", "rad/s²", "ε of the reaching law (20)", per_joint=True, constraint="nonnegative"),
             Parameter("k", "1/s²", "k of the reaching law (20)", per_joint=True, constraint="nonnegative"),
             Parameter("c", "1/(s²·rad)", "c of the adaptive reaching law (20)", constraint="nonnegative"),
+            Parameter("error_norm_limit", "rad", "‖e‖₁ is clipped at this in (20): the adaptive gain is bounded"),
             Parameter("phi", "rad", "boundary layer φ of sat(s/φ); 0 = sgn", per_joint=True,
                       constraint="nonnegative"),
             Parameter("delta", "rad/s", "regularization δ of ė^[2−p/q]; 0 = exact", per_joint=True,
@@ -76,11 +83,12 @@ class AdaptiveNTSMC:
         * ``ε_i = ε_τ / M0_ii`` with ε_τ = 5 N·m: the switching action is the same torque on every
           joint, so a light wrist is not under-gained against torque disturbances.
         * Inside the boundary layer the law is linear, ``ë ≈ −K e − D ė``. K = ω_c², D = 2ζω_c with
-          ω_c = 0.2/h (200 rad/s at 1 kHz), split as ``k = K/2`` and ``ε/φ = K/2`` (so
+          ω_c = 0.3/h (300 rad/s at 1 kHz), split as ``k = K/2`` and ``ε/φ = K/2`` (so
           ``φ_i = 2 ε_i / K``); δ = 1 rad/s keeps the regularized ``β (q/p) ė^[2−p/q]`` term linear
           over the speeds that matter, and β makes its slope D (the surface's ``ė^[p/q]/β`` term is
           then softer than D up to 1 rad/s).
-        * α = 3, g/h = 7/3, p/q = 5/3 and c = 5 as for the paper's arm (D24, equations.md §5).
+        * α = 3, g/h = 7/3, p/q = 5/3 and c = 5 as for the paper's arm (D24, equations.md §5);
+          ‖e‖₁ is clipped at 1 rad in (20).
         """
         n, inertia = design.dof, design.inertia_scale
         p_over_q = 5.0 / 3.0
@@ -93,6 +101,7 @@ class AdaptiveNTSMC:
             "alpha": np.full(n, 3.0), "beta": np.full(n, beta),
             "exp_g": np.array([7.0]), "exp_h": np.array([3.0]), "exp_p": np.array([5.0]), "exp_q": np.array([3.0]),
             "epsilon": epsilon, "k": np.full(n, stiffness / 2), "c": np.array([5.0]),
+            "error_norm_limit": np.array([ERROR_NORM_LIMIT_RAD]),
             "phi": 2 * epsilon / stiffness, "delta": np.full(n, delta),
         }
 
@@ -104,7 +113,7 @@ class AdaptiveNTSMC:
         if not g_over_h > p_over_q:
             raise FdoPinError(source, f"exponents need g/h > p/q (eq. 16), got g/h = {g_over_h:g}, p/q = {p_over_q:g}")
 
-    def torque(self, inputs: LawInputs) -> tuple[ca.SX, ca.SX]:
+    def torque(self, inputs: LawInputs) -> LawTorque:
         p, e, e_dot = inputs.p, inputs.e, inputs.e_dot
         g_over_h, p_over_q = p["exp_g"] / p["exp_h"], p["exp_p"] / p["exp_q"]
         abs_e_power = ca.fabs(e) ** (g_over_h - 1)  # |e|^{g/h−1}; e^[g/h] = e |e|^{g/h−1} (one pow)
@@ -114,10 +123,14 @@ class AdaptiveNTSMC:
             * regularized_power(e_dot, 2 - p_over_q, p["delta"])
             * (1 + g_over_h / p["alpha"] * abs_e_power)
         )  # (17)
-        error_norm = ca.sum1(ca.fabs(e))  # ‖e‖₁ (D14)
+        error_norm = ca.fmin(ca.sum1(ca.fabs(e)), p["error_norm_limit"])  # ‖e‖₁ (D14), bounded
         reaching = (
             p["epsilon"] / (1 + p["c"] * error_norm) * switching(surface, p["phi"])
             + (p["k"] + p["c"] * error_norm) * surface
         )  # (20), (21)
-        acceleration = inputs.a_ref - equivalent - reaching
-        return ca.mtimes(inputs.mass_matrix, acceleration) + inputs.nonlinear_effects, surface  # (22)
+        mass_matrix = inputs.mass_matrix
+        return LawTorque(
+            feedforward=ca.mtimes(mass_matrix, inputs.a_ref) + inputs.nonlinear_effects,
+            feedback=-ca.mtimes(mass_matrix, equivalent + reaching),  # (22)
+            signals={SURFACE.name: surface},
+        )

@@ -1,65 +1,57 @@
-"""The controller contract and the one mechanism that turns a law plus an observer into a step.
+"""The controller contract, the law base class, and the one mechanism that turns a law plus an
+observer into a step.
 
 A controller is a pure discrete-time step, one CasADi Function::
 
     step(q, v, q_ref, v_ref, a_ref, state, params) -> (tau, state_next, diagnostics, status)
 
-* ``tau`` (N·m) is the saturated torque to apply, held for one control period;
+* ``tau`` (N·m) is the torque to apply, held for one control period, within the effort limits;
 * ``state`` is the observer's state (empty without an observer);
 * ``params`` packs every gain (:mod:`fdo_pin.parameters`), so gains change without new code;
-* ``diagnostics`` stacks the controller's :attr:`Controller.diagnostics`, n values each (today
-  ``[s; Ω; τ_command; ‖ŵ‖]``: the sliding surface, NaN for laws without one, the disturbance
-  estimate in rad/s², the unsaturated torque and the weight norms);
-* ``status`` is :data:`STATUS_OK`, or :data:`STATUS_BAD_INPUT` when q, q̇, a reference or the state
-  holds a NaN or ±Inf (or a parameter is NaN), or :data:`STATUS_BAD_COMMAND` when the command came
-  out non-finite. On either error ``tau`` is the safe torque **zero** and ``state_next = state``:
-  nothing non-finite becomes a torque or poisons the observer. Zero, not the last good torque,
-  because the step keeps no memory of it and a fault means the caller must stop the arm anyway
-  (brakes or a safe stop); a stale torque held by a step that no longer sees the arm is not safe.
+* ``diagnostics`` stacks the controller's :attr:`Controller.diagnostics`, n values each: what the
+  law and the observer declare, then the torque command before saturation;
+* ``status`` is :data:`STATUS_OK`; or :data:`STATUS_BAD_INPUT` when q, q̇, a reference holds a NaN,
+  ±Inf or a magnitude above :data:`INPUT_BOUND`, the state a NaN or ±Inf, or a parameter a NaN;
+  or :data:`STATUS_BAD_COMMAND` when the command came out non-finite. On either error ``tau`` is
+  the safe torque **zero** and ``state_next = state``: nothing non-finite becomes a torque or
+  poisons the observer. Zero, not the last good torque, because the step keeps no memory of it
+  and a fault means the caller must stop the arm (brakes or a safe stop); a stale torque held by
+  a step that no longer sees the arm is not safe.
 
-Every law computes its torque from the nominal ``M0, C0 q̇ + G0`` of the robot; an observer's
-estimate enters as ``−M0 Ω`` (eq. 22 torque form, D20, D22), and the observer then advances
-with the applied (saturated) torque: ``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0)``.
+Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0 q̇ + G0``, or
+nothing for PD) and a feedback part; the observer's estimate enters the feedforward as ``−M0 Ω``
+(eq. 22 torque form, D13, D20, D22). The torque is then limited **along the feedback's direction**
+(:func:`directional_saturation`), and the observer advances with that applied torque:
+``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0)``, so its estimate stays consistent under saturation.
 """
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
 
 import casadi as ca
 import numpy as np
 
 from ..dynamics import TreeModel, crba, rnea, tree_solve
-from ..observers import Observer, ObserverInputs
 from ..parameters import Parameter, ParameterLayout
+from ..signals import Signal
+from ..observers.base import OMEGA, Observer, ObserverInputs
 
 STEP_INPUTS = ("q", "v", "q_ref", "v_ref", "a_ref", "state", "params")
 STEP_OUTPUTS = ("tau", "state_next", "diagnostics", "status")
 STATUS_OK, STATUS_BAD_INPUT, STATUS_BAD_COMMAND = 0, 1, 2
 STATUS_TEXT = {
     STATUS_OK: "ok",
-    STATUS_BAD_INPUT: "a measured state, reference or controller state is not finite (or a parameter is NaN)",
+    STATUS_BAD_INPUT: "a measured state or reference is not finite or exceeds 1e8 "
+                      "(or the controller state is not finite, or a parameter is NaN)",
     STATUS_BAD_COMMAND: "the torque command is not finite",
 }
+INPUT_BOUND = 1e8  # rad, rad/s, rad/s²: beyond this an input is a fault; within it no term overflows
+BASELINE_NATURAL_FREQUENCY_RAD_S = 20.0  # PD and computed torque: ω = 20 rad/s, critically damped
 
-
-@dataclass(frozen=True)
-class Signal:
-    """A per-joint signal a controller publishes at every sample (n values)."""
-
-    name: str
-    unit: str
-    doc: str
-
-
-DIAGNOSTICS = (
-    Signal("s", "rad", "sliding surface (NaN for laws without one)"),
-    Signal("omega", "rad/s²", "disturbance estimate Ω (zero without an observer)"),
-    Signal("tau_command", "N·m", "torque command before saturation"),
-    Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (zero without weights)"),
-)
+TAU_COMMAND = Signal("tau_command", "N·m", "torque command before saturation")
 
 COMMON_PARAMETERS = (
     Parameter("control_period", "s", "sample time h of the discrete step (observers integrate over it)"),
@@ -70,15 +62,16 @@ COMMON_PARAMETERS = (
 
 @dataclass(frozen=True)
 class DesignPoint:
-    """What default gains are derived from: the robot near where it will run."""
+    """What default gains are derived from: the robot over its operating range (:mod:`fdo_pin.design`)."""
 
     dof: int
-    inertia_scale: np.ndarray  # M0_ii at the reference's start, kg·m² (kg)
+    inertia_scale: np.ndarray  # median M0_ii over the operating range, kg·m² (kg)
+    acceleration_authority: np.ndarray  # largest Σ_j |M0⁻¹_ij| τ_max,j over the range, rad/s²
     effort_limit: np.ndarray  # N·m, inf where the URDF gives none
     control_period: float  # s
-    position_low: np.ndarray  # range the reference visits, rad
+    position_low: np.ndarray  # operating range, rad
     position_high: np.ndarray
-    speed_max: np.ndarray  # largest |q̇_ref|, rad/s
+    speed_max: np.ndarray  # largest speed in the operating range, rad/s
 
 
 @dataclass(frozen=True)
@@ -99,27 +92,64 @@ class LawInputs:
     p: dict[str, ca.SX]
 
 
-class Law(Protocol):
-    """A control law: its parameters, their defaults, and its torque."""
+@dataclass(frozen=True)
+class LawTorque:
+    """A law's torque, ``feedforward + feedback`` (N·m, n each), and its declared diagnostics."""
+
+    feedforward: ca.SX
+    feedback: ca.SX
+    signals: dict[str, ca.SX]  # one n-vector per name of Law.diagnostics
+
+
+class Law(abc.ABC):
+    """A control law: its parameters and their defaults, its diagnostics, its torque.
+
+    A subclass sets ``name`` (and ``diagnostics`` if it publishes signals), lists its parameters,
+    derives defaults from a :class:`DesignPoint`, and writes its equations in :meth:`torque`.
+    """
 
     name: str
+    diagnostics: tuple[Signal, ...] = ()
 
-    def parameters(self, dof: int) -> tuple[Parameter, ...]: ...
+    @abc.abstractmethod
+    def parameters(self, dof: int) -> tuple[Parameter, ...]:
+        """The law's parameters (names, units, constraints)."""
 
-    def default_values(self, design: DesignPoint) -> dict[str, np.ndarray]: ...
+    @abc.abstractmethod
+    def default_values(self, design: DesignPoint) -> dict[str, np.ndarray]:
+        """A value for every parameter, sized for the robot at ``design``."""
 
     def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
-        """Cross-parameter checks beyond each parameter's own constraint."""
-        ...
+        """Cross-parameter checks beyond each parameter's own constraint (none by default)."""
 
-    def torque(self, inputs: LawInputs) -> tuple[ca.SX, ca.SX | None]:
-        """``(τ without observer compensation, sliding surface s or None)``."""
-        ...
+    @abc.abstractmethod
+    def torque(self, inputs: LawInputs) -> LawTorque:
+        """The torque without observer compensation."""
 
 
 def saturate(x: ca.SX, limit: ca.SX) -> ca.SX:
     """Element-wise clip of ``x`` to ``[−limit, limit]``."""
     return ca.fmin(ca.fmax(x, -limit), limit)
+
+
+def directional_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX) -> ca.SX:
+    """``clip(τ_ff + λ τ_fb)`` with the largest ``λ ∈ [0, 1]`` keeping every joint within its limit.
+
+    Clipping each joint of ``M0 a`` separately bends the acceleration the arm gets away from the
+    one the law asked for (M0 couples the joints): on Panda that turned a 0.1 rad start error
+    into divergence. Scaling the feedback as a whole keeps its direction; the feedforward (model
+    and disturbance compensation) is kept whole. Joint i allows ``λ ≤ (L_i − sgn(fb_i) ff_i)/|fb_i|``;
+    a joint whose feedforward alone exceeds its limit constrains nothing and is clipped.
+    """
+    allowed = ca.if_else(
+        ca.logic_and(ca.fabs(feedforward) <= limit, feedback != 0),
+        (limit - ca.sign(feedback) * feedforward) / ca.fmax(ca.fabs(feedback), 1e-300),
+        np.inf,
+    )
+    scale = allowed[0]
+    for i in range(1, allowed.numel()):
+        scale = ca.fmin(scale, allowed[i])
+    return saturate(feedforward + ca.fmax(0, ca.fmin(1, scale)) * feedback, limit)
 
 
 def all_finite(x: ca.SX) -> ca.SX:
@@ -134,21 +164,19 @@ def all_finite(x: ca.SX) -> ca.SX:
     return ca.sum1(ca.fabs(ca.vec(x)) * 2.0**-1000) < np.inf
 
 
-def not_nan(x: ca.SX) -> ca.SX:
-    """1 if no entry of ``x`` is NaN (±Inf allowed: an unlimited effort is +inf)."""
-    if x.numel() == 0:
-        return ca.SX(1)
-    return ca.sum1(ca.fabs(ca.vec(x)) <= np.inf) == x.numel()  # every comparison with NaN is false
+def all_within(x: ca.SX, bound: float) -> ca.SX:
+    """1 if every ``|x_i| ≤ bound`` (a NaN fails: every comparison with NaN is false)."""
+    return ca.sum1(ca.fabs(ca.vec(x)) <= bound) == x.numel()
 
 
 def signed_power(x: ca.SX, exponent: ca.SX) -> ca.SX:
-    """``x^[a] = sgn(x) |x|^a`` (equations.md notation)."""
+    """``x^[a] = sgn(x) |x|^a`` (equations.md notation); finite for every finite x when a ≥ 0."""
     return ca.sign(x) * ca.fabs(x) ** exponent
 
 
 @dataclass(frozen=True)
 class Controller:
-    """A built controller for one robot: its step Function and parameter layout."""
+    """A built controller for one robot: its step Function, parameter layout and signals."""
 
     name: str
     law: Law
@@ -158,12 +186,14 @@ class Controller:
     state_size: int
     step: ca.Function
     initial: ca.Function  # (v0, params) -> state at t = 0
-    diagnostics: tuple[Signal, ...] = DIAGNOSTICS  # the blocks of the step's diagnostics output, in order
+    diagnostics: tuple[Signal, ...]  # the blocks of the step's diagnostics output, in order
 
     def check(self, values: Mapping[str, object], source: object) -> dict[str, np.ndarray]:
         """Validate a full set of parameter values (CLI/TOML edge)."""
         checked = self.layout.check(values, source)
         self.law.validate(checked, source)
+        if self.observer is not None:
+            self.observer.validate(checked, source)
         return checked
 
     def initial_state(self, v0: np.ndarray, values: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -198,30 +228,32 @@ def build_step(
     zeros = ca.SX.zeros(n, 1)
     gravity = rnea(tree, q, zeros, zeros)
     nonlinear_effects = rnea(tree, q, v, zeros)
-    law_inputs = LawInputs(q, v, q_ref, v_ref, a_ref, q - q_ref, v - v_ref, mass_matrix, nonlinear_effects,
-                           gravity, tree, p)
-    tau_law, surface = law.torque(law_inputs)
-
-    dt = p["control_period"]
-    if observer is None:
-        omega, state_next, weight_norms = zeros, state, zeros
-        tau_command = tau_law
-        tau = saturate(tau_command, p["effort_limit"])
-    else:
-        estimate_inputs = ObserverInputs(q, v, zeros, dt, p)
-        omega = observer.estimate(state, estimate_inputs)
-        tau_command = tau_law - ca.mtimes(mass_matrix, omega)
-        tau = saturate(tau_command, p["effort_limit"])
+    law_torque = law.torque(LawInputs(q, v, q_ref, v_ref, a_ref, q - q_ref, v - v_ref, mass_matrix,
+                                      nonlinear_effects, gravity, tree, p))
+    feedforward, signals = law_torque.feedforward, dict(law_torque.signals)
+    state_next = state
+    if observer is not None:
+        dt = p["control_period"]
+        omega = observer.estimate(state, ObserverInputs(q, v, zeros, dt, p))
+        feedforward = feedforward - ca.mtimes(mass_matrix, omega)
+    tau_command = feedforward + law_torque.feedback
+    tau = directional_saturation(feedforward, law_torque.feedback, p["effort_limit"])
+    if observer is not None:
         nominal_acceleration = tree_solve(tree, mass_matrix, tau - nonlinear_effects)  # f0 + b0 u (eq. 4)
-        state_next, weight_norms = observer.step(state, ObserverInputs(q, v, nominal_acceleration, dt, p))
-    inputs_ok = ca.logic_and(all_finite(ca.vertcat(q, v, q_ref, v_ref, a_ref, state)), not_nan(params))
-    status = ca.if_else(inputs_ok, ca.if_else(all_finite(tau_command), STATUS_OK, STATUS_BAD_COMMAND),
-                        STATUS_BAD_INPUT)
+        state_next, observer_signals = observer.step(state, ObserverInputs(q, v, nominal_acceleration, dt, p))
+        signals.update({OMEGA.name: omega, **observer_signals})
+    signals[TAU_COMMAND.name] = tau_command
+
+    inputs_ok = ca.logic_and(ca.logic_and(all_within(ca.vertcat(q, v, q_ref, v_ref, a_ref), INPUT_BOUND),
+                                          all_finite(state)), all_within(params, np.inf))  # +inf limits allowed
+    status = ca.if_else(inputs_ok, ca.if_else(all_finite(ca.vertcat(tau_command, tau)), STATUS_OK,
+                                              STATUS_BAD_COMMAND), STATUS_BAD_INPUT)
     ok = status == STATUS_OK
     tau = ca.if_else(ok, tau, zeros)  # the safe torque (see the module docstring)
     state_next = ca.if_else(ok, state_next, state)
-    surface = surface if surface is not None else ca.SX(np.full((n, 1), np.nan))
-    diagnostics = ca.vertcat(surface, omega, tau_command, weight_norms)
+
+    declared = law.diagnostics + (observer.diagnostics if observer is not None else ()) + (TAU_COMMAND,)
+    diagnostics = ca.vertcat(*[signals[signal.name] for signal in declared])
     step = ca.Function(
         function_name or name.replace("-", "_"),
         [q, v, q_ref, v_ref, a_ref, state, params],
@@ -232,4 +264,4 @@ def build_step(
     v0 = ca.SX.sym("v0", n)
     state0 = observer.initial_state(v0, p) if observer is not None else ca.SX.zeros(0, 1)
     initial = ca.Function(step.name() + "_initial_state", [v0, params], [state0], ["v0", "params"], ["state"])
-    return Controller(name, law, observer, n, layout, state_size, step, initial)
+    return Controller(name, law, observer, n, layout, state_size, step, initial, declared)

@@ -2,19 +2,24 @@
 
 An observer estimates the lumped disturbance ``T_d`` of eq. 4 (rad/s²,
 ``q̈ = f(x) + b(x) u + T_d``) from the measured state and the nominal model. Its state is
-explicit: the controller Function takes it in and returns the next one. Each observer is
-discretized by forward Euler at the control period ``dt`` (parameter ``control_period``).
+explicit: the controller Function takes it in and returns the next one, advanced over the control
+period h (parameter ``control_period``) by the observer's own discretization (each observer's
+docstring states it). A subclass sets ``name``, declares its parameters, state blocks and
+diagnostics, and writes its equations in :meth:`Observer.estimate` and :meth:`Observer.step`.
 """
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
-from typing import Protocol
 
 import casadi as ca
 import numpy as np
 
 from ..parameters import Parameter
+from ..signals import Signal
+
+OMEGA = Signal("omega", "rad/s²", "disturbance estimate Ω")
 
 
 @dataclass(frozen=True)
@@ -28,27 +33,53 @@ class ObserverInputs:
     p: dict[str, ca.SX]  # parameter slices by name
 
 
-class Observer(Protocol):
-    """A disturbance observer: ``estimate`` gives Ω, ``step`` the next state."""
+@dataclass(frozen=True)
+class StateBlock:
+    """A named block of the observer state: ``size`` values (``rows × dof``, column-major)."""
 
     name: str
+    rows: int  # values per joint
+    unit: str
+    doc: str
 
-    def parameters(self, dof: int) -> tuple[Parameter, ...]: ...
 
-    def state_size(self, dof: int) -> int: ...
+class Observer(abc.ABC):
+    """A disturbance observer: ``estimate`` gives Ω (rad/s²), ``step`` the next state."""
 
+    name: str
+    diagnostics: tuple[Signal, ...] = (OMEGA,)  # Ω first; subclasses append their own
+
+    @classmethod
+    def for_robot(cls, dof: int, rule_base: str | None = None) -> Observer:
+        """The observer for a ``dof``-joint robot (``rule_base`` matters only to fuzzy observers)."""
+        return cls()
+
+    @abc.abstractmethod
+    def parameters(self, dof: int) -> tuple[Parameter, ...]:
+        """The observer's parameters (names, units, constraints)."""
+
+    @abc.abstractmethod
+    def state_blocks(self) -> tuple[StateBlock, ...]:
+        """The layout of the state vector, in order."""
+
+    def state_size(self, dof: int) -> int:
+        return sum(block.rows for block in self.state_blocks()) * dof
+
+    @abc.abstractmethod
     def default_values(self, design) -> dict[str, np.ndarray]:
         """Defaults for this observer's parameters (``design``: a controllers.base.DesignPoint)."""
-        ...
 
+    def validate(self, values, source: object) -> None:
+        """Cross-parameter checks (``values``: every checked parameter of the controller); none by default."""
+
+    @abc.abstractmethod
     def initial_state(self, v0: ca.SX, p: dict[str, ca.SX]) -> ca.SX:
         """The state at t = 0 for the measured velocity ``v0`` (symbolic, so C code has it too)."""
-        ...
 
+    @abc.abstractmethod
     def estimate(self, state: ca.SX, inputs: ObserverInputs) -> ca.SX:
         """Ω, the disturbance estimate (rad/s², n)."""
-        ...
 
-    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX]:
-        """``(state_next, weight_norms)``; weight_norms are ‖ŵ_i‖ (rad/s²), zeros without weights."""
-        ...
+    @abc.abstractmethod
+    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, dict[str, ca.SX]]:
+        """``(state_next, signals)``: one n-vector per diagnostic after Ω."""

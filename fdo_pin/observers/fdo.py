@@ -10,57 +10,89 @@ Discretization at the control period h (forward Euler, in this order): the weigh
 innovation first, ``Ŵ_{k+1} = Ŵ_k + h η Ξ(x_k) diag(ς_k)``, the estimate is ``Ω_k = Ŵ_{k+1}ᵀ Ξ(x_k)``,
 and ``μ_{k+1} = μ_k + h (σ ς_k + f0 + b0 u_k + Ω_k)``.
 
-Initial state ``μ(0) = q̇(0)`` (so ς(0) = 0) and ``Ŵ(0) = 0`` (D12). Units: σ in s⁻¹, η in
-s⁻³·rad⁻¹ (so that η ς ξ is rad/s³), Ŵ and Ω in rad/s².
+Stability of that discrete loop (per joint, ξ frozen, the plant's ``q̇`` advancing by Euler too):
+with ``x = hσ`` and ``y = h² η ‖ξ‖²`` the error ``(ς, ŵᵀξ)`` has the characteristic polynomial
+``λ² − (2 − x − y) λ + (1 − x)``, stable (Jury) iff ``0 < x < 2`` and ``0 < y < 4 − 2x``. Since
+ξ ≥ 0 sums to one, ``‖ξ‖² ≤ 1`` for every state, however far outside the sets (where ξ
+concentrates on one rule and ‖ξ‖² → 1), so ``h² η < 4 − 2hσ`` makes the observer stable
+everywhere; :meth:`FuzzyDisturbanceObserver.validate` refuses gains that break it.
+
+Initial state ``μ(0) = q̇(0)`` (so ς(0) = 0) and ``Ŵ(0) = 0`` (D12). Units: σ in s⁻¹, η in s⁻²
+(so that η ς ξ is rad/s³), Ŵ and Ω in rad/s².
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
 
 import casadi as ca
 import numpy as np
 
-from ..fuzzy import RuleBase, default_sets
+from ..errors import FdoPinError
+from ..fuzzy import RuleBase, default_rule_base, default_sets
 from ..parameters import Parameter
-from .base import ObserverInputs
+from ..signals import Signal
+from .base import OMEGA, Observer, ObserverInputs, StateBlock
+
+SIGMA_TIMES_PERIOD = 0.5  # default σh
+ETA_TIMES_PERIOD_SQUARED = 1.0  # default h²η: with σh = 0.5 the loop's poles have |λ| ≤ 0.71 for every ξ
+WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)")
 
 
-@dataclass(frozen=True)
-class FuzzyDisturbanceObserver:
-    rule_base: RuleBase
-    name: str = "fdo"
+class FuzzyDisturbanceObserver(Observer):
+    name = "fdo"
+    diagnostics = (OMEGA, WEIGHT_NORM)
+
+    def __init__(self, rule_base: RuleBase) -> None:
+        self.rule_base = rule_base
+
+    @classmethod
+    def for_robot(cls, dof: int, rule_base: str | None = None) -> FuzzyDisturbanceObserver:
+        """The paper's full-state rule base up to 2 joints, per-joint above (equations.md §8)."""
+        return cls(RuleBase(rule_base or default_rule_base(dof), dof))
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
         return (
             Parameter("sigma", "1/s", "observer gain σ of eq. 7 (the paper's r = 250, D23)", per_joint=True),
-            Parameter("eta", "rad⁻¹·s⁻³", "adaptation gain η of eq. 12", per_joint=True),
+            Parameter("eta", "1/s²", "adaptation gain η of eq. 12", per_joint=True),
             Parameter("weight_bound", "rad/s²", "m_w: projection radius of each ŵ_i (D10)", per_joint=True),
             *self.rule_base.parameters(),
         )
 
-    def state_size(self, dof: int) -> int:
-        return dof + self.rule_base.rules * dof
+    def state_blocks(self) -> tuple[StateBlock, ...]:
+        kind, rules = self.rule_base.kind, self.rule_base.rules
+        return (StateBlock("mu", 1, "rad/s", "FDO state μ (eq. 7)"),
+                StateBlock("weights", rules, "rad/s²",
+                           f"Ŵ, column-major, one column per joint ({kind} rule base, {rules} rules)"))
 
     def default_values(self, design) -> dict[str, np.ndarray]:
-        """Gains sized to the control period h: σ = 0.5/h, η = 1/h² (500 s⁻¹ and 10⁶ at 1 kHz).
+        """Gains sized to the control period h: σ = 0.5/h, η = 1/h² (500 s⁻¹ and 10⁶ s⁻² at 1 kHz).
 
-        For slowly varying ξ the observer is ``Ω/T_d = ω²/(s² + σ s + ω²)``, ``ω² = η‖ξ‖²``
-        (equations.md §2); with 3 sets per input ‖ξ‖² ≤ 0.29 per joint, so ωh ≤ 0.54 and the
-        forward-Euler loop keeps its eigenvalues inside the unit circle (|1 + hλ| ≤ 0.9).
-        The sets follow the reference's range, and m_w is large enough for ŵ to express the
-        largest acceleration the actuators can cause (the paper's m_w = 100 would clip a light
-        wrist's estimate). The paper's arm uses the paper's σ = 250, η = 2·10⁵ from its sidecar.
+        With σh = 0.5 and h²η = 1 the discrete loop (module docstring) has x = 0.5 and
+        y = ‖ξ‖² ≤ 1 < 3: stable for every state, its poles at |λ| = 0.71 per sample. The sets span
+        the operating range, and m_w = 2√R × the joint's acceleration authority, so that ŵ can
+        express the largest acceleration the actuators (or a disturbance as large) can cause
+        anywhere in the range, coupling included (|Ω_i| ≤ ‖ŵ_i‖ since ‖ξ‖ ≤ 1; the paper's
+        m_w = 100 would clip a light wrist's estimate). The paper's arm uses the paper's σ = 250,
+        η = 2·10⁵ and m_w = 100 from its sidecar.
         """
         n, h = design.dof, design.control_period
-        finite_effort = np.where(np.isfinite(design.effort_limit), design.effort_limit, 1e3)
-        bound = np.maximum(100.0, 2.0 * finite_effort / design.inertia_scale * np.sqrt(self.rule_base.rules))
+        bound = np.maximum(100.0, 2.0 * design.acceleration_authority * np.sqrt(self.rule_base.rules))
         return {
-            "sigma": np.full(n, 0.5 / h),
-            "eta": np.full(n, 1.0 / h**2),
+            "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
+            "eta": np.full(n, ETA_TIMES_PERIOD_SQUARED / h**2),
             "weight_bound": bound,
             **default_sets(design.position_low, design.position_high, design.speed_max, self.rule_base.sets),
         }
+
+    def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
+        """Refuse σ, η for which the discrete observer is unstable somewhere (module docstring)."""
+        h = values["control_period"][0]
+        x, y = h * values["sigma"], h**2 * values["eta"]
+        if np.any(x >= 2) or np.any(y >= 4 - 2 * x):
+            raise FdoPinError(source, f"sigma = {values['sigma'].tolist()}, eta = {values['eta'].tolist()} make the "
+                              f"FDO unstable at the control period {h:g} s (it needs h·sigma < 2 and "
+                              "h²·eta < 4 − 2·h·sigma)")
 
     def initial_state(self, v0: ca.SX, p: dict[str, ca.SX]) -> ca.SX:
         return ca.vertcat(v0, ca.SX.zeros(self.rule_base.rules * v0.numel(), 1))  # μ(0) = q̇(0), Ŵ(0) = 0
@@ -68,15 +100,12 @@ class FuzzyDisturbanceObserver:
     def _split(self, state: ca.SX, dof: int) -> tuple[ca.SX, ca.SX]:
         return state[:dof], ca.reshape(state[dof:], self.rule_base.rules, dof)
 
-    def _basis(self, inputs: ObserverInputs) -> ca.SX:
-        return self.rule_base.basis(inputs.q, inputs.v, inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
-
     def _updated_weights(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         """``(μ, ς, Ξ, Ŵ_{k+1})``: eq. 12 advanced with the newest innovation ς_k = q̇_k − μ_k (D9),
         then projected onto ‖ŵ_i‖ ≤ m_w,i (D10)."""
         dof = inputs.q.numel()
         mu, weights = self._split(state, dof)
-        basis = self._basis(inputs)
+        basis = self.rule_base.basis(inputs.q, inputs.v, inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
         varsigma = inputs.v - mu  # ς = x2 − μ
         rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T, basis.size1(), 1)  # η ξ ςᵀ, column-wise
         weights_next = weights + inputs.dt * rate
@@ -90,9 +119,9 @@ class FuzzyDisturbanceObserver:
         _, _, basis, weights = self._updated_weights(state, inputs)
         return ca.sum1(weights * basis).T
 
-    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX]:
+    def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, dict[str, ca.SX]]:
         mu, varsigma, basis, weights_next = self._updated_weights(state, inputs)
         omega = ca.sum1(weights_next * basis).T
         p, dt = inputs.p, inputs.dt
         mu_next = mu + dt * (p["sigma"] * varsigma + inputs.nominal_acceleration + omega)  # eq. 7, D8
-        return ca.vertcat(mu_next, ca.vec(weights_next)), ca.sqrt(ca.sum1(weights_next**2)).T
+        return ca.vertcat(mu_next, ca.vec(weights_next)), {WEIGHT_NORM.name: ca.sqrt(ca.sum1(weights_next**2)).T}
