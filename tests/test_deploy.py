@@ -15,6 +15,7 @@ import pytest
 from fdo_pin.cli import main
 from fdo_pin.codegen import controller_prefix
 from fdo_pin.controllers import build_controller
+from fdo_pin.controllers.base import STATUS_BAD_INPUT
 from fdo_pin.deploy import cxx_class_name
 from fdo_pin.experiment import controller_values, run
 from fdo_pin.robot import load_robot
@@ -63,6 +64,7 @@ def test_every_generated_header_declares_its_functions_extern_c(tmp_path, capfd)
 
 
 CXX_DRIVER = r"""
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -108,6 +110,10 @@ int main() {
     for (double x : out) std::printf("%.17g ", x);
     std::printf("\n");
   }
+  Controller::Joints bad{}, zero{};
+  bad[0] = std::nan("");
+  const Controller::Joints& safe = controller.update(bad, zero, zero, zero, zero);
+  std::printf("fault %d %g %g\n", controller.status(), safe[0], safe[n - 1]);
   controller.reset();
   std::printf("allocations %zu mismatches %d\n", allocations - before, mismatches);
   return 0;
@@ -144,10 +150,11 @@ def test_cxx_class_links_with_werror_matches_the_c_api_and_casadi_and_allocates_
                             capture_output=True, text=True, check=True)
     lines = result.stdout.splitlines()
     assert lines[-1] == "allocations 0 mismatches 0"  # bit-equal to the C API; no operator new in update()
-    cxx_tau = np.array([[float(x) for x in line.split()] for line in lines[:-1]])
+    assert lines[-2] == f"fault {STATUS_BAD_INPUT} 0 0"  # a NaN measurement: the status says so, tau is zero
+    cxx_tau = np.array([[float(x) for x in line.split()] for line in lines[:-2]])
 
     controller = build_controller(robot, "fdo-ntsmc")
-    params = controller.layout.pack(controller_values(robot, controller, make_scenario(robot, "paper")))
+    params = controller.layout.pack(controller_values(robot, controller, make_scenario(robot, "paper").dt))
     state = np.asarray(controller.initial(np.zeros(robot.dof), params)).ravel()
     for k in range(steps):
         tau, state, *_ = (np.asarray(x).ravel() for x in controller.step(q[k], v[k], q_ref[k], v_ref[k], a_ref[k],
@@ -198,7 +205,7 @@ def test_cmake_builds_installs_and_a_consumer_finds_the_package(tmp_path, capfd)
     assert printed[0] == printed[1] and printed[0][0] == "0"
     robot = load_robot("ur5")  # the same first step in Python: holding the arm at q = (0, -1, 0, ...) at rest
     controller = build_controller(robot, "fdo-ntsmc")
-    params = controller.layout.pack(controller_values(robot, controller, make_scenario(robot, "paper")))
+    params = controller.layout.pack(controller_values(robot, controller, make_scenario(robot, "paper").dt))
     q, zero = np.zeros(robot.dof), np.zeros(robot.dof)
     q[1] = -1.0
     state = controller.initial(zero, params)
