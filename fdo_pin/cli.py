@@ -190,6 +190,60 @@ def command_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _format_check(robot: str, controller: str, results) -> str:
+    passed = sum(result.passed for result in results)
+    lines = [f"check {robot}, controller {controller}: {passed}/{len(results)} tasks passed",
+             f"{'task':<18}{'max|e| >1s':>12}{'tolerance':>11}  {'worst joint':<22}{'rms worst':>11}"
+             f"{'saturated':>11}  verdict"]
+    for result in results:
+        if result.stopped is not None:
+            lines.append(f"{result.task:<18}{'-':>12}{result.tolerance:>11.2e}  {'-':<22}{'-':>11}{'-':>11}  "
+                         f"FAIL: {result.stopped}")
+            continue
+        lines.append(f"{result.task:<18}{result.max_abs_error_after_1s:>12.2e}{result.tolerance:>11.2e}  "
+                     f"{result.worst_joint:<22}{result.rms_worst:>11.2e}{result.saturated_fraction:>11.3f}  "
+                     f"{'pass' if result.passed else 'FAIL'}")
+    return "\n".join(lines)
+
+
+def command_check(args: argparse.Namespace) -> int:
+    """Run the robustness battery (fdo_pin.check) on an arm; exit 1 when any task fails."""
+    from dataclasses import asdict
+
+    from .check import TASK_NAMES, TASKS, run_battery
+    from .controllers import controller_spec
+    from .experiment import load_config
+
+    controllers = args.controller or ["fdo-ntsmc"]
+    for name in controllers:
+        controller_spec(name)
+    unknown = [name for name in args.task if name not in TASK_NAMES]
+    if unknown:
+        raise FdoPinError(unknown[0], f"unknown task; choose from {', '.join(TASK_NAMES)}")
+    tasks = tuple(task for task in TASKS if not args.task or task.name in args.task)
+    config = load_config(args.config)
+    if config.scenario:
+        raise FdoPinError(config.path, "[scenario] settings do not apply to check: each task sets its own")
+    robot = _load(args, args.target)
+    where = config.range_for(robot)
+    args.no_log = args.log_dir is None
+    run_one = _runner(args)
+
+    def run(robot, controller_name, scenario):
+        return run_one(robot, controller_name, scenario, config.controller, config.path or "config", where)
+
+    report = [{"controller": name, "results": run_battery(robot, name, run, tasks)} for name in controllers]
+    failed = any(not result.passed for entry in report for result in entry["results"])
+    if args.json:
+        document = {"robot": robot.name, "passed": not failed, "controllers": [
+            {"controller": entry["controller"], "passed": all(r.passed for r in entry["results"]),
+             "tasks": [asdict(r) for r in entry["results"]]} for entry in report]}
+        print(json.dumps(document, indent=2))
+    else:
+        print("\n\n".join(_format_check(robot.name, entry["controller"], entry["results"]) for entry in report))
+    return 1 if failed else 0
+
+
 def command_codegen(args: argparse.Namespace) -> int:
     """Write self-contained C99 for a robot's dynamics and controllers, with build files."""
     from .deploy import write_deployment
@@ -234,6 +288,20 @@ def build_parser() -> argparse.ArgumentParser:
     paper = commands.add_parser("paper", help="reproduce the paper's Section 6 table and Section 7 experiment")
     _add_run_options(paper)
     paper.set_defaults(run=command_paper)
+
+    check = commands.add_parser("check", help="run the robustness battery on an arm (exit 1 if a task fails)")
+    _add_target(check)
+    check.add_argument("--controller", action="append", default=None, metavar="NAME",
+                       help="controller to check (repeatable; default fdo-ntsmc)")
+    check.add_argument("--task", action="append", default=[], metavar="NAME", help="run only these tasks (repeatable)")
+    check.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
+                       help="[controller] gains and [operating_range] (the same file sim and codegen take)")
+    check.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
+    check.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint")
+    check.add_argument("--json", action="store_true", help="print one JSON object")
+    check.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
+                       help="keep each task's .mcap/.rrd log here (default: no logs)")
+    check.set_defaults(run=command_check)
 
     codegen = commands.add_parser("codegen", help="generate C99 for deployment")
     _add_target(codegen)

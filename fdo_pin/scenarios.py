@@ -157,9 +157,7 @@ def make_scenario(robot: Robot, name: str) -> Scenario:
         return Scenario(name, trajectory, start.copy(), np.zeros(n), 5.0, 1e-3, mismatch=Mismatch(last_link_mass_scale=1.2),
                         friction=_friction(robot, True, start), external=(step,))
     if name == "hold":
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, middle[None, :]), start=2.0, duration=0.5)
-        return Scenario(name, Hold(middle.copy()), middle.copy(), np.zeros(n), 5.0, 1e-3,
-                        friction=_friction(robot, True, middle), external=(step,))
+        return hold_scenario(robot, middle, name)
     if name == "section7":
         rng = np.random.default_rng(7)
         times = np.arange(0.0, 81.0, 10.0)
@@ -169,6 +167,31 @@ def make_scenario(robot: Robot, name: str) -> Scenario:
         return Scenario(name, QuinticSegments(waypoints, times), np.zeros(n), np.zeros(n), 80.0, 3e-3,
                         friction=_friction(robot, True, waypoints[0]), external=(step,), rms_start=1.0)
     raise FdoPinError(name, f"unknown scenario; choose from {', '.join(SCENARIOS)}")
+
+
+def hold_scenario(robot: Robot, position: np.ndarray, name: str) -> Scenario:
+    """Hold ``position`` (rad) for 5 s under the default friction and the 5 N·m step at t = 2 s."""
+    step = Step(_capped(robot, STEP_AMPLITUDE_NM, position[None, :]), start=2.0, duration=0.5)
+    return Scenario(name, Hold(position.copy()), position.copy(), np.zeros(robot.dof), 5.0, 1e-3,
+                    friction=_friction(robot, True, position), external=(step,))
+
+
+def point_to_point_scenario(robot: Robot, speed_max: np.ndarray, acceleration_max: np.ndarray,
+                            name: str) -> Scenario:
+    """A fast rest-to-rest quintic out and back over the stress span, as fast as ``speed_max`` and
+    ``acceleration_max`` allow (rad/s, rad/s² per joint), held 1 s before, 0.5 s between, 1 s after.
+
+    A quintic over Δ in T peaks at 1.875 Δ/T in speed and 5.77 Δ/T² in acceleration, so
+    ``T = max_i max(1.875 Δ_i / v_i, (5.77 Δ_i / a_i)^½)``.
+    """
+    middle, half_range = _ranges(robot)
+    span = np.minimum(1.0, 1.6 * half_range)
+    start = middle - 0.5 * span
+    duration_s = float(np.max(np.maximum(1.875 * span / speed_max, np.sqrt(5.77 * span / acceleration_max))))
+    times = np.array([0.0, 1.0, 1.0 + duration_s, 1.5 + duration_s, 1.5 + 2 * duration_s])
+    trajectory = QuinticSegments(np.stack([start, start, start + span, start + span, start]), times)
+    return Scenario(name, trajectory, start.copy(), np.zeros(robot.dof), float(times[-1]) + 1.0, 1e-3,
+                    friction=_friction(robot, True, start), notes={"move_duration_s": duration_s})
 
 
 SCENARIO_OVERRIDES = {

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.controllers import REGISTRY, build_controller
 from fdo_pin.errors import FdoPinError
 from fdo_pin.design import design_point
@@ -13,7 +18,7 @@ from fdo_pin.experiment import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 
-from conftest import PAPER_URDF
+from conftest import PAPER_URDF, tree_urdf
 
 
 def spow(x, a):
@@ -196,7 +201,6 @@ def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
         ({"alpha": [1.0, 2.0, 3.0]}, "needs 2 value"),
         ({"nonsense": 1.0}, "unknown parameter"),
         ({"sigma": 2500.0}, "unstable at the control period"),
-        ({"eta": 4e6}, "unstable at the control period"),
     ],
 )
 def test_invalid_gains_are_refused(overrides, message):
@@ -204,6 +208,15 @@ def test_invalid_gains_are_refused(overrides, message):
     controller = build_controller(robot, "fdo-ntsmc")
     with pytest.raises(FdoPinError, match=message):
         controller_values(robot, controller, 1e-3, overrides, "test.toml")
+
+
+def test_an_adaptation_gain_stable_only_near_the_sets_is_accepted_with_a_note():
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    with pytest.warns(UserWarning, match=r"stable only while ‖ξ‖² < 0.62"):
+        controller_values(robot, controller, 4e-3)  # the paper's η = 2e5 at 4 ms: 4 − 2·1 over 3.2
+    with pytest.warns(UserWarning, match=r"stable only while ‖ξ‖² < 0.88"):
+        controller_values(robot, controller, 1e-3, {"eta": 4e6}, "test.toml")  # (4 − 0.5)/4
 
 
 def test_every_registered_controller_builds_a_step_with_the_contract():
@@ -252,3 +265,68 @@ def test_a_non_finite_input_gives_the_fault_status_and_the_safe_zero_torque(name
     nan_gain = params.copy()
     nan_gain[-1] = np.nan
     assert int(controller.step(*inputs, nan_gain)[3]) == 1
+
+
+# ---- Property: every controller's step gives a finite torque within the limits for every finite
+# input inside the documented domain (|q|, |q̇|, references ≤ 1e8), however far from the reference
+# or the fuzzy sets, and for any finite observer state (issue 8, item 2).
+
+
+
+PROPERTY_ROBOTS = ["paper_2dof", "ur5", "panda", "so100", "finger_edu", "double_pendulum_continuous", "allegro",
+                   "tree"]
+
+
+@lru_cache(maxsize=None)
+def _robot(target):
+    if target == "allegro":  # a 16-joint tree with heavy friction on 10–60 g links
+        return load_robot(example_robot_data_dir() / "allegro_hand_description/urdf/allegro_right_hand.urdf")
+    if target == "tree":  # a random-shaped URDF: branches, prismatic, continuous and fixed joints
+        import tempfile
+        from pathlib import Path
+
+        path = Path(tempfile.mkdtemp()) / "tree.urdf"
+        path.write_text(tree_urdf())
+        return load_robot(path)
+    return load_robot(target)
+
+
+@lru_cache(maxsize=None)
+def _built(target, name):
+    robot = _robot(target)
+    controller = build_controller(robot, name)
+    return robot, controller, controller.layout.pack(controller_values(robot, controller, 1e-3))
+
+
+finite = st.floats(min_value=-1e8, max_value=1e8, allow_nan=False, allow_infinity=False)
+
+
+@pytest.mark.parametrize("target", PROPERTY_ROBOTS)
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+@given(data=st.data())
+def test_every_step_gives_a_finite_limited_torque_for_any_finite_input(target, data):
+    name = data.draw(st.sampled_from(list(REGISTRY)))
+    robot, controller, params = _built(target, name)
+    n = robot.dof
+    vectors = [np.array(data.draw(st.lists(finite, min_size=n, max_size=n))) for _ in range(5)]
+    state = np.array(data.draw(st.lists(finite, min_size=controller.state_size, max_size=controller.state_size)))
+    tau, state_next, diagnostics, status = (np.asarray(x).ravel() for x in controller.step(*vectors, state, params))
+    assert int(status[0]) == 0
+    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= robot.effort_limit * (1 + 1e-12))
+    assert np.all(np.isfinite(state_next)) and np.all(np.isfinite(diagnostics[~np.isnan(diagnostics)]))
+
+
+@pytest.mark.parametrize("name", ["fdo-ntsmc", "ntsmc", "ndo-adaptive-ntsmc"])
+def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
+    """Issue 8 item 5: with the paper's φ = δ = 0, ė = 1e-200 gave −inf (0^(−1/3) after x² underflowed)."""
+    robot, controller, params = _built("paper_2dof", name)
+    state = np.asarray(controller.initial_state(np.zeros(2), controller.layout.unpack(params))).ravel()
+    q, refs = np.array([0.1, -0.2]), [np.zeros(2), np.zeros(2), np.zeros(2)]
+    torques = []
+    for speed in (0.0, 1e-300, 1e-200, 1e-100, 1e-12):
+        tau, _, _, status = controller.step(q, np.full(2, speed), *refs, state, params)
+        assert int(status) == 0
+        torques.append(np.asarray(tau).ravel())
+    assert np.all(np.isfinite(torques))
+    # ė^(1/3) from 1e-300 to 1e-12 is below 1e-4 rad/s: the torque moves by less than 1 % of the limit
+    assert np.max(np.abs(np.array(torques) - torques[0])) < 1.0

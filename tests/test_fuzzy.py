@@ -7,6 +7,8 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fdo_pin.errors import FdoPinError
 from fdo_pin.fuzzy import RuleBase, default_sets
@@ -65,3 +67,29 @@ def test_full_state_rule_base_is_refused_when_it_explodes():
         RuleBase("full-state", 7)
     with pytest.raises(FdoPinError, match="unknown rule base"):
         RuleBase("fancy", 2)
+
+
+def test_a_state_far_outside_every_set_gives_the_edge_rule_not_nan():
+    # the plain Π μ / Σ Π μ underflows to 0/0 here: q is 60 widths beyond the last set
+    rule_base = RuleBase("per-joint", 2)
+    sets = default_sets(np.full(2, -1.0), np.full(2, 1.0), np.full(2, 0.1))
+    xi = _basis(rule_base, [50.0, -3.0], [-40.0, 0.0], sets["fuzzy_centres"], sets["fuzzy_widths"])
+    assert np.all(np.isfinite(xi)) and np.allclose(xi.sum(axis=0), 1.0)
+    # joint 1: q beyond the high set, q̇ beyond the low set -> rule (high q, low q̇) = index 2·3 + 0
+    assert xi[6, 0] == pytest.approx(1.0) and xi[:, 0].argmax() == 6
+
+
+finite = st.floats(min_value=-1e8, max_value=1e8, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.lists(finite, min_size=4, max_size=4), st.lists(st.floats(0.01, 10.0), min_size=4, max_size=4))
+def test_the_basis_is_finite_normalized_and_exact_wherever_the_plain_form_is(x, widths):
+    rule_base = RuleBase("full-state", 2)
+    x, widths = np.array(x), np.array(widths)
+    xi = _basis(rule_base, x[:2], x[2:], D12["fuzzy_centres"], widths)
+    assert np.all(np.isfinite(xi)) and np.all(xi >= 0) and np.allclose(xi.sum(axis=0), 1.0, atol=1e-12)
+    memberships = np.exp(-(((x[:, None] - D12["fuzzy_centres"].reshape(4, 3)) / widths[:, None]) ** 2))
+    firing = np.einsum("a,b,c,d->abcd", *memberships).reshape(-1)
+    if firing.sum() > 1e-200:  # the plain form is representable: the shifted one equals it
+        assert np.allclose(np.sort(xi[:, 0]), np.sort(firing / firing.sum()), rtol=1e-9, atol=1e-12)

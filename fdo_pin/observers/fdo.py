@@ -15,7 +15,10 @@ with ``x = hσ`` and ``y = h² η ‖ξ‖²`` the error ``(ς, ŵᵀξ)`` has t
 ``λ² − (2 − x − y) λ + (1 − x)``, stable (Jury) iff ``0 < x < 2`` and ``0 < y < 4 − 2x``. Since
 ξ ≥ 0 sums to one, ``‖ξ‖² ≤ 1`` for every state, however far outside the sets (where ξ
 concentrates on one rule and ‖ξ‖² → 1), so ``h² η < 4 − 2hσ`` makes the observer stable
-everywhere; :meth:`FuzzyDisturbanceObserver.validate` refuses gains that break it.
+everywhere. :meth:`FuzzyDisturbanceObserver.validate` refuses ``hσ ≥ 2`` (unstable for every ξ)
+and warns when only ``‖ξ‖² < (4 − 2hσ)/(h²η)`` is stable: near the middle of the sets ‖ξ‖² is
+0.1–0.3, so such gains work until the state leaves the sets (the paper's η = 2·10⁵ at a 4 ms
+period: stable for ‖ξ‖² < 0.62).
 
 Initial state ``μ(0) = q̇(0)`` (so ς(0) = 0) and ``Ŵ(0) = 0`` (D12). Units: σ in s⁻¹, η in s⁻²
 (so that η ς ξ is rad/s³), Ŵ and Ω in rad/s².
@@ -23,6 +26,7 @@ Initial state ``μ(0) = q̇(0)`` (so ς(0) = 0) and ``Ŵ(0) = 0`` (D12). Units: 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 
 import casadi as ca
@@ -86,13 +90,17 @@ class FuzzyDisturbanceObserver(Observer):
         }
 
     def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
-        """Refuse σ, η for which the discrete observer is unstable somewhere (module docstring)."""
+        """Refuse σ with hσ ≥ 2; warn when η is stable only near the sets (module docstring)."""
         h = values["control_period"][0]
         x, y = h * values["sigma"], h**2 * values["eta"]
-        if np.any(x >= 2) or np.any(y >= 4 - 2 * x):
-            raise FdoPinError(source, f"sigma = {values['sigma'].tolist()}, eta = {values['eta'].tolist()} make the "
-                              f"FDO unstable at the control period {h:g} s (it needs h·sigma < 2 and "
-                              "h²·eta < 4 − 2·h·sigma)")
+        if np.any(x >= 2):
+            raise FdoPinError(source, f"sigma = {values['sigma'].tolist()} makes the FDO unstable at the control "
+                              f"period {h:g} s (it needs h·sigma < 2)")
+        if np.any(y >= 4 - 2 * x):
+            stable = float(np.min((4 - 2 * x) / y))
+            warnings.warn(f"{source}: eta = {values['eta'].tolist()} at the control period {h:g} s keeps the FDO "
+                          f"stable only while ‖ξ‖² < {stable:.2g}, i.e. near the fuzzy sets (stable everywhere needs "
+                          "h²·eta < 4 − 2·h·sigma)", stacklevel=2)
 
     def initial_state(self, v0: ca.SX, p: dict[str, ca.SX]) -> ca.SX:
         return ca.vertcat(v0, ca.SX.zeros(self.rule_base.rules * v0.numel(), 1))  # μ(0) = q̇(0), Ŵ(0) = 0

@@ -1,0 +1,71 @@
+"""Default-gain design points: the operating range, the inertia scale, the acceleration authority."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fdo_pin.design import design_point, full_range, operating_range
+from fdo_pin.errors import FdoPinError
+from fdo_pin.robot import load_robot
+
+from conftest import PAPER_URDF
+
+
+def test_the_paper_arm_inertia_scale_matches_its_closed_form_mass_matrix():
+    # m22 = m2 l2² + J2 is constant; m11 = (m1+m2) l1² + m2 l2² + 2 m2 l1 l2 cos q2 + J1 has median
+    # 7.96 kg·m² over q2 uniform in ±π (the median of cos of a uniform angle is 0), equations.md §1;
+    # the median of 64 samples of 2.4 cos q2 has a standard error of 2.4·π/(2·8) ≈ 0.47 kg·m²
+    design = design_point(load_robot(PAPER_URDF), 1e-3)
+    assert design.inertia_scale[1] == pytest.approx(1.5 * 0.8**2 + 5.0, rel=1e-12)
+    assert design.inertia_scale[0] == pytest.approx(2.0 + 0.96 + 5.0, abs=1.0)
+
+
+def test_acceleration_authority_bounds_what_every_actuator_together_can_do():
+    robot = load_robot(PAPER_URDF)
+    design = design_point(robot, 1e-3)
+    # at any q, |M⁻¹ τ|_i ≤ Σ_j |M⁻¹_ij| τ_j ≤ authority_i: check on fresh configurations
+    rng = np.random.default_rng(3)
+    import pinocchio as pin
+
+    for _ in range(20):
+        q = robot.sample_configuration(rng)
+        mass_matrix = pin.crba(robot.model, robot.model.createData(), q)
+        mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+        reachable = np.abs(np.linalg.inv(mass_matrix)) @ robot.effort_limit
+        assert np.all(reachable <= design.acceleration_authority * 1.05)
+
+
+def test_the_full_range_uses_limits_and_caps_speeds():
+    robot = load_robot("finger_edu")  # declares 1000 rad/s
+    where = full_range(robot)
+    assert np.allclose(where.velocity_max, math.pi)
+    assert np.allclose(where.position_lower, robot.position_lower)
+    unbounded = full_range(load_robot("double_pendulum"))
+    assert np.allclose(unbounded.position_lower, -math.pi) and np.allclose(unbounded.position_upper, math.pi)
+
+
+def test_a_narrower_operating_range_narrows_the_fuzzy_sets():
+    robot = load_robot("ur5")
+    where = operating_range(robot, {"position_lower": -1.0, "position_upper": 1.0, "velocity_max": 0.5}, "cfg")
+    design = design_point(robot, 1e-3, where)
+    assert np.allclose(design.position_low, -1.0) and np.allclose(design.speed_max, 0.5)
+    assert not np.allclose(design.inertia_scale, design_point(robot, 1e-3).inertia_scale)
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"position_lower": -10.0}, "within the joint limits"),
+        ({"position_lower": 1.0, "position_upper": 0.5}, "position_lower < position_upper"),
+        ({"velocity_max": 0.0}, "must be positive"),
+        ({"velocity_max": [1.0, 2.0]}, "needs 1 or 6 numbers"),
+        ({"velocity_max": float("nan")}, "must be finite"),
+        ({"speed": 1.0}, "unknown key"),
+    ],
+)
+def test_a_bad_operating_range_is_refused_in_one_line(table, message):
+    with pytest.raises(FdoPinError, match=message):
+        operating_range(load_robot("ur5"), table, "cfg.toml")
