@@ -179,6 +179,8 @@ def test_every_subcommand_prints_strict_json(capfd, tmp_path, monkeypatch):
     assert logged["controller"] == "pd" and logged["max_abs_error_after_1s"] == summary["max_abs_error_after_1s"]
     converted = run_json("replay", summary["log"]["mcap"], "--save", str(tmp_path / "copy.rrd"))
     assert converted == {"mcap": summary["log"]["mcap"], "rrd": str(tmp_path / "copy.rrd")}
+    checked = run_json("check", "paper_2dof", "--task", "hold-middle")
+    assert checked["robot"] == "paper_2dof" and [t["task"] for t in checked["controllers"][0]["tasks"]] == ["hold-middle"]
     generated = run_json("codegen", "paper_2dof", "-o", str(tmp_path / "out"))
     assert generated["robot"] == "paper_2dof" and str(tmp_path / "out" / "Makefile") in generated["files"]
     monkeypatch.setattr(paper, "section6", lambda run: {"rows": [{"log": summary["log"], "rms": [float("nan")]}]})
@@ -198,6 +200,7 @@ def test_paper_says_where_its_logs_went(capfd, tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("args", [
     ["robots", "--bogus"], ["info", "no_such_robot"], ["sim", "--scenario", "moon"], ["paper", "--backend", "gpu"],
+    ["check", "paper_2dof", "--task", "no_such_task"],
     ["codegen", "no_such_robot", "-o", "x"], ["report", "missing.mcap"], ["replay", "missing.mcap", "--json"],
     ["replay", "missing.mcap"],
 ])
