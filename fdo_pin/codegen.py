@@ -50,7 +50,8 @@ def _status_block(P: str) -> list[str]:
     """The header's status codes as ``<P>_STATUS_<NAME>`` macros with their meaning."""
     lines = ["/* Status returned by every function below (an int). On any value but OK, tau is the safe",
              " * torque 0 on every joint and state_next = state: treat it as a fault and stop the arm. */"]
-    lines += [f"#define {P}_STATUS_{name} {value}  /* {meaning} */" for value, name, meaning in API_STATUS]
+    lines += [f"#define {P}_STATUS_{name} {value if value >= 0 else f'({value})'}  /* {meaning} */"
+              for value, name, meaning in API_STATUS]
     return lines + [""]
 
 
