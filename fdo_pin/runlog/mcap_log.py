@@ -127,8 +127,7 @@ class McapWriter:
             channel(topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10)
         for signal in CONTROLLER_TOPICS:
             channel(signal.topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10, signal=signal.signal, unit=signal.unit)
-        self._tf = TfTree.of_robot(robot)
-        tf = self._tf
+        tf = self._tf = TfTree.of_robot(robot)
         latched = [(ROBOT_DESCRIPTION_TOPIC, encode_string(robot.urdf_path.read_text(encoding="utf-8"))),
                    (TF_STATIC_TOPIC, encode_tf_messages(np.zeros(1, dtype=np.int64), tf.static_parents,
                                                         tf.static_children, tf.static_translations[None],
