@@ -160,6 +160,57 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
     assert np.allclose(diagnostics[4:6], expected)  # unsaturated command
 
 
+def test_the_weight_projection_puts_every_column_back_on_its_bound():
+    """D10: a column of Ŵ beyond m_w is rescaled onto ‖ŵ_i‖ = m_w, one inside is left alone."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, 1e-3)
+    rules = controller.observer.rule_base.rules
+    weights = np.zeros((rules, 2))
+    weights[:, 0] = 50.0  # ‖ŵ_1‖ = 450 > m_w = 100
+    weights[:, 1] = 1.0  # ‖ŵ_2‖ = 9 < 100
+    state = np.concatenate([np.zeros(2), weights.reshape(-1, order="F")])
+    q = np.array([0.1, 0.2])
+    _, state_next, diagnostics, _ = controller.step(q, np.zeros(2), q, np.zeros(2), np.zeros(2), state,
+                                                    controller.layout.pack(values))
+    norms = np.linalg.norm(np.asarray(state_next).ravel()[2:].reshape(rules, 2, order="F"), axis=0)
+    assert norms[0] == pytest.approx(100.0, rel=1e-12) and norms[1] == pytest.approx(9.0, rel=1e-3)
+    assert np.allclose(np.asarray(diagnostics).ravel()[4:6], norms)  # the published weight norms
+
+
+def test_ndo_ntsmc_above_two_joints_uses_the_frobenius_norm_by_hand():
+    robot = load_robot("ur5")
+    controller = build_controller(robot, "ndo-ntsmc")
+    p = controller_values(robot, controller, 1e-3)
+    rng = np.random.default_rng(4)
+    q, v = robot.sample_configuration(rng), rng.normal(size=6)
+    q_ref, v_ref, a_ref = q + rng.normal(0, 0.05, 6), v + rng.normal(0, 0.5, 6), rng.normal(size=6)
+    e, e_dot = q - q_ref, v - v_ref
+    mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    ratio = p["exp_beta"][0] / p["exp_alpha"][0]
+    s = e + p["c1"] * spow(e_dot, ratio)
+    u1 = -mass_matrix @ (spow(e_dot, 2 - ratio) / p["c1"]) / ratio
+    a_matrix = np.diag(p["c1"] * np.abs(e_dot) ** (ratio - 1)) @ np.linalg.inv(mass_matrix)
+    w = a_matrix.T @ s
+    u2 = -p["gamma"][0] * w * np.linalg.norm(s) * np.linalg.norm(a_matrix, "fro") / (w @ w)
+    state = np.zeros(6)  # z = 0: T̂ = L q̇
+    _, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(p))
+    expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ (p["ndo_gain"] * v)
+    assert np.allclose(np.asarray(diagnostics).ravel()[12:18], expected, rtol=1e-10)
+
+
+def test_pd_gravity_compensation_adds_plus_g0():
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "pd")
+    values = controller_values(robot, controller, 1e-3, {"gravity_compensation": 1}, "test")
+    q, v = np.array([0.3, -0.4]), np.array([0.1, 0.2])
+    _, _, gravity = nominal_terms(robot, q, v)
+    _, _, diagnostics, _ = controller.step(q, v, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(0),
+                                           controller.layout.pack(values))
+    expected = gravity - values["kp"] * q - values["kd"] * v
+    assert np.allclose(np.asarray(diagnostics).ravel(), expected, rtol=1e-12)
+
+
 def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
     robot = load_robot("ur5")
     controller = build_controller(robot, "pd")

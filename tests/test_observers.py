@@ -54,7 +54,7 @@ def test_ndo_estimate_follows_the_first_order_law():
     gain = values["ndo_gain"][0]
     k = np.arange(1, 200)
     expected = td * (1 - (1 - gain * dt) ** k)[:, None]  # dT̂/dt = L (T_d − T̂), Euler
-    assert np.allclose(history[1:], expected, atol=2e-3)
+    assert np.allclose(history[1:], expected, rtol=1e-12, atol=1e-12)
 
 
 def test_fdo_estimate_converges_to_a_constant_disturbance():

@@ -53,10 +53,20 @@ def test_fdo_estimate_window_excludes_point_two_seconds_after_each_edge(table):
     assert np.allclose(np.sqrt(np.mean(residual**2, axis=0)), outcomes["fdo-ntsmc"].summary["disturbance_estimation_rms"])
 
 
+def test_the_ordering_finding_says_reproduced_exactly_when_the_ordering_holds(table):
+    result, _ = table
+    assert result["findings"][0] == "ordering FDO-NTSMC < NDO-NTSMC < FDO-PD on both joints: reproduced"
+    assert not any("NOT reproduced" in finding for finding in result["findings"])
+
+
 def test_report_prints_the_table_beside_the_papers_numbers(table):
     result, _ = table
     text = format_report({"section6": result, "section7": _section7_stub()})
-    assert "4.240e-04" in text and "98.28 %" in text and "reproduced" in text
+    lines = text.splitlines()
+    for row in result["rows"]:  # every controller's RMS, as computed, on its own line
+        line = next(line for line in lines if line.split()[:1] == [row["controller"]])
+        assert f"{row['rms'][0]:.3e}" in line and f"{row['rms'][1]:.3e}" in line
+    assert "4.240e-04  4.240e-04" in text and "paper 98.28 %  97.28 %" in text
 
 
 def _section7_stub():
