@@ -26,7 +26,7 @@ from common import benchmark_robots, print_table
 from fdo_pin.codegen import C_FLAGS, c_identifier, controller_prefix, generate_controller, generate_dynamics
 from fdo_pin.compile import find_compiler
 from fdo_pin.controllers import build_controller
-from fdo_pin.experiment import controller_values
+from fdo_pin.gains import controller_values
 from fdo_pin.scenarios import make_scenario
 from pinocchio_bench import pinocchio_cpp_timings
 

@@ -157,14 +157,12 @@ def _format_summary(summary: dict) -> str:
 
 def command_sim(args: argparse.Namespace) -> int:
     """Simulate one controller on one scenario and print its summary."""
-    from .experiment import load_config
-    from .scenarios import SCENARIOS, make_scenario, override_scenario
-    from .controllers import REGISTRY
+    from .config import load_config, override_scenario
+    from .controllers import controller_spec
+    from .scenarios import make_scenario, require_scenario
 
-    if args.controller not in REGISTRY:
-        raise FdoPinError(args.controller, f"unknown controller; choose from {', '.join(REGISTRY)}")
-    if args.scenario not in SCENARIOS:
-        raise FdoPinError(args.scenario, f"unknown scenario; choose from {', '.join(SCENARIOS)}")
+    controller_spec(args.controller)  # refuse unknown names before loading anything
+    require_scenario(args.scenario)
     _positive_seconds("--duration", args.duration)
     config = load_config(args.config)
     robot = _load(args, args.target or str(DEFAULT_TARGET))
@@ -212,7 +210,7 @@ def command_check(args: argparse.Namespace) -> int:
 
     from .check import TASK_NAMES, TASKS, run_battery
     from .controllers import controller_spec
-    from .experiment import load_config
+    from .config import load_config
 
     controllers = args.controller or ["fdo-ntsmc"]
     for name in controllers:

@@ -28,7 +28,7 @@ from .codegen import (
 )
 from .controllers import build_controller
 from .errors import FdoPinError
-from .experiment import controller_values
+from .gains import controller_values
 from .plant import automatic_substeps
 from .robot import Robot
 from .scenarios import Scenario, make_scenario

@@ -137,8 +137,16 @@ def _path(trajectory, duration: float, samples: int = 21) -> np.ndarray:
     return trajectory.evaluate(np.linspace(0.0, duration, samples))[0]
 
 
+def require_scenario(name: str) -> str:
+    """``name`` if it is a scenario; an unknown name is refused in one line."""
+    if name not in SCENARIOS:
+        raise FdoPinError(name, f"unknown scenario; choose from {', '.join(SCENARIOS)}")
+    return name
+
+
 def make_scenario(robot: Robot, name: str) -> Scenario:
     """Build scenario ``name`` for ``robot`` (see the module docstring)."""
+    require_scenario(name)
     n = robot.dof
     middle, half_range = _ranges(robot)
     if name in ("paper", "paper-mismatch"):
@@ -166,7 +174,7 @@ def make_scenario(robot: Robot, name: str) -> Scenario:
         step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints), start=40.0, duration=0.5)
         return Scenario(name, QuinticSegments(waypoints, times), np.zeros(n), np.zeros(n), 80.0, 3e-3,
                         friction=_friction(robot, True, waypoints[0]), external=(step,), rms_start=1.0)
-    raise FdoPinError(name, f"unknown scenario; choose from {', '.join(SCENARIOS)}")
+    raise AssertionError(name)  # require_scenario admitted a name with no branch above
 
 
 def hold_scenario(robot: Robot, position: np.ndarray, name: str) -> Scenario:
@@ -192,52 +200,3 @@ def point_to_point_scenario(robot: Robot, speed_max: np.ndarray, acceleration_ma
     trajectory = QuinticSegments(np.stack([start, start, start + span, start + span, start]), times)
     return Scenario(name, trajectory, start.copy(), np.zeros(robot.dof), float(times[-1]) + 1.0, 1e-3,
                     friction=_friction(robot, True, start), notes={"move_duration_s": duration_s})
-
-
-SCENARIO_OVERRIDES = {
-    "duration": "s, > 0",
-    "dt": "control period s, > 0",
-    "seed": "integer",
-    "substeps": "RK4 substeps per control period, ≥ 1",
-    "position_noise_std": "rad, ≥ 0",
-    "velocity_noise_std": "rad/s, ≥ 0",
-    "encoder_resolution": "rad, ≥ 0 (0 = none)",
-}
-
-
-def override_scenario(scenario: Scenario, values: dict, source: object) -> Scenario:
-    """Apply validated ``[scenario]`` overrides (CLI/TOML edge)."""
-    unknown = sorted(set(values) - set(SCENARIO_OVERRIDES))
-    if unknown:
-        raise FdoPinError(source, f"unknown scenario setting(s) {unknown}; known: {sorted(SCENARIO_OVERRIDES)}")
-    numbers = {}
-    for key, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise FdoPinError(source, f"scenario {key} must be a finite number, got {value!r}")
-        numbers[key] = float(value)
-    for key in ("duration", "dt"):
-        if key in numbers and numbers[key] <= 0:
-            raise FdoPinError(source, f"scenario {key} must be positive, got {numbers[key]:g}")
-    for key in ("position_noise_std", "velocity_noise_std", "encoder_resolution"):
-        if numbers.get(key, 0.0) < 0:
-            raise FdoPinError(source, f"scenario {key} must be non-negative, got {numbers[key]:g}")
-    if "substeps" in numbers and (numbers["substeps"] < 1 or numbers["substeps"] != int(numbers["substeps"])):
-        raise FdoPinError(source, f"scenario substeps must be a positive integer, got {values['substeps']!r}")
-    changes: dict = {}
-    if "duration" in numbers:
-        changes["duration"] = numbers["duration"]
-    if "dt" in numbers:
-        changes["dt"] = numbers["dt"]
-    if "seed" in numbers:
-        changes["seed"] = int(numbers["seed"])
-    if "substeps" in numbers:
-        changes["substeps"] = int(numbers["substeps"])
-    if numbers.get("position_noise_std", 0) > 0 or numbers.get("velocity_noise_std", 0) > 0:
-        changes["noise"] = SensorNoise(numbers.get("position_noise_std", 0.0), numbers.get("velocity_noise_std", 0.0),
-                                       int(numbers.get("seed", scenario.seed)))
-    if numbers.get("encoder_resolution", 0) > 0:
-        changes["quantization"] = Quantization(numbers["encoder_resolution"])
-    updated = replace(scenario, **changes)
-    if updated.dt > updated.duration:
-        raise FdoPinError(source, f"scenario dt = {updated.dt:g} s exceeds the duration {updated.duration:g} s")
-    return updated

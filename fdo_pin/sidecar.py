@@ -15,8 +15,8 @@
     [lock]                      # joints locked at a value, rad (m)
     finger_joint = 0.0
 
-    [controller]                # default gains for the controllers (see fdo_pin.controllers)
-    kp_nm_per_rad = 400.0
+    [controller]                # default gains: a key applies to every controller that has it,
+    kp = 400.0                  # [controller.<name>] to one (see fdo_pin.controllers)
 
 Every field is validated here, once; the values inside fdo-pin are trusted.
 """
@@ -24,7 +24,6 @@ Every field is validated here, once; the values inside fdo-pin are trusted.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,11 +31,7 @@ from typing import Any
 import numpy as np
 
 from .errors import FdoPinError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
+from .tomlfile import read_tables
 
 # key -> (smallest allowed value, whether the bound is strict)
 _JOINT_FIELDS = {
@@ -104,19 +99,10 @@ def _joint_field(path: Path, key: str, value: Any) -> float | list[float]:
 
 
 def load_sidecar(path: Path) -> Sidecar:
-    """Parse and validate ``path``; a missing file gives an empty :class:`Sidecar`."""
-    if not path.is_file():
+    """Parse and validate ``path``; no file there gives an empty :class:`Sidecar`."""
+    if not path.exists():
         return Sidecar()
-    try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise FdoPinError(path, f"not valid TOML ({error})") from None
-    unknown = set(document) - _SECTIONS
-    if unknown:
-        raise FdoPinError(path, f"unknown section(s) {sorted(unknown)}; expected {sorted(_SECTIONS)}")
-    for section in _SECTIONS & set(document):
-        if not isinstance(document[section], dict):
-            raise FdoPinError(path, f"[{section}] must be a table")
+    document = read_tables(path, _SECTIONS)
 
     joints_table = document.get("joints", {})
     unknown = set(joints_table) - set(_JOINT_FIELDS)

@@ -13,7 +13,7 @@ import pytest
 from fdo_pin.codegen import C_FLAGS, controller_prefix, generate_controller, generate_dynamics
 from fdo_pin.compile import LibraryFunction, compile_sources, find_compiler
 from fdo_pin.controllers import build_controller
-from fdo_pin.experiment import controller_values
+from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 

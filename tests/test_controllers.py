@@ -14,7 +14,7 @@ from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.controllers import REGISTRY, build_controller
 from fdo_pin.errors import FdoPinError
 from fdo_pin.design import design_point
-from fdo_pin.experiment import controller_values
+from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 

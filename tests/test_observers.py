@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from fdo_pin.controllers import build_controller
-from fdo_pin.experiment import controller_values
+from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 

@@ -9,7 +9,8 @@ import pytest
 
 from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
-from fdo_pin.scenarios import make_scenario, override_scenario
+from fdo_pin.config import override_scenario
+from fdo_pin.scenarios import make_scenario
 
 from conftest import PAPER_URDF
 

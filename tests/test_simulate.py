@@ -9,7 +9,8 @@ import pytest
 
 from fdo_pin.compile import compiled_controller
 from fdo_pin.controllers import build_controller
-from fdo_pin.experiment import controller_values, run
+from fdo_pin.experiment import run
+from fdo_pin.gains import controller_values
 from fdo_pin.plant import automatic_substeps
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
