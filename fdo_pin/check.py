@@ -95,9 +95,8 @@ def _fast_move(robot: Robot) -> Scenario:
     data = robot.model.createData()
     inertia, gravity = np.zeros(robot.dof), np.zeros(robot.dof)
     for q in rng.uniform(where.position_lower, where.position_upper, (POSE_SAMPLES // 8, robot.dof)):
-        q_pin = robot.pinocchio_q(q)
-        inertia = np.maximum(inertia, np.diag(pin.crba(robot.model, data, q_pin)))
-        gravity = np.maximum(gravity, np.abs(pin.computeGeneralizedGravity(robot.model, data, q_pin)))
+        inertia = np.maximum(inertia, np.diag(robot.mass_matrix(q, data)))
+        gravity = np.maximum(gravity, np.abs(pin.computeGeneralizedGravity(robot.model, data, robot.pinocchio_q(q))))
     effort = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, UNLIMITED_EFFORT_NM)
     spare = np.where(effort > gravity, FAST_MOVE_TORQUE_FRACTION * (effort - gravity), 0.1 * effort)
     return point_to_point_scenario(robot, FAST_MOVE_SPEED_FRACTION * where.velocity_max, spare / inertia, "fast-move")

@@ -22,7 +22,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from .controllers.base import DesignPoint
 from .errors import FdoPinError
@@ -49,9 +48,7 @@ class OperatingRange:
 
 def full_range(robot: Robot) -> OperatingRange:
     """The whole joint range: URDF limits (±π where none), speeds to min(velocity limit, π rad/s)."""
-    lower = np.where(np.isfinite(robot.position_lower), robot.position_lower, -math.pi)
-    upper = np.where(np.isfinite(robot.position_upper), robot.position_upper, math.pi)
-    return OperatingRange(lower, upper, np.minimum(robot.velocity_limit, SPEED_CAP_RAD_S))
+    return OperatingRange(*robot.position_range(), np.minimum(robot.velocity_limit, SPEED_CAP_RAD_S))
 
 
 def operating_range(robot: Robot, table: Mapping, source: object) -> OperatingRange:
@@ -86,11 +83,7 @@ def _mass_matrices(robot: Robot, lower: np.ndarray, upper: np.ndarray) -> np.nda
     """M0(q) (samples × n × n) at :data:`INERTIA_SAMPLES` configurations drawn uniformly, seeded."""
     rng = np.random.default_rng(0)
     data = robot.model.createData()
-    matrices = []
-    for _ in range(INERTIA_SAMPLES):
-        upper_triangle = pin.crba(robot.model, data, robot.pinocchio_q(rng.uniform(lower, upper)))
-        matrices.append(np.triu(upper_triangle) + np.triu(upper_triangle, 1).T)
-    return np.array(matrices)
+    return np.array([robot.mass_matrix(rng.uniform(lower, upper), data) for _ in range(INERTIA_SAMPLES)])
 
 
 def design_point(robot: Robot, control_period: float, where: OperatingRange | None = None) -> DesignPoint:

@@ -90,11 +90,19 @@ class Robot:
                 out[joint.idx_q] = q[i]
         return out
 
+    def position_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` position limits (rad or m), ±π where a joint is unbounded."""
+        return (np.where(np.isfinite(self.position_lower), self.position_lower, -math.pi),
+                np.where(np.isfinite(self.position_upper), self.position_upper, math.pi))
+
     def sample_configuration(self, rng: np.random.Generator) -> np.ndarray:
-        """A uniform random q inside the position limits (within ±π where a joint is unbounded)."""
-        low = np.where(np.isfinite(self.position_lower), self.position_lower, -math.pi)
-        high = np.where(np.isfinite(self.position_upper), self.position_upper, math.pi)
-        return rng.uniform(low, high)
+        """A uniform random q inside :meth:`position_range`."""
+        return rng.uniform(*self.position_range())
+
+    def mass_matrix(self, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
+        """M(q) (kg·m²), symmetric: Pinocchio's CRBA fills the upper triangle only."""
+        upper = pin.crba(self.model, data or self.model.createData(), self.pinocchio_q(q))
+        return np.triu(upper) + np.triu(upper, 1).T
 
 
 def resolve_target(target: str | os.PathLike) -> tuple[str, Path, dict[str, float]]:
@@ -346,8 +354,7 @@ def _check_mass_matrix(robot: Robot) -> None:
     data = model.createData()
     rng = np.random.default_rng(0)
     for q in [np.zeros(robot.dof)] + [robot.sample_configuration(rng) for _ in range(4)]:
-        mass_matrix = pin.crba(model, data, robot.pinocchio_q(q))
-        mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+        mass_matrix = robot.mass_matrix(q, data)
         if not np.all(np.isfinite(mass_matrix)):
             raise FdoPinError(robot.urdf_path, "the mass matrix is not finite (check masses and inertias)")
         eigenvalues, vectors = np.linalg.eigh(mass_matrix)

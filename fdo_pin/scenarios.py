@@ -18,10 +18,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from .disturbances import Friction, Quantization, SensorNoise, SquareWave, Step
 from .errors import FdoPinError
@@ -87,19 +86,13 @@ class Scenario:
 
 def _ranges(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """Middle and half-range of each joint (±π for unbounded joints)."""
-    low = np.where(np.isfinite(robot.position_lower), robot.position_lower, -math.pi)
-    high = np.where(np.isfinite(robot.position_upper), robot.position_upper, math.pi)
+    low, high = robot.position_range()
     return 0.5 * (low + high), 0.5 * (high - low)
-
-
-def _mass_matrix(robot: Robot, q: np.ndarray) -> np.ndarray:
-    mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q))
-    return np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
 
 
 def _inertia(robot: Robot, q: np.ndarray) -> np.ndarray:
     """``1 / (M0⁻¹)_ii``: the inertia joint i's own torque sees (≤ M0_ii when joints couple)."""
-    return 1.0 / np.diag(np.linalg.inv(_mass_matrix(robot, q)))
+    return 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q)))
 
 
 def _capped(robot: Robot, amplitude_nm: float, path: np.ndarray) -> np.ndarray:
@@ -116,7 +109,7 @@ def _capped(robot: Robot, amplitude_nm: float, path: np.ndarray) -> np.ndarray:
         DISTURBANCE_EFFORT_FRACTION * robot.effort_limit,
         DISTURBANCE_ACCELERATION_RAD_S2 * _inertia(robot, path[0]),
     ])
-    worst = max(np.max(np.abs(np.linalg.solve(_mass_matrix(robot, q), amplitude))) for q in path)
+    worst = max(np.max(np.abs(np.linalg.solve(robot.mass_matrix(q), amplitude))) for q in path)
     return amplitude * min(1.0, DISTURBANCE_ACCELERATION_RAD_S2 / worst)
 
 

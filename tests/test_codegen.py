@@ -15,7 +15,6 @@ from fdo_pin.compile import LibraryFunction, compile_sources, find_compiler
 from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
-from fdo_pin.scenarios import make_scenario
 
 ROBOTS = ["paper_2dof", "ur5", "panda"]
 

@@ -8,7 +8,6 @@ import pinocchio as pin
 from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
-from fdo_pin.scenarios import make_scenario
 
 from conftest import PAPER_URDF
 
