@@ -126,3 +126,78 @@ def test_step_is_clean_under_address_and_undefined_sanitizers(generated):
     result = subprocess.run([str(binary)], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "runtime error" not in result.stderr and "AddressSanitizer" not in result.stderr
+
+
+FAULT_HARNESS = r"""
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+%(includes)s
+
+/* For one controller: a valid call, then NaN, +Inf, -Inf and a subnormal in every input slot. */
+#define CHECK_CONTROLLER(P, PREFIX)                                                               \
+  {                                                                                               \
+    static double in[6][PREFIX##_STATE_SIZE + PREFIX##_DOF + 1], tau[PREFIX##_DOF];               \
+    static double next[PREFIX##_STATE_SIZE + 1], diagnostics[PREFIX##_DIAGNOSTICS_SIZE];          \
+    static double params[PREFIX##_PARAM_SIZE] = PREFIX##_DEFAULT_PARAMS;                          \
+    static P##_workspace work;                                                                    \
+    const double bad[4] = {NAN, INFINITY, -INFINITY, 4.9e-324};                                   \
+    const int sizes[6] = {PREFIX##_DOF, PREFIX##_DOF, PREFIX##_DOF, PREFIX##_DOF, PREFIX##_DOF,   \
+                          PREFIX##_STATE_SIZE};                                                   \
+    for (int slot = -1; slot < 7; ++slot) {                                                       \
+      for (int b = 0; b < (slot < 0 ? 1 : 4); ++b) {                                              \
+        for (int i = 0; i < 6; ++i) for (int j = 0; j < sizes[i]; ++j) in[i][j] = 0.1 * (j + 1);  \
+        P##_initial_state_from(in[1], params, in[5], &work);                                      \
+        double saved = 0;                                                                         \
+        if (slot >= 0 && slot < 6 && sizes[slot] > 0) in[slot][sizes[slot] - 1] = bad[b];         \
+        if (slot == 6) { saved = params[PREFIX##_PARAM_SIZE - 1]; params[PREFIX##_PARAM_SIZE - 1] = bad[b]; } \
+        int status = P##_step(in[0], in[1], in[2], in[3], in[4], in[5], params, tau, next,        \
+                              diagnostics, &work);                                                \
+        if (slot == 6) params[PREFIX##_PARAM_SIZE - 1] = saved;                                   \
+        int zero = 1, finite = 1, kept = memcmp(in[5], next, sizeof(double) * sizes[5]) == 0;     \
+        for (int j = 0; j < PREFIX##_DOF; ++j) { zero &= tau[j] == 0.0; finite &= isfinite(tau[j]); } \
+        printf("%%s %%d %%d %%d %%d %%d %%d\n", #P, slot, b, status, zero, finite, kept);          \
+      }                                                                                           \
+    }                                                                                             \
+  }
+
+int main(void) {
+%(checks)s
+  return 0;
+}
+"""
+
+
+def test_every_generated_step_returns_the_fault_status_and_zero_torque_for_non_finite_input(tmp_path):
+    """Issue 13: NaN or ±Inf in q, q̇, a reference or the state, or a NaN parameter, gives status 1,
+    τ = 0 and state_next = state, for every controller in C; a subnormal is a valid input (status 0,
+    finite τ); an infinite or degenerate parameter never gives a non-finite τ (a fault gives zero)."""
+    from fdo_pin.controllers import REGISTRY
+    from fdo_pin.deploy import write_deployment
+
+    robot = load_robot("paper_2dof")
+    written = write_deployment(robot, list(REGISTRY), tmp_path / "out")
+    prefixes = [controller_prefix(robot, name) for name in REGISTRY]
+    harness = tmp_path / "faults.c"
+    harness.write_text(FAULT_HARNESS % {
+        "includes": "\n".join(f'#include "{p}_step.h"' for p in prefixes),
+        "checks": "\n".join(f"  CHECK_CONTROLLER({p}, {p.upper()})" for p in prefixes),
+    })
+    sources = [str(p) for p in written if p.suffix == ".c" and p.name != "closed_loop.c" and "dynamics" not in p.name]
+    binary = tmp_path / "faults"
+    subprocess.run([find_compiler(), *C_FLAGS, f"-I{tmp_path / 'out'}", str(harness), *sources, "-o", str(binary),
+                    "-lm"], check=True, capture_output=True)
+    rows = [line.split() for line in subprocess.run([str(binary)], capture_output=True, text=True,
+                                                    check=True).stdout.splitlines()]
+    assert {row[0] for row in rows} == set(prefixes)
+    for prefix, slot, bad, status, zero, finite, kept in rows:
+        assert finite == "1" and (status == "0" or zero == "1"), (prefix, slot, bad)  # never a bad torque
+        if slot == "6" and bad != "0":
+            continue  # an infinite (unlimited effort) or degenerate parameter: only the line above holds
+        if slot == "-1" or bad == "3":  # valid input, or a subnormal: a normal step
+            assert (status, finite) == ("0", "1"), (prefix, slot, bad)
+        elif slot == "5" and prefix.endswith(("_ntsmc", "_pd", "computed_torque")) and "fdo" not in prefix \
+                and "ndo" not in prefix:
+            continue  # no observer: the state vector is empty, nothing to corrupt
+        else:
+            assert (status, zero, finite, kept) == ("1", "1", "1", "1"), (prefix, slot, bad)
