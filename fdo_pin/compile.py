@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,12 +52,13 @@ def _file_bytes(path: Path | None) -> bytes:
     return path.read_bytes() if path is not None and path.is_file() else b""
 
 
-def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
+def cache_key(robot: Robot, controller: Controller, compiler: str, extra: Sequence[bytes] = ()) -> str:
     """sha256 over everything the library depends on (gains are inputs, so not them).
 
     Besides the URDF, sidecar, locks, controller, rule base, versions, compiler and flags, the
     key covers the serialized CasADi expression graph and the code generator's own source, so a
-    change in fdo-pin's code that changes the generated C never loads a stale library.
+    change in fdo-pin's code that changes the generated C never loads a stale library. ``extra``:
+    whatever else a library is built from (the native loop adds its plant Functions and C source).
     """
     rule_base = getattr(controller.observer, "rule_base", None)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
@@ -65,7 +67,7 @@ def cache_key(robot: Robot, controller: Controller, compiler: str) -> str:
         controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
         compiler.encode(), version.encode(), " ".join(C_FLAGS + SHARED_FLAGS).encode(),
         controller.step.serialize().encode(), controller.initial.serialize().encode(),
-        Path(codegen.__file__).read_bytes(),
+        Path(codegen.__file__).read_bytes(), *extra,
     ]
     return hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
 
@@ -183,16 +185,28 @@ def compiled_controller(
     compiler = find_compiler()
     prefix = controller_prefix(robot, controller_name)
     controller = controller or build_controller(robot, controller_name, rule_base, function_name=prefix)
-    folder = cache_root() / cache_key(robot, controller, compiler)
-    library = folder / f"lib{prefix}.so"
-    from_cache = library.is_file()
-    if not from_cache:
-        folder.mkdir(parents=True, exist_ok=True)
-        scratch = Path(tempfile.mkdtemp(dir=folder))
-        try:
-            _, paths = generate_controller(robot, controller, np.zeros(controller.layout.size), scratch)
-            compile_sources(compiler, [p for p in paths if p.suffix == ".c"], scratch / library.name, shared=True)
-            os.replace(scratch / library.name, library)  # atomic: a concurrent run sees all or nothing
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
+
+    def sources(scratch: Path) -> list[Path]:
+        _, paths = generate_controller(robot, controller, np.zeros(controller.layout.size), scratch)
+        return [p for p in paths if p.suffix == ".c"]
+
+    library, from_cache = cached_library(compiler, cache_key(robot, controller, compiler), f"lib{prefix}.so", sources)
     return CompiledController(library, describe_generated(controller), from_cache)
+
+
+def cached_library(compiler: str, key: str, name: str, sources: Callable[[Path], list[Path]]) -> tuple[Path, bool]:
+    """``(path, from_cache)`` of the shared library ``name`` under ``cache_root()/key``; if absent,
+    ``sources(scratch)`` writes the C files into a scratch folder and they are compiled there, then
+    moved in atomically (a concurrent run sees all or nothing)."""
+    folder = cache_root() / key
+    library = folder / name
+    if library.is_file():
+        return library, True
+    folder.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(dir=folder))
+    try:
+        compile_sources(compiler, sources(scratch), scratch / name, shared=True)
+        os.replace(scratch / name, library)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return library, False

@@ -67,6 +67,18 @@ class TreeModel:
 
     joints: tuple[Joint, ...]
     gravity: np.ndarray  # (3,) m/s², base frame
+    # Symbolic overrides of the bodies' spatial inertias and the armature (a true model whose mismatch
+    # is an input, see fdo_pin.native); None: the numeric values of ``joints``.
+    inertias: tuple[Inertia, ...] | None = None
+    armature: SX | None = None
+
+    def with_bodies(self, inertias: list[Inertia], armature: SX) -> "TreeModel":
+        """The same tree with symbolic body inertias (frame of each joint) and armature (n,)."""
+        return TreeModel(self.joints, self.gravity, tuple(inertias), armature)
+
+    def joint_armature(self, i: int):
+        """Armature of joint i (kg·m² or kg), numeric or symbolic."""
+        return self.joints[i].armature if self.armature is None else self.armature[i]
 
     @property
     def dof(self) -> int:
@@ -133,6 +145,8 @@ def joint_placements(tree: TreeModel, q: SX) -> list[Placement]:
 
 
 def _body_inertias(tree: TreeModel) -> list[Inertia]:
+    if tree.inertias is not None:
+        return list(tree.inertias)
     return [Inertia.from_com(j.mass, j.com, j.inertia_at_com) for j in tree.joints]
 
 
@@ -174,7 +188,7 @@ def rnea(tree: TreeModel, q: SX, v: SX, a: SX) -> SX:
     tau = [None] * tree.dof
     for i in reversed(range(tree.dof)):
         joint = tree.joints[i]
-        tau[i] = _project(joint, forces[i]) + joint.armature * a[i]
+        tau[i] = _project(joint, forces[i]) + tree.joint_armature(i) * a[i]
         if joint.parent >= 0:
             forces[joint.parent] = forces[joint.parent] + placements[i].act_force(forces[i])
     return ca.vertcat(*tau)
@@ -219,7 +233,7 @@ def crba(tree: TreeModel, q: SX) -> SX:
     mass_matrix = SX.zeros(tree.dof, tree.dof)
     for i, joint in enumerate(tree.joints):
         momentum = composite[i].apply(_subspace(joint))
-        mass_matrix[i, i] = _project(joint, momentum) + joint.armature
+        mass_matrix[i, i] = _project(joint, momentum) + tree.joint_armature(i)
         for j, momentum_j in _force_to_ancestors(tree, placements, i, momentum):
             mass_matrix[i, j] = mass_matrix[j, i] = _project(tree.joints[j], momentum_j)
     return mass_matrix
@@ -294,7 +308,7 @@ def aba(tree: TreeModel, q: SX, v: SX, tau: SX) -> SX:
         joint = tree.joints[i]
         s = _subspace(joint).vector()
         handles[i] = ca.mtimes(articulated[i], s)
-        divisors[i] = ca.mtimes(s.T, handles[i]) + joint.armature
+        divisors[i] = ca.mtimes(s.T, handles[i]) + tree.joint_armature(i)
         innovations[i] = tau[i] - ca.mtimes(s.T, bias_force[i])
         if joint.parent >= 0:
             reduced = articulated[i] - ca.mtimes(handles[i], handles[i].T) / divisors[i]

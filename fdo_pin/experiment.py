@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import __version__
+from .codegen import controller_prefix
 from .controllers import REGISTRY, Controller, DesignPoint, build_controller
 from .controllers.base import COMMON_PARAMETERS
 from .errors import FdoPinError
@@ -24,7 +25,7 @@ from .metrics import summarize
 from .observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver
 from .robot import Robot
 from .scenarios import Scenario
-from .simulate import MemorySink, Sink, StepFunction, simulate
+from .simulate import MemorySink, Progress, Sink, StepFunction, simulate
 
 
 if sys.version_info >= (3, 11):
@@ -141,12 +142,22 @@ def run(
     backend: str = "casadi",
     rule_base: str | None = None,
     controller: Controller | None = None,
+    plant: str = "pinocchio",
+    friction_scheme: str = "split",
+    progress: Progress | None = None,
 ) -> RunOutcome:
-    """Simulate one controller on one scenario and summarize it from the record."""
-    controller = controller or build_controller(robot, controller_name, rule_base)
+    """Simulate one controller on one scenario and summarize it from the record.
+
+    ``plant``, ``friction_scheme`` and ``progress`` go to :func:`fdo_pin.simulate.simulate`; for
+    ``plant="native"`` the controller is built with its C symbol prefix (if not given).
+    """
+    if controller is None:
+        prefix = controller_prefix(robot, controller_name) if plant == "native" else None
+        controller = build_controller(robot, controller_name, rule_base, function_name=prefix)
     values = controller_values(robot, controller, scenario, overrides, source)
     memory = MemorySink(scenario.steps + 1, robot.dof)
-    wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend)
+    wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend, plant,
+                    friction_scheme, progress)
     summary = run_summary(robot, controller, values, scenario, memory)
     return RunOutcome(summary, memory, wall)
 

@@ -1,24 +1,58 @@
-"""The simulated robot: Pinocchio's numeric ABA on the *true* model, integrated by fixed-step RK4.
+"""The simulated robot: the *true* model, its friction and external torques, and how it is integrated.
 
-The plant is not the controller's model: the true model may carry a payload, scaled masses or
-armature, friction and external torques the controller never sees. The control torque is held
-for the control period (zero-order hold); the plant takes ``substeps`` RK4 steps inside it.
-External torques (square wave, step) are held over each RK4 substep, sampled at its start, so an
-edge on a substep boundary is exact.
+The plant is not the controller's model: the true model may carry a payload, scaled inertias or
+armature, friction and external torques the controller never sees. The control torque is held for
+the control period (zero-order hold); the plant takes ``substeps`` steps of size ``h`` inside it.
+External torques are a piecewise-constant table (:class:`ExternalTable`), sampled at the start of
+each substep and held over it, so an edge on a substep boundary is exact.
+
+Three plants sit behind one contract (:class:`Plant`: advance the true robot one control period
+under a held torque): :class:`PinocchioPlant` here (the reference), the native C loop
+(:mod:`fdo_pin.native`) and MuJoCo (:mod:`fdo_pin.mujoco_plant`). All of them take their inputs
+from one preparation, :func:`prepare_run` (reference, sensor noise, external table, friction, true-
+model parameters), so they see bit-identical inputs.
+
+Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q̇) − C q̇ − G``:
+
+* ``explicit``: classical RK4 on the whole right-hand side. Smoothed Coulomb friction
+  ``μ_c tanh(q̇/v_s)`` is stiff on light links (``λ ≈ (η_v + μ_c/v_s)/M_ii``), so RK4 needs
+  ``|λ| h ≤ 0.25``: up to 10⁵–10⁶ substeps per period (:func:`explicit_substeps`). This is the
+  fine-step reference.
+* ``split`` (default): Strang splitting ``F(h/2) ∘ R(h) ∘ F(h/2)``. ``R`` is RK4 on the rigid body
+  under the held torques without friction (non-stiff); ``F`` is friction alone at frozen q, taken by
+  backward Euler: ``M(q)(v⁺ − v) + (h/2) D(v⁺) = 0`` (:func:`implicit_friction`). ``D`` is a
+  diagonal, monotone map, so ``v⁺`` is the unique minimiser of the strictly convex
+  ``½(x − v)ᵀM(x − v) + (h/2) Σ_i ∫D_i`` and Newton with a residual line search converges from any
+  start. Backward Euler is L-stable: a friction mode with ``λ h ≫ 1`` is damped, never amplified,
+  and on the stuck (slow) manifold ``D(v⁺) ≈`` the other torques, as in the exact flow.
+
+  Error bound: the local error per substep is ``O(h²)`` (global ``O(h)``); on a linear friction
+  mode it is ``e^{−λh} − (1 + λh/2)⁻²``, at most ``(λh)²/4`` for small ``λh`` and bounded by 1 for
+  any ``λh`` (no instability, the mode is absorbed). What stays stiff after this is only the
+  viscous part on the slip phase, so the substeps (:func:`split_substeps`) keep
+  ``η_v h / M_ii ≤ 1``; measured against the fine-step explicit reference
+  (``benchmarks/friction_accuracy.py``), no reported figure moves by more than 1 % on z1, xarm7, UR5,
+  Panda and the paper arm.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
 
-from .disturbances import Friction, SquareWave, Step
+from .disturbances import Friction
 from .robot import Robot
 
-SUBSTEP_STIFFNESS_TARGET = 0.25  # largest |λ h_sub| accepted for RK4 (stability limit ≈ 2.8)
+FRICTION_SCHEMES = ("split", "explicit")
+EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
+SPLIT_VISCOUS_TARGET = 1.0  # largest η_v h / M_ii accepted with implicit friction
+NEWTON_TOLERANCE = 1e-12  # rad/s: the implicit friction solve stops when a full Newton step is below this
+NEWTON_MAX_ITERATIONS = 60
+LINE_SEARCH_HALVINGS = 40
 
 
 @dataclass(frozen=True)
@@ -33,85 +67,234 @@ class Mismatch:
     def apply(self, robot: Robot) -> Robot:
         """A copy of ``robot`` whose model is the true one."""
         model = pin.Model(robot.model)
-        for i in range(1, model.njoints):
-            model.inertias[i] = _scaled_inertia(model.inertias[i], self.mass_scale)
+        for i, scale in enumerate(self.body_scales(robot.dof)):
+            model.inertias[i + 1] = _scaled_inertia(model.inertias[i + 1], scale)
         last = model.njoints - 1
-        model.inertias[last] = _scaled_inertia(model.inertias[last], self.last_link_mass_scale)
         if self.payload_kg > 0:
             lever = model.inertias[last].lever
             model.inertias[last] = model.inertias[last] + pin.Inertia(self.payload_kg, lever, np.zeros((3, 3)))
         model.armature = robot.armature * self.armature_scale
         return replace(robot, model=model, armature=np.array(model.armature))
 
+    def body_scales(self, dof: int) -> np.ndarray:
+        """Scale of each body's whole spatial inertia (mass, first moment, rotational inertia)."""
+        scales = np.full(dof, self.mass_scale)
+        scales[-1] *= self.last_link_mass_scale
+        return scales
+
+    def parameters(self, dof: int) -> np.ndarray:
+        """The true-model parameter vector of the native plant (:func:`fdo_pin.native.plant_functions`):
+        ``[body scale (n), payload kg (1), armature scale (n)]``."""
+        return np.concatenate([self.body_scales(dof), [self.payload_kg], np.full(dof, self.armature_scale)])
+
 
 def _scaled_inertia(inertia: pin.Inertia, scale: float) -> pin.Inertia:
     return pin.Inertia(inertia.mass * scale, inertia.lever, inertia.inertia * scale)
 
 
+@dataclass(frozen=True)
+class ExternalTable:
+    """Piecewise-constant external torques: ``values[j]`` (N·m per joint) on ``[edges[j], edges[j+1])``.
+
+    ``edges[0] = −inf`` with zero torque, so every sum of steps and square waves is exact; each
+    interval's value is the disturbances' sum at its midpoint (robust to rounding at an edge).
+    """
+
+    edges: np.ndarray  # (m,) s, increasing, edges[0] = -inf
+    values: np.ndarray  # (m, n) N·m
+
+    @staticmethod
+    def from_scenario(disturbances, dof: int, edges: list[float], end: float) -> "ExternalTable":
+        """Tabulate ``disturbances`` (objects with ``torque(t)``) switching at ``edges`` up to ``end`` s."""
+        times = sorted({e for e in edges if e < end})
+        bounds = [*times, end]
+        values = [np.zeros(dof)]
+        for start, stop in zip(bounds[:-1], bounds[1:]):
+            middle = 0.5 * (start + stop)
+            values.append(sum((d.torque(middle) for d in disturbances), np.zeros(dof)))
+        return ExternalTable(np.array([-np.inf, *times]), np.array(values))
+
+    def at(self, t: float) -> np.ndarray:
+        """Torque at time ``t`` (s)."""
+        return self.values[int(np.searchsorted(self.edges, t, side="right")) - 1]
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """Everything a plant needs for one run, as arrays (shared by every plant so they agree exactly)."""
+
+    times: np.ndarray  # (N+1,) s, t_k = k·dt
+    q_ref: np.ndarray  # (N+1, n) rad
+    v_ref: np.ndarray
+    a_ref: np.ndarray
+    noise: np.ndarray | None  # (N+1, 2, n): additive noise on q and q̇ at each sample
+    quantum: float  # encoder resolution (rad), 0 for none
+    external: ExternalTable
+    friction: Friction | None
+    plant_parameters: np.ndarray  # Mismatch.parameters
+    substeps: int
+    scheme: str
+    dt: float
+
+
+class Trace:
+    """What a run records, row k for sample k (units of fdo_pin.simulate.SIGNALS), filled in place by
+    the loop (Python or C): q, q̇, τ, T_d (N+1, n) and the controller's diagnostics block."""
+
+    def __init__(self, steps: int, dof: int, diagnostics_size: int) -> None:
+        self.q, self.v, self.tau, self.td = (np.full((steps, dof), np.nan) for _ in range(4))
+        self.diagnostics = np.full((steps, diagnostics_size), np.nan)
+
+
+def prepare_run(true_robot: Robot, scenario, scheme: str = "split") -> RunInputs:
+    """Scenario -> arrays: the reference at every sample, the seeded sensor noise (drawn in the
+    simulator's order: n values for q, then n for q̇, per sample), the external table, the substeps."""
+    n = true_robot.dof
+    steps = scenario.steps + 1  # samples 0..N: t = duration is recorded, and then held one more period
+    times = np.arange(steps) * scenario.dt
+    q_ref, v_ref, a_ref = scenario.trajectory.evaluate(times)
+    noise = None
+    if scenario.noise is not None:
+        rng = np.random.default_rng(scenario.noise.seed)
+        noise = np.empty((steps, 2, n))
+        for k in range(steps):
+            noise[k, 0] = rng.normal(0.0, scenario.noise.position_std, n)
+            noise[k, 1] = rng.normal(0.0, scenario.noise.velocity_std, n)
+    quantum = scenario.quantization.position_resolution if scenario.quantization is not None else 0.0
+    external = ExternalTable.from_scenario(scenario.external, n, scenario.edges(), steps * scenario.dt)
+    substeps = scenario.substeps or automatic_substeps(true_robot, scenario.friction, scenario.q0, scenario.dt, scheme)
+    return RunInputs(times, q_ref, v_ref, a_ref, noise, quantum, external, scenario.friction,
+                     scenario.mismatch.parameters(n), substeps, scheme, scenario.dt)
+
+
+class Plant(Protocol):
+    """Advance the true robot one control period ``[t, t + dt]`` under the held torque τ (N·m).
+
+    Returns ``(q, q̇ at t + dt, true q̈ at t)``; the acceleration (rad/s², friction and external
+    torques included) gives the recorded lumped disturbance T_d.
+    """
+
+    def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction: Friction) -> np.ndarray:
+    """Backward-Euler friction step: the ``x`` (rad/s) with ``M (x − v) + h D(x) = 0``.
+
+    Newton on ``F(x) = M(x − v) + h D(x)``, Jacobian ``M + h diag(D'(x))`` (SPD), from ``x = v``;
+    each step is halved until ``‖F‖`` decreases by the Armijo factor ``1 − 10⁻⁴ α`` (the Newton
+    direction descends ``½‖F‖²``, so this converges from any start, quadratically at the end);
+    it stops when a full step is below :data:`NEWTON_TOLERANCE`. The native loop runs the same
+    iteration in C.
+    """
+    viscous, coulomb, smoothing = friction.viscous, friction.coulomb, friction.smoothing_velocity
+    x = v.copy()
+    residual = h * friction.torque(x)
+    norm = float(np.sqrt(residual @ residual))
+    for _ in range(NEWTON_MAX_ITERATIONS):
+        slope = 1.0 - np.tanh(x / smoothing) ** 2
+        jacobian = mass_matrix + np.diag(h * (viscous + coulomb / smoothing * slope))
+        step = -np.linalg.solve(jacobian, residual)
+        alpha = 1.0
+        for _ in range(LINE_SEARCH_HALVINGS):
+            trial = x + alpha * step
+            trial_residual = mass_matrix @ (trial - v) + h * friction.torque(trial)
+            trial_norm = float(np.sqrt(trial_residual @ trial_residual))
+            if trial_norm <= (1.0 - 1e-4 * alpha) * norm:
+                break
+            alpha *= 0.5
+        x, residual, norm = trial, trial_residual, trial_norm
+        if np.max(np.abs(step)) <= NEWTON_TOLERANCE:
+            return x
+    raise RuntimeError("implicit friction step did not converge")
+
+
 @dataclass
-class Plant:
-    """True robot + disturbances; :meth:`advance` integrates one control period."""
+class PinocchioPlant:
+    """The reference plant: Pinocchio's ABA (and CRBA for implicit friction) on the true model."""
 
     robot: Robot  # the true robot (see Mismatch.apply)
     friction: Friction | None = None
-    external: tuple[SquareWave | Step, ...] = ()
+    external: ExternalTable | None = None
     substeps: int = 1
+    scheme: str = "split"
+    dt: float = 1e-3
     _data: pin.Data = field(init=False, repr=False)
     _continuous: bool = field(init=False, repr=False)
+
+    @staticmethod
+    def for_run(true_robot: Robot, inputs: RunInputs) -> "PinocchioPlant":
+        return PinocchioPlant(true_robot, inputs.friction, inputs.external, inputs.substeps, inputs.scheme, inputs.dt)
 
     def __post_init__(self) -> None:
         self._data = self.robot.model.createData()
         self._continuous = self.robot.model.nq != self.robot.model.nv
 
-    def external_torque(self, t: float) -> np.ndarray:
-        total = np.zeros(self.robot.dof)
-        for disturbance in self.external:
-            total += disturbance.torque(t)
-        return total
+    def _q(self, q: np.ndarray) -> np.ndarray:
+        return self.robot.pinocchio_q(q) if self._continuous else q
 
-    def acceleration(self, q: np.ndarray, v: np.ndarray, torque: np.ndarray) -> np.ndarray:
-        """``q̈ = M⁻¹(q) (torque − D_friction(q̇) − C q̇ − G)`` on the true model (rad/s²).
-
-        ``torque`` is the applied torque minus external disturbances (N·m).
-        """
-        if self.friction is not None:
+    def acceleration(self, q: np.ndarray, v: np.ndarray, torque: np.ndarray, with_friction: bool = True) -> np.ndarray:
+        """``q̈ = M⁻¹(q) (torque − D(q̇) − C q̇ − G)`` on the true model (rad/s²); ``torque`` is the
+        applied torque minus the external disturbances (N·m)."""
+        if with_friction and self.friction is not None:
             torque = torque - self.friction.torque(v)
-        q_pin = self.robot.pinocchio_q(q) if self._continuous else q
-        return pin.aba(self.robot.model, self._data, q_pin, v, torque)
+        return pin.aba(self.robot.model, self._data, self._q(q), v, torque).copy()  # a view of data, reused
 
-    def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float, dt: float):
-        """Integrate ``[t, t + dt]`` with τ held; return ``(q, v, q̈ at t)``."""
-        h = dt / self.substeps
+    def _friction_step(self, q: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
+        mass_matrix = pin.crba(self.robot.model, self._data, self._q(q))
+        mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+        return implicit_friction(mass_matrix, v, h, self.friction)
+
+    def _rk4(self, q, v, torque, h, with_friction):
         half, sixth = 0.5 * h, h / 6.0
-        acceleration = self.acceleration
-        first_acceleration = None
+        a1 = self.acceleration(q, v, torque, with_friction)
+        v2 = v + half * a1
+        a2 = self.acceleration(q + half * v, v2, torque, with_friction)
+        v3 = v + half * a2
+        a3 = self.acceleration(q + half * v2, v3, torque, with_friction)
+        v4 = v + h * a3
+        a4 = self.acceleration(q + h * v3, v4, torque, with_friction)
+        return q + sixth * (v + 2.0 * (v2 + v3) + v4), v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+
+    def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float):
+        """Integrate ``[t, t + dt]`` with τ held (see the module docstring); ``(q, q̇, q̈ at t)``."""
+        external = self.external.at if self.external is not None else lambda _: 0.0
+        start_acceleration = self.acceleration(q, v, tau - external(t))
+        h = self.dt / self.substeps
+        split = self.scheme == "split" and self.friction is not None
         for k in range(self.substeps):
-            torque = tau - self.external_torque(t + k * h) if self.external else tau
-            a1 = acceleration(q, v, torque).copy()  # pin.aba returns a view of its data, reused per call
-            if first_acceleration is None:
-                first_acceleration = a1
-            v2 = v + half * a1
-            a2 = acceleration(q + half * v, v2, torque).copy()
-            v3 = v + half * a2
-            a3 = acceleration(q + half * v2, v3, torque).copy()
-            v4 = v + h * a3
-            a4 = acceleration(q + h * v3, v4, torque)
-            q = q + sixth * (v + 2.0 * (v2 + v3) + v4)
-            v = v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-        return q, v, first_acceleration
+            torque = tau - external(t + k * h)
+            if split:
+                v = self._friction_step(q, v, 0.5 * h)
+            q, v = self._rk4(q, v, torque, h, with_friction=not split)
+            if split:
+                v = self._friction_step(q, v, 0.5 * h)
+        return q, v, start_acceleration
 
 
-def automatic_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float) -> int:
-    """RK4 substeps per control period so that ``|λ| h_sub ≤ 0.25`` for the friction's stiffness.
+def _inverse_mass_diagonal(robot: Robot, q0: np.ndarray) -> np.ndarray:
+    mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q0))
+    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+    return np.diag(np.linalg.inv(mass_matrix))
 
-    Smoothed Coulomb friction on a light joint is stiff: ``λ ≈ (η_v + μ_c/v_s) / M_ii``. Doubling
-    the substeps beyond this changes no reported figure (tested).
-    """
+
+def explicit_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float) -> int:
+    """RK4 substeps per period with friction explicit: ``|λ| h ≤ 0.25`` for ``λ = (η_v + μ_c/v_s)(M⁻¹)_ii``."""
     if friction is None:
         return 1
-    data = robot.model.createData()
-    mass_matrix = pin.crba(robot.model, data, robot.pinocchio_q(q0))
-    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
-    inverse_diagonal = np.diag(np.linalg.inv(mass_matrix))
-    rate = float(np.max(friction.stiffness() * inverse_diagonal))
-    return max(1, math.ceil(rate * dt / SUBSTEP_STIFFNESS_TARGET))
+    rate = float(np.max(friction.stiffness() * _inverse_mass_diagonal(robot, q0)))
+    return max(1, math.ceil(rate * dt / EXPLICIT_STIFFNESS_TARGET))
+
+
+def split_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float) -> int:
+    """Substeps per period with implicit friction: ``η_v (M⁻¹)_ii h ≤ 1`` (the viscous slip rate;
+    the Coulomb smoothing stiffness μ_c/v_s no longer limits the step)."""
+    if friction is None:
+        return 1
+    rate = float(np.max(friction.viscous * _inverse_mass_diagonal(robot, q0)))
+    return max(1, math.ceil(rate * dt / SPLIT_VISCOUS_TARGET))
+
+
+def automatic_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float,
+                       scheme: str = "split") -> int:
+    """Substeps per control period for ``scheme`` (:func:`split_substeps` or :func:`explicit_substeps`)."""
+    return (split_substeps if scheme == "split" else explicit_substeps)(robot, friction, q0, dt)

@@ -1,4 +1,4 @@
-"""The closed loop: a controller step, a true plant, and a sink that receives every sample.
+"""The closed loop: a controller step, a true plant, and sinks that receive every sample.
 
 Per control sample k (t_k = k·dt):
 
@@ -7,12 +7,19 @@ Per control sample k (t_k = k·dt):
 2. control: ``τ_k, state_{k+1}, diagnostics, status = step(q, q̇, q_ref, q̇_ref, q̈_ref, state_k, params)``;
    a non-zero status (non-finite input or command) or a non-finite torque stops the run, and that
    torque is never applied;
-3. plant: RK4 over ``[t_k, t_{k+1}]`` with τ_k held;
-4. record: the sample goes to the sink. The true lumped disturbance ``T_d = q̈_true − f0 − b0 τ``
-   (rad/s², equations.md §1) is computed from the plant's acceleration at t_k and the nominal model.
+3. record: q, q̇, τ, the diagnostics and the true lumped disturbance ``T_d = q̈_true − f0 − b0 τ``
+   (rad/s², equations.md §1), from the plant's acceleration at t_k and the nominal model;
+4. plant: integrate ``[t_k, t_{k+1}]`` with τ_k held (:mod:`fdo_pin.plant`).
 
-The simulator knows nothing about logging: a sink gets ``begin``, one ``write`` per sample and
-``end`` (also on failure, with the reason).
+Plants (``PLANTS``): ``native`` runs all four steps in compiled C (:mod:`fdo_pin.native`), the
+others run them here in Python around a :class:`~fdo_pin.plant.Plant`: ``pinocchio`` (the
+reference) and ``mujoco`` (an independent engine). All take their inputs from
+:func:`fdo_pin.plant.prepare_run` and write the same arrays, so they can be compared exactly.
+
+The run goes in segments of :data:`SEGMENT_S` simulated seconds: after each, the new samples go to
+the sinks in one chunk (``write(t, samples)``, arrays of B rows), a ``progress`` callback hears how
+far the run is, and Ctrl-C is seen. The simulator knows nothing about logging: a sink gets
+``begin``, ``write`` per chunk and ``end`` (also on failure, with the reason).
 """
 
 from __future__ import annotations
@@ -29,11 +36,13 @@ import pinocchio as pin
 
 from .controllers import Controller
 from .controllers.base import STATUS_OK, STATUS_TEXT
-from .plant import Plant, automatic_substeps
+from .plant import PinocchioPlant, Plant, RunInputs, Trace, prepare_run
 from .robot import Robot
 from .scenarios import Scenario
 
-SLOW_SUBSTEPS = 100
+SLOW_SUBSTEPS = 100  # substeps per period above which a Python plant warns that it will be slow
+SEGMENT_S = 0.25  # simulated seconds between sink chunks and progress reports
+PLANTS = ("native", "pinocchio", "mujoco")
 SIGNALS = ("q", "v", "q_ref", "v_ref", "a_ref", "tau", "tau_command", "s", "omega", "td", "weight_norm")
 
 
@@ -51,12 +60,16 @@ class RunInfo:
     parameters: dict[str, list[float]]
     substeps: int
     backend: str
+    plant: str = "pinocchio"
+    friction_scheme: str = "split"
 
 
 class Sink(Protocol):
     def begin(self, info: RunInfo) -> None: ...
 
-    def write(self, t: float, sample: dict[str, np.ndarray]) -> None: ...
+    def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
+        """Consecutive samples: times (B,) s and each signal (B, n)."""
+        ...
 
     def end(self, status: str) -> None: ...
 
@@ -79,11 +92,12 @@ class MemorySink:
     def begin(self, info: RunInfo) -> None:
         self.info = info
 
-    def write(self, t: float, sample: dict[str, np.ndarray]) -> None:
-        self.t[self.count] = t
-        for name, value in sample.items():
-            self.signals[name][self.count] = value
-        self.count += 1
+    def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
+        stop = self.count + t.size
+        self.t[self.count : stop] = t
+        for name, values in samples.items():
+            self.signals[name][self.count : stop] = values
+        self.count = stop
 
     def end(self, status: str) -> None:
         self.status = status
@@ -92,6 +106,7 @@ class MemorySink:
 
 
 StepFunction = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]
+Progress = Callable[[int, int], None]  # (samples done, samples in the run)
 
 
 def casadi_step(controller: Controller) -> StepFunction:
@@ -108,9 +123,98 @@ def casadi_step(controller: Controller) -> StepFunction:
 
 
 def split_diagnostics(controller: Controller, diagnostics: np.ndarray) -> dict[str, np.ndarray]:
-    """``name -> n values`` for the blocks of a step's diagnostics output (:attr:`Controller.diagnostics`)."""
+    """``name -> n values`` (or ``(B, n)`` for a block of rows) for the blocks of a step's diagnostics
+    output (:attr:`Controller.diagnostics`)."""
     n = controller.dof
-    return {signal.name: diagnostics[i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)}
+    return {signal.name: diagnostics[..., i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)}
+
+
+def _measurement_fault(t: float, joint: str) -> RunStopped:
+    return RunStopped(f"measured state is not finite at t = {t:.4f} s (joint {joint!r})")
+
+
+def _step_fault(t: float, code: int) -> RunStopped:
+    return RunStopped(f"controller step failed at t = {t:.4f} s: {STATUS_TEXT.get(code, code)}; "
+                      "its torque was not applied")
+
+
+def _torque_fault(t: float, joint: str) -> RunStopped:
+    return RunStopped(f"controller returned a non-finite torque at t = {t:.4f} s (joint {joint!r}); it was not applied")
+
+
+class _PythonLoop:
+    """Steps 1–4 in Python around a :class:`Plant`; :meth:`advance` runs samples up to ``end``."""
+
+    def __init__(self, nominal: Robot, plant: Plant, step: StepFunction, inputs: RunInputs, params: np.ndarray,
+                 q0: np.ndarray, v0: np.ndarray, state0: np.ndarray, diagnostics_size: int) -> None:
+        self.nominal, self.plant, self.step, self.inputs, self.params = nominal, plant, step, inputs, params
+        self.q, self.v, self.state = q0, v0, state0
+        self.trace = Trace(inputs.times.size, nominal.dof, diagnostics_size)
+        self.done = 0
+        self._data = nominal.model.createData()
+        self._continuous = nominal.model.nq != nominal.model.nv
+
+    def advance(self, end: int) -> None:
+        inputs, trace, names = self.inputs, self.trace, self.nominal.joint_names
+        q, v, state = self.q, self.v, self.state
+        for k in range(self.done, end):
+            t = inputs.times[k]
+            q_measured, v_measured = q, v
+            if inputs.noise is not None:
+                q_measured, v_measured = q + inputs.noise[k, 0], v + inputs.noise[k, 1]
+            if inputs.quantum > 0:
+                q_measured = np.round(q_measured / inputs.quantum) * inputs.quantum
+            if not math.isfinite(q_measured.sum() + v_measured.sum()):  # a NaN or ±inf anywhere
+                self.done = k
+                raise _measurement_fault(t, names[int(np.flatnonzero(~(np.isfinite(q_measured) & np.isfinite(v_measured)))[0])])
+            tau, state_next, diagnostics, code = self.step(q_measured, v_measured, inputs.q_ref[k], inputs.v_ref[k],
+                                                           inputs.a_ref[k], state, self.params)
+            if code != STATUS_OK:
+                self.done = k
+                raise _step_fault(t, code)
+            if not math.isfinite(tau.sum()):
+                self.done = k
+                raise _torque_fault(t, names[int(np.flatnonzero(~np.isfinite(tau))[0])])
+            state = state_next.copy()
+            q_next, v_next, acceleration = self.plant.advance(q, v, tau, t)
+            q_pin = self.nominal.pinocchio_q(q) if self._continuous else q
+            trace.q[k], trace.v[k], trace.tau[k], trace.diagnostics[k] = q, v, tau, diagnostics
+            trace.td[k] = acceleration - pin.aba(self.nominal.model, self._data, q_pin, v, tau)
+            q, v = q_next, v_next
+            self.q, self.v, self.state, self.done = q, v, state, k + 1
+
+
+class _NativeLoop:
+    """Steps 1–4 in C (:class:`fdo_pin.native.NativeRun`)."""
+
+    def __init__(self, nominal: Robot, controller: Controller, inputs: RunInputs, params: np.ndarray,
+                 q0: np.ndarray, v0: np.ndarray, state0: np.ndarray) -> None:
+        from .native import FAULT_FRICTION, FAULT_MEASUREMENT, FAULT_STEP, NativeRun, native_library
+
+        self._faults = {FAULT_MEASUREMENT: lambda t, d: _measurement_fault(t, nominal.joint_names[d]),
+                        FAULT_STEP: _step_fault,
+                        FAULT_FRICTION: lambda t, d: RunStopped(f"implicit friction step did not converge at t = {t:.4f} s")}
+        self._native = NativeRun(native_library(nominal, controller), params, inputs, q0, v0, state0)
+        self.trace, self.inputs, self.nominal = self._native.record, inputs, nominal
+
+    @property
+    def done(self) -> int:
+        return self._native.done
+
+    def advance(self, end: int) -> None:
+        fault, detail = self._native.advance(end)
+        if fault:
+            t = self.inputs.times[self.done]
+            make = self._faults.get(fault, lambda t, d: _torque_fault(t, self.nominal.joint_names[d]))
+            raise make(t, detail)
+
+
+def _plant(name: str, true_robot: Robot, inputs: RunInputs) -> Plant:
+    if name == "mujoco":
+        from .mujoco_plant import MujocoPlant
+
+        return MujocoPlant.for_run(true_robot, inputs)
+    return PinocchioPlant.for_run(true_robot, inputs)
 
 
 def simulate(
@@ -121,67 +225,49 @@ def simulate(
     sinks: list[Sink],
     step_function: StepFunction | None = None,
     backend: str = "casadi",
+    plant: str = "pinocchio",
+    friction_scheme: str = "split",
+    progress: Progress | None = None,
 ) -> float:
-    """Run ``scenario`` in closed loop with ``controller`` (checked parameter ``values``).
+    """Run ``scenario`` in closed loop with ``controller`` (checked parameter ``values``) on ``plant``.
 
-    Returns the wall time (s). Raises :class:`RunStopped` on a non-finite state or torque, after
-    every sink has been ended with the reason.
+    ``step_function`` and ``backend`` choose the controller step of the Python plants (the native
+    plant always runs the compiled step; ``controller`` must then have been built with
+    ``function_name=controller_prefix(...)``). ``friction_scheme`` is ``split`` (implicit friction)
+    or ``explicit`` (:mod:`fdo_pin.plant`). Returns the wall time (s). Raises :class:`RunStopped` on
+    a non-finite state or torque, after every sink has been ended with the reason.
     """
-    n = nominal.dof
     true_robot = scenario.mismatch.apply(nominal)
-    substeps = scenario.substeps or automatic_substeps(true_robot, scenario.friction, scenario.q0, scenario.dt)
-    if substeps > SLOW_SUBSTEPS:
-        warnings.warn(f"stiff friction: {substeps} RK4 substeps per control period; the run will be slow",
-                      stacklevel=2)
-    plant = Plant(true_robot, scenario.friction, scenario.external, substeps)
-    step = step_function or casadi_step(controller)
+    inputs = prepare_run(true_robot, scenario, friction_scheme)
     params = controller.layout.pack(values)
-    times = np.arange(scenario.steps + 1) * scenario.dt  # samples 0..N: t = duration is recorded
-    q_ref, v_ref, a_ref = scenario.trajectory.evaluate(times)
-    nominal_data = nominal.model.createData()
-    continuous = nominal.model.nq != nominal.model.nv
-    rng = np.random.default_rng(scenario.noise.seed) if scenario.noise else None
+    q0, v0 = scenario.q0.astype(float).copy(), scenario.v0.astype(float).copy()
+    state0 = controller.initial_state(v0, values)
+    if plant == "native":
+        loop = _NativeLoop(nominal, controller, inputs, params, q0, v0, state0)
+        backend = "compiled"
+    else:
+        if inputs.substeps > SLOW_SUBSTEPS:
+            warnings.warn(f"stiff friction: {inputs.substeps} RK4 substeps per control period on the {plant} plant; "
+                          "the run will be slow", stacklevel=2)
+        loop = _PythonLoop(nominal, _plant(plant, true_robot, inputs), step_function or casadi_step(controller),
+                           inputs, params, q0, v0, state0, len(controller.diagnostics) * controller.dof)
 
-    info = RunInfo(nominal, controller.name, scenario, controller.layout.unpack(params), substeps, backend)
+    info = RunInfo(nominal, controller.name, scenario, controller.layout.unpack(params), inputs.substeps, backend,
+                   plant, friction_scheme)
     for sink in sinks:
         sink.begin(info)
-    q, v = scenario.q0.astype(float).copy(), scenario.v0.astype(float).copy()
-    state = controller.initial_state(v, values)
-    status = "complete"
+    steps = inputs.times.size
+    segment = max(1, int(round(SEGMENT_S / scenario.dt)))
+    status, written = "complete", 0
     started = time.perf_counter()
     try:
-        for k in range(times.size):
-            t = times[k]
-            q_measured, v_measured = q, v
-            if rng is not None:
-                q_measured = q + rng.normal(0.0, scenario.noise.position_std, n)
-                v_measured = v + rng.normal(0.0, scenario.noise.velocity_std, n)
-            if scenario.quantization is not None:
-                resolution = scenario.quantization.position_resolution
-                q_measured = np.round(q_measured / resolution) * resolution
-            if not math.isfinite(q_measured.sum() + v_measured.sum()):  # a NaN or ±inf anywhere
-                bad = int(np.flatnonzero(~(np.isfinite(q_measured) & np.isfinite(v_measured)))[0])
-                raise RunStopped(f"measured state is not finite at t = {t:.4f} s (joint {nominal.joint_names[bad]!r})")
-            tau, state, diagnostics, code = step(q_measured, v_measured, q_ref[k], v_ref[k], a_ref[k], state, params)
-            if code != STATUS_OK:
-                raise RunStopped(f"controller step failed at t = {t:.4f} s: {STATUS_TEXT.get(code, code)}; "
-                                 "its torque was not applied")
-            if not math.isfinite(tau.sum()):
-                bad = int(np.flatnonzero(~np.isfinite(tau))[0])
-                raise RunStopped(
-                    f"controller returned a non-finite torque at t = {t:.4f} s (joint {nominal.joint_names[bad]!r}); "
-                    "it was not applied"
-                )
-            q_next, v_next, acceleration = plant.advance(q, v, tau, t, scenario.dt)
-            q_pin = nominal.pinocchio_q(q) if continuous else q
-            nominal_acceleration = pin.aba(nominal.model, nominal_data, q_pin, v, tau)
-            sample = {
-                "q": q, "v": v, "q_ref": q_ref[k], "v_ref": v_ref[k], "a_ref": a_ref[k], "tau": tau,
-                "td": acceleration - nominal_acceleration, **split_diagnostics(controller, diagnostics),
-            }
-            for sink in sinks:
-                sink.write(t, sample)
-            q, v = q_next, v_next
+        for end in range(segment, steps + segment, segment):
+            try:
+                loop.advance(min(end, steps))
+            finally:
+                written = _write(sinks, controller, inputs, loop.trace, written, loop.done)
+            if progress is not None:
+                progress(loop.done, steps)
     except RunStopped as stopped:
         status = f"stopped: {stopped}"
         raise
@@ -192,3 +278,15 @@ def simulate(
         for sink in sinks:
             sink.end(status)
     return time.perf_counter() - started
+
+
+def _write(sinks: list[Sink], controller: Controller, inputs: RunInputs, trace, start: int, stop: int) -> int:
+    """Hand samples ``start .. stop − 1`` to every sink in one chunk; returns ``stop``."""
+    if stop > start:
+        rows = slice(start, stop)
+        samples = {"q": trace.q[rows], "v": trace.v[rows], "q_ref": inputs.q_ref[rows], "v_ref": inputs.v_ref[rows],
+                   "a_ref": inputs.a_ref[rows], "tau": trace.tau[rows], "td": trace.td[rows],
+                   **split_diagnostics(controller, trace.diagnostics[rows])}
+        for sink in sinks:
+            sink.write(inputs.times[rows], samples)
+    return stop

@@ -85,16 +85,20 @@ class BatchingSink:
             writer.open(info)
         self.started = True
 
-    def write(self, t: float, sample: dict[str, np.ndarray]) -> None:
-        """Copy one sample (time in s, each signal an n-vector); write the batch when it is full."""
-        row = len(self._times)
-        if row == 0:  # fresh arrays per batch: a writer may keep views of the ones it was given
-            self._signals = {name: np.empty((self._capacity, np.size(value))) for name, value in sample.items()}
-        self._times.append(t)
-        for name, value in sample.items():
-            self._signals[name][row] = value
-        if row + 1 == self._capacity:
-            self._write_buffered()
+    def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
+        """Copy consecutive samples (times (B,) s, each signal (B, n)); write each batch as it fills."""
+        done = 0
+        while done < t.size:
+            row = len(self._times)
+            if row == 0:  # fresh arrays per batch: a writer may keep views of the ones it was given
+                self._signals = {name: np.empty((self._capacity, values.shape[1])) for name, values in samples.items()}
+            take = min(self._capacity - row, t.size - done)
+            self._times.extend(t[done : done + take].tolist())
+            for name, values in samples.items():
+                self._signals[name][row : row + take] = values[done : done + take]
+            done += take
+            if row + take == self._capacity:
+                self._write_buffered()
 
     def end(self, status: str) -> None:
         """Write the partial last batch, then close every writer with the run's ``status``."""

@@ -1,0 +1,241 @@
+/* fdo-pin native loop: a whole closed-loop run (or a segment of one) in one call.
+ *
+ * Per control sample k (t_k = k dt), exactly as fdo_pin.simulate's Python loop does it:
+ *   1. measure: q + noise, q_dot + noise, q quantized (round half to even, as numpy); a NaN or
+ *      Inf measurement stops the run (FDO_FAULT_MEASUREMENT, detail = joint);
+ *   2. control: the generated controller step; a non-zero status stops the run
+ *      (FDO_FAULT_STEP, detail = status) and its torque is never applied;
+ *   3. record q, q_dot, tau, diagnostics and the lumped disturbance
+ *      T_d = qdd_true(q, v, tau - d(t_k) - D(v)) - qdd_nominal(q, v, tau);
+ *   4. plant: `substeps` steps of h = dt / substeps with tau held, external torque d sampled at
+ *      each substep's start; scheme 0 (split): friction backward Euler over h/2, RK4 without
+ *      friction over h, friction backward Euler over h/2; scheme 1 (explicit): RK4 with friction.
+ * See fdo_pin/plant.py for the schemes and their error bound; fdo_pin/native.py for the glue.
+ *
+ * Reentrant: no global state; every work array is on the stack of fdo_native_run.
+ */
+#include <math.h>
+#include <string.h>
+#include "native_glue.h"
+
+#define N FDO_N
+#define NEWTON_MAX_ITERATIONS 60
+#define LINE_SEARCH_HALVINGS 40
+#define NEWTON_TOLERANCE 1e-12
+
+enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
+       FDO_FAULT_FRICTION = 4 };
+
+typedef struct {
+  int steps, substeps, scheme, has_friction, edge_count;
+  double dt, quantum, smoothing;
+  const double *q_ref, *v_ref, *a_ref; /* [steps][N] */
+  const double *noise;                 /* [steps][2][N] or NULL */
+  const double *edge_times;            /* [edge_count], edge_times[0] = -inf */
+  const double *edge_torques;          /* [edge_count][N] */
+  const double *viscous, *coulomb;     /* [N] */
+  const double *plant;                 /* true-model parameters */
+  const double *params;                /* controller parameters */
+  double *q, *v, *state;               /* in/out: plant state and controller state at sample `next` */
+  double *rec_q, *rec_v, *rec_tau, *rec_td, *rec_diagnostics; /* [steps][N], [steps][FDO_DIAGNOSTICS_SIZE] */
+  int next;                            /* in/out: the next sample to run */
+  int fault, fault_detail;             /* out */
+} fdo_run;
+
+typedef struct {
+  const casadi_real *arg[FDO_PLANT_SZ_ARG];
+  casadi_real *res[FDO_PLANT_SZ_RES];
+  casadi_int iw[FDO_PLANT_SZ_IW];
+  casadi_real w[FDO_PLANT_SZ_W];
+} plant_work;
+
+static void friction_torque(const fdo_run *r, const double *v, double *out) {
+  for (int i = 0; i < N; ++i) out[i] = r->viscous[i] * v[i] + r->coulomb[i] * tanh(v[i] / r->smoothing);
+}
+
+/* qdd = M^-1 (torque - [D(v)] - C v - G) on the true model. */
+static void acceleration(const fdo_run *r, plant_work *pw, const double *q, const double *v,
+                         const double *torque, int with_friction, double *qdd) {
+  double applied[N];
+  if (with_friction) {
+    friction_torque(r, v, applied);
+    for (int i = 0; i < N; ++i) applied[i] = torque[i] - applied[i];
+  } else {
+    memcpy(applied, torque, sizeof applied);
+  }
+  pw->arg[0] = q; pw->arg[1] = v; pw->arg[2] = applied; pw->arg[3] = r->plant;
+  pw->res[0] = qdd;
+  FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
+static void rk4(const fdo_run *r, plant_work *pw, double *q, double *v, const double *torque, double h,
+                int with_friction) {
+  double a1[N], a2[N], a3[N], a4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
+  acceleration(r, pw, q, v, torque, with_friction, a1);
+  for (int i = 0; i < N; ++i) { q2[i] = q[i] + 0.5 * h * v[i]; v2[i] = v[i] + 0.5 * h * a1[i]; }
+  acceleration(r, pw, q2, v2, torque, with_friction, a2);
+  for (int i = 0; i < N; ++i) { q3[i] = q[i] + 0.5 * h * v2[i]; v3[i] = v[i] + 0.5 * h * a2[i]; }
+  acceleration(r, pw, q3, v3, torque, with_friction, a3);
+  for (int i = 0; i < N; ++i) { q4[i] = q[i] + h * v3[i]; v4[i] = v[i] + h * a3[i]; }
+  acceleration(r, pw, q4, v4, torque, with_friction, a4);
+  for (int i = 0; i < N; ++i) {
+    q[i] += h / 6.0 * (v[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
+    v[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+  }
+}
+
+/* Solve J x = b in place for symmetric positive definite J (row-major, destroyed): Cholesky. */
+static void spd_solve(double *J, double *b) {
+  for (int j = 0; j < N; ++j) {
+    double d = J[j * N + j];
+    for (int k = 0; k < j; ++k) d -= J[j * N + k] * J[j * N + k];
+    d = sqrt(d);
+    J[j * N + j] = d;
+    for (int i = j + 1; i < N; ++i) {
+      double s = J[i * N + j];
+      for (int k = 0; k < j; ++k) s -= J[i * N + k] * J[j * N + k];
+      J[i * N + j] = s / d;
+    }
+  }
+  for (int i = 0; i < N; ++i) {
+    for (int k = 0; k < i; ++k) b[i] -= J[i * N + k] * b[k];
+    b[i] /= J[i * N + i];
+  }
+  for (int i = N - 1; i >= 0; --i) {
+    for (int k = i + 1; k < N; ++k) b[i] -= J[k * N + i] * b[k];
+    b[i] /= J[i * N + i];
+  }
+}
+
+static double friction_residual(const fdo_run *r, const double *M, const double *v, const double *x, double h,
+                                double *out) {
+  double d[N], norm = 0.0;
+  friction_torque(r, x, d);
+  for (int i = 0; i < N; ++i) {
+    double s = h * d[i];
+    for (int j = 0; j < N; ++j) s += M[i * N + j] * (x[j] - v[j]);
+    out[i] = s;
+    norm += s * s;
+  }
+  return sqrt(norm);
+}
+
+/* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.plant.implicit_friction). */
+static int implicit_friction(const fdo_run *r, const double *M, double *v, double h) {
+  double x[N], residual[N], step[N], J[N * N], trial[N], trial_residual[N];
+  memcpy(x, v, sizeof x);
+  friction_torque(r, x, residual);
+  double norm = 0.0;
+  for (int i = 0; i < N; ++i) { residual[i] *= h; norm += residual[i] * residual[i]; }
+  norm = sqrt(norm);
+  for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
+    memcpy(J, M, sizeof J);
+    for (int i = 0; i < N; ++i) {
+      double t = tanh(x[i] / r->smoothing);
+      J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t * t));
+      step[i] = -residual[i];
+    }
+    spd_solve(J, step);
+    double alpha = 1.0, trial_norm = 0.0;
+    for (int halving = 0; halving < LINE_SEARCH_HALVINGS; ++halving) {
+      for (int i = 0; i < N; ++i) trial[i] = x[i] + alpha * step[i];
+      trial_norm = friction_residual(r, M, v, trial, h, trial_residual);
+      if (trial_norm <= (1.0 - 1e-4 * alpha) * norm) break;
+      alpha *= 0.5;
+    }
+    memcpy(x, trial, sizeof x);
+    memcpy(residual, trial_residual, sizeof residual);
+    norm = trial_norm;
+    double largest = 0.0;
+    for (int i = 0; i < N; ++i) largest = fmax(largest, fabs(step[i]));
+    if (largest <= NEWTON_TOLERANCE) {
+      memcpy(v, x, sizeof x);
+      return 0;
+    }
+  }
+  return 1;
+}
+
+static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, double *M) {
+  pw->arg[0] = q; pw->arg[1] = r->plant;
+  pw->res[0] = M; /* column-major from CasADi; M is symmetric */
+  FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
+static const double *external_at(const fdo_run *r, double t, int *cursor) {
+  while (*cursor + 1 < r->edge_count && r->edge_times[*cursor + 1] <= t) ++*cursor;
+  return r->edge_torques + (size_t)*cursor * N;
+}
+
+static int all_finite(const double *x, int count, int *bad) {
+  for (int i = 0; i < count; ++i)
+    if (!isfinite(x[i])) { *bad = i; return 0; }
+  return 1;
+}
+
+/* Run samples run->next .. end-1; returns (and stores in run->fault) the reason it stopped early, 0 if none. */
+int fdo_native_run(fdo_run *r, int end) {
+  FDO_WORKSPACE work;
+  plant_work pw;
+  double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
+  double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
+  double applied[N], friction[N], M[N * N];
+  double *vm = qm + N;
+  double h = r->dt / r->substeps;
+  int split = r->scheme == 0 && r->has_friction;
+  int cursor = 0, have_M = 0;
+  r->fault = FDO_FAULT_NONE;
+  for (int k = r->next; k < end; ++k) {
+    double t = k * r->dt;
+    for (int i = 0; i < N; ++i) {
+      qm[i] = r->q[i] + (r->noise ? r->noise[(size_t)k * 2 * N + i] : 0.0);
+      vm[i] = r->v[i] + (r->noise ? r->noise[(size_t)k * 2 * N + N + i] : 0.0);
+      if (r->quantum > 0) qm[i] = nearbyint(qm[i] / r->quantum) * r->quantum;
+    }
+    int bad = 0;
+    if (!all_finite(qm, 2 * N, &bad)) {
+      r->fault = FDO_FAULT_MEASUREMENT; r->fault_detail = bad % N; r->next = k;
+      return r->fault;
+    }
+    const double *qr = r->q_ref + (size_t)k * N, *vr = r->v_ref + (size_t)k * N, *ar = r->a_ref + (size_t)k * N;
+    int status = FDO_STEP(qm, vm, qr, vr, ar, r->state, r->params, tau, state_next, diagnostics, &work);
+    if (status != 0) {
+      r->fault = FDO_FAULT_STEP; r->fault_detail = status; r->next = k;
+      return r->fault;
+    }
+    if (!all_finite(tau, N, &bad)) {
+      r->fault = FDO_FAULT_TORQUE; r->fault_detail = bad; r->next = k;
+      return r->fault;
+    }
+    memcpy(r->rec_q + (size_t)k * N, r->q, N * sizeof(double));
+    memcpy(r->rec_v + (size_t)k * N, r->v, N * sizeof(double));
+    memcpy(r->rec_tau + (size_t)k * N, tau, N * sizeof(double));
+    if (FDO_DIAGNOSTICS_SIZE > 0)
+      memcpy(r->rec_diagnostics + (size_t)k * FDO_DIAGNOSTICS_SIZE, diagnostics, FDO_DIAGNOSTICS_SIZE * sizeof(double));
+    if (FDO_STATE_SIZE > 0) memcpy(r->state, state_next, FDO_STATE_SIZE * sizeof(double));
+
+    const double *d = external_at(r, t, &cursor);
+    friction_torque(r, r->v, friction);
+    for (int i = 0; i < N; ++i) applied[i] = tau[i] - d[i] - friction[i];
+    pw.arg[0] = r->q; pw.arg[1] = r->v; pw.arg[2] = tau; pw.arg[3] = applied; pw.arg[4] = r->plant;
+    pw.res[0] = r->rec_td + (size_t)k * N;
+    FDO_PLANT_TD(pw.arg, pw.res, pw.iw, pw.w, 0);
+
+    for (int j = 0; j < r->substeps; ++j) {
+      d = external_at(r, t + j * h, &cursor);
+      for (int i = 0; i < N; ++i) applied[i] = tau[i] - d[i];
+      if (split) {
+        if (!have_M) mass_matrix(r, &pw, r->q, M); /* else: q has not moved since M was evaluated */
+        if (implicit_friction(r, M, r->v, 0.5 * h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
+      }
+      rk4(r, &pw, r->q, r->v, applied, h, !split);
+      if (split) {
+        mass_matrix(r, &pw, r->q, M);
+        have_M = 1;
+        if (implicit_friction(r, M, r->v, 0.5 * h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
+      }
+    }
+  }
+  r->next = end;
+  return FDO_FAULT_NONE;
+}
