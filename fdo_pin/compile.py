@@ -27,7 +27,7 @@ from .controllers import Controller, build_controller
 from .errors import FdoPinError
 from .robot import Robot
 
-SHARED_FLAGS = ("-fPIC", "-shared")
+SHARED_FLAGS = ("-fPIC", "-shared", "-fno-semantic-interposition")
 
 
 class CompilerMissing(FdoPinError):

@@ -29,7 +29,7 @@ from .codegen import (
 from .controllers import build_controller
 from .errors import FdoPinError
 from .experiment import controller_values
-from .plant import automatic_substeps
+from .plant import explicit_substeps
 from .robot import Robot
 from .scenarios import Scenario, make_scenario
 from .trajectories import Sinusoid
@@ -82,7 +82,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
     """Generate everything into ``folder``; return the files written."""
     existing = _check_output(folder, force)
     scenario = make_scenario(robot, "paper")
-    substeps = automatic_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
+    substeps = explicit_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
     try:
         scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=existing))
     except OSError as error:

@@ -143,7 +143,7 @@ def run(
     rule_base: str | None = None,
     controller: Controller | None = None,
     plant: str = "pinocchio",
-    friction_scheme: str = "split",
+    friction_scheme: str = "auto",
     progress: Progress | None = None,
 ) -> RunOutcome:
     """Simulate one controller on one scenario and summarize it from the record.

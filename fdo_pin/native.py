@@ -57,29 +57,31 @@ def true_tree(tree: TreeModel, plant: SX) -> TreeModel:
 
 
 def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """The native plant's CasADi Functions of the true model (``plant`` = ``Mismatch.parameters``):
+    """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``):
 
-    * ``<prefix>_ddq(q, v, tau, plant)``: ``q̈ = M⁻¹(τ − C q̇ − G)`` (rad/s²), by ABA or the tree
-      solve, whichever has fewer instructions;
-    * ``<prefix>_M(q, plant)``: the joint-space inertia with armature (kg·m²);
-    * ``<prefix>_td(q, v, tau, tau_true, plant)``: ``q̈_true(q, v, τ_true) − q̈_nominal(q, v, τ)``,
-      the lumped disturbance T_d (rad/s², equations.md §1).
+    * ``<prefix>_ddq(q, v, tau, plant)``: the true ``q̈ = M⁻¹(τ − C q̇ − G)`` (rad/s²);
+    * ``<prefix>_M(q, plant)``: the true joint-space inertia with armature (kg·m²);
+    * ``<prefix>_nominal_ddq(q, v, tau)``: the nominal model's q̈, for ``T_d = q̈_true − q̈_nominal``
+      (rad/s², equations.md §1).
+
+    Forward dynamics by ABA or the tree solve, whichever has fewer instructions (as
+    :func:`fdo_pin.dynamics.dynamics_functions` chooses).
     """
     nominal = TreeModel.from_robot(robot)
     n = nominal.dof
-    q, v, tau, tau_true = (SX.sym(label, n) for label in ("q", "v", "tau", "tau_true"))
+    q, v, tau = (SX.sym(label, n) for label in ("q", "v", "tau"))
     plant = SX.sym("plant", 2 * n + 1)
     true = true_tree(nominal, plant)
-    candidates = [ca.Function(f"{prefix}_ddq", [q, v, tau, plant], [ca.cse(method(true, q, v, tau))],
-                              ["q", "v", "tau", "plant"], ["ddq"]) for method in FORWARD_DYNAMICS_METHODS.values()]
-    ddq = min(candidates, key=lambda f: f.n_instructions())
+
+    def fewest(name, tree, inputs, labels):
+        candidates = [ca.Function(name, inputs, [ca.cse(method(tree, q, v, tau))], labels, ["ddq"])
+                      for method in FORWARD_DYNAMICS_METHODS.values()]
+        return min(candidates, key=lambda f: f.n_instructions())
+
+    ddq = fewest(f"{prefix}_ddq", true, [q, v, tau, plant], ["q", "v", "tau", "plant"])
     mass = ca.Function(f"{prefix}_M", [q, plant], [ca.cse(ca.densify(crba(true, q)))], ["q", "plant"], ["M"])
-    nominal_acceleration = min((method(nominal, q, v, tau) for method in FORWARD_DYNAMICS_METHODS.values()),
-                               key=lambda e: ca.Function("f", [q, v, tau], [e]).n_instructions())
-    td = ca.Function(f"{prefix}_td", [q, v, tau, tau_true, plant],
-                     [ca.cse(ddq(q, v, tau_true, plant) - nominal_acceleration)],
-                     ["q", "v", "tau", "tau_true", "plant"], ["td"])
-    return ddq, mass, td
+    nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
+    return ddq, mass, nominal_ddq
 
 
 class _Run(ctypes.Structure):
@@ -111,7 +113,7 @@ def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.F
         f"#define FDO_WORKSPACE {controller_symbol}_workspace",
         f"#define FDO_PLANT_DDQ {plant_prefix}_ddq",
         f"#define FDO_PLANT_M {plant_prefix}_M",
-        f"#define FDO_PLANT_TD {plant_prefix}_td",
+        f"#define FDO_PLANT_NOMINAL_DDQ {plant_prefix}_nominal_ddq",
         *[f"#define FDO_PLANT_SZ_{key} {max(1, value)}" for key, value in sizes.items()],
         "",
     ])

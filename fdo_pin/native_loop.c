@@ -8,8 +8,9 @@
  *   3. record q, q_dot, tau, diagnostics and the lumped disturbance
  *      T_d = qdd_true(q, v, tau - d(t_k) - D(v)) - qdd_nominal(q, v, tau);
  *   4. plant: `substeps` steps of h = dt / substeps with tau held, external torque d sampled at
- *      each substep's start; scheme 0 (split): friction backward Euler over h/2, RK4 without
- *      friction over h, friction backward Euler over h/2; scheme 1 (explicit): RK4 with friction.
+ *      each substep's start; scheme 0 (split): RK4 without friction over h, then friction alone by
+ *      backward Euler over h; scheme 1 (explicit): RK4 with friction.
+ * qdd_true at t_k is the first RK4 stage (minus M^-1 D(v) when friction is split off).
  * See fdo_pin/plant.py for the schemes and their error bound; fdo_pin/native.py for the glue.
  *
  * Reentrant: no global state; every work array is on the stack of fdo_native_run.
@@ -21,10 +22,11 @@
 #define N FDO_N
 #define NEWTON_MAX_ITERATIONS 60
 #define LINE_SEARCH_HALVINGS 40
-#define NEWTON_TOLERANCE 1e-12
+#define NEWTON_TOLERANCE 1e-8
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
        FDO_FAULT_FRICTION = 4 };
+
 
 typedef struct {
   int steps, substeps, scheme, has_friction, edge_count;
@@ -68,9 +70,10 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *q, cons
   FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
+/* One RK4 step of h in place; the first stage's acceleration (at the start) goes to a1. */
 static void rk4(const fdo_run *r, plant_work *pw, double *q, double *v, const double *torque, double h,
-                int with_friction) {
-  double a1[N], a2[N], a3[N], a4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
+                int with_friction, double *a1) {
+  double a2[N], a3[N], a4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
   acceleration(r, pw, q, v, torque, with_friction, a1);
   for (int i = 0; i < N; ++i) { q2[i] = q[i] + 0.5 * h * v[i]; v2[i] = v[i] + 0.5 * h * a1[i]; }
   acceleration(r, pw, q2, v2, torque, with_friction, a2);
@@ -107,12 +110,13 @@ static void spd_solve(double *J, double *b) {
   }
 }
 
+/* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
 static double friction_residual(const fdo_run *r, const double *M, const double *v, const double *x, double h,
-                                double *out) {
-  double d[N], norm = 0.0;
-  friction_torque(r, x, d);
+                                double *out, double *slope_tanh) {
+  double norm = 0.0;
   for (int i = 0; i < N; ++i) {
-    double s = h * d[i];
+    slope_tanh[i] = tanh(x[i] / r->smoothing);
+    double s = h * (r->viscous[i] * x[i] + r->coulomb[i] * slope_tanh[i]);
     for (int j = 0; j < N; ++j) s += M[i * N + j] * (x[j] - v[j]);
     out[i] = s;
     norm += s * s;
@@ -122,36 +126,33 @@ static double friction_residual(const fdo_run *r, const double *M, const double 
 
 /* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.plant.implicit_friction). */
 static int implicit_friction(const fdo_run *r, const double *M, double *v, double h) {
-  double x[N], residual[N], step[N], J[N * N], trial[N], trial_residual[N];
+  double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
   memcpy(x, v, sizeof x);
-  friction_torque(r, x, residual);
-  double norm = 0.0;
-  for (int i = 0; i < N; ++i) { residual[i] *= h; norm += residual[i] * residual[i]; }
-  norm = sqrt(norm);
+  double norm = friction_residual(r, M, v, x, h, residual, t);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
     memcpy(J, M, sizeof J);
     for (int i = 0; i < N; ++i) {
-      double t = tanh(x[i] / r->smoothing);
-      J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t * t));
+      J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t[i] * t[i]));
       step[i] = -residual[i];
     }
     spd_solve(J, step);
+    double largest = 0.0;
+    for (int i = 0; i < N; ++i) largest = fmax(largest, fabs(step[i]));
+    if (largest <= NEWTON_TOLERANCE) { /* converged: take the step (a line search would only see rounding) */
+      for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
+      return 0;
+    }
     double alpha = 1.0, trial_norm = 0.0;
     for (int halving = 0; halving < LINE_SEARCH_HALVINGS; ++halving) {
       for (int i = 0; i < N; ++i) trial[i] = x[i] + alpha * step[i];
-      trial_norm = friction_residual(r, M, v, trial, h, trial_residual);
+      trial_norm = friction_residual(r, M, v, trial, h, trial_residual, trial_t);
       if (trial_norm <= (1.0 - 1e-4 * alpha) * norm) break;
       alpha *= 0.5;
     }
     memcpy(x, trial, sizeof x);
     memcpy(residual, trial_residual, sizeof residual);
+    memcpy(t, trial_t, sizeof t);
     norm = trial_norm;
-    double largest = 0.0;
-    for (int i = 0; i < N; ++i) largest = fmax(largest, fabs(step[i]));
-    if (largest <= NEWTON_TOLERANCE) {
-      memcpy(v, x, sizeof x);
-      return 0;
-    }
   }
   return 1;
 }
@@ -179,7 +180,8 @@ int fdo_native_run(fdo_run *r, int end) {
   plant_work pw;
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
-  double applied[N], friction[N], M[N * N];
+  double applied[N], friction[N], M[N * N], J[N * N], q_start[N], v_start[N];
+  double start_acceleration[N], nominal_acceleration[N], scratch[N];
   double *vm = qm + N;
   double h = r->dt / r->substeps;
   int split = r->scheme == 0 && r->has_friction;
@@ -209,32 +211,34 @@ int fdo_native_run(fdo_run *r, int end) {
     }
     memcpy(r->rec_q + (size_t)k * N, r->q, N * sizeof(double));
     memcpy(r->rec_v + (size_t)k * N, r->v, N * sizeof(double));
+    memcpy(q_start, r->q, sizeof q_start);
+    memcpy(v_start, r->v, sizeof v_start);
     memcpy(r->rec_tau + (size_t)k * N, tau, N * sizeof(double));
     if (FDO_DIAGNOSTICS_SIZE > 0)
       memcpy(r->rec_diagnostics + (size_t)k * FDO_DIAGNOSTICS_SIZE, diagnostics, FDO_DIAGNOSTICS_SIZE * sizeof(double));
     if (FDO_STATE_SIZE > 0) memcpy(r->state, state_next, FDO_STATE_SIZE * sizeof(double));
 
-    const double *d = external_at(r, t, &cursor);
-    friction_torque(r, r->v, friction);
-    for (int i = 0; i < N; ++i) applied[i] = tau[i] - d[i] - friction[i];
-    pw.arg[0] = r->q; pw.arg[1] = r->v; pw.arg[2] = tau; pw.arg[3] = applied; pw.arg[4] = r->plant;
-    pw.res[0] = r->rec_td + (size_t)k * N;
-    FDO_PLANT_TD(pw.arg, pw.res, pw.iw, pw.w, 0);
-
     for (int j = 0; j < r->substeps; ++j) {
-      d = external_at(r, t + j * h, &cursor);
+      const double *d = external_at(r, t + j * h, &cursor);
       for (int i = 0; i < N; ++i) applied[i] = tau[i] - d[i];
+      rk4(r, &pw, r->q, r->v, applied, h, !split, j == 0 ? start_acceleration : scratch);
       if (split) {
-        if (!have_M) mass_matrix(r, &pw, r->q, M); /* else: q has not moved since M was evaluated */
-        if (implicit_friction(r, M, r->v, 0.5 * h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
-      }
-      rk4(r, &pw, r->q, r->v, applied, h, !split);
-      if (split) {
+        if (j == 0) { /* true acceleration at t_k: a1 lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) (M still at q_k) */
+          if (!have_M) mass_matrix(r, &pw, q_start, M);
+          memcpy(J, M, sizeof J);
+          friction_torque(r, v_start, friction);
+          spd_solve(J, friction);
+          for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
+        }
         mass_matrix(r, &pw, r->q, M);
         have_M = 1;
-        if (implicit_friction(r, M, r->v, 0.5 * h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
+        if (implicit_friction(r, M, r->v, h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
       }
     }
+    pw.arg[0] = q_start; pw.arg[1] = v_start; pw.arg[2] = tau;
+    pw.res[0] = nominal_acceleration;
+    FDO_PLANT_NOMINAL_DDQ(pw.arg, pw.res, pw.iw, pw.w, 0);
+    for (int i = 0; i < N; ++i) r->rec_td[(size_t)k * N + i] = start_acceleration[i] - nominal_acceleration[i];
   }
   r->next = end;
   return FDO_FAULT_NONE;

@@ -47,10 +47,10 @@ import pinocchio as pin
 from .disturbances import Friction
 from .robot import Robot
 
-FRICTION_SCHEMES = ("split", "explicit")
+FRICTION_SCHEMES = ("split", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
 EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
 SPLIT_VISCOUS_TARGET = 1.0  # largest η_v h / M_ii accepted with implicit friction
-NEWTON_TOLERANCE = 1e-12  # rad/s: the implicit friction solve stops when a full Newton step is below this
+NEWTON_TOLERANCE = 1e-8  # rad/s: a full Newton step below this is the last (error after it ≲ 2 s²/v_s ≈ 2e-14)
 NEWTON_MAX_ITERATIONS = 60
 LINE_SEARCH_HALVINGS = 40
 
@@ -146,9 +146,10 @@ class Trace:
         self.diagnostics = np.full((steps, diagnostics_size), np.nan)
 
 
-def prepare_run(true_robot: Robot, scenario, scheme: str = "split") -> RunInputs:
+def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     """Scenario -> arrays: the reference at every sample, the seeded sensor noise (drawn in the
-    simulator's order: n values for q, then n for q̇, per sample), the external table, the substeps."""
+    simulator's order: n values for q, then n for q̇, per sample), the external table, and the
+    integration scheme and substeps (:func:`integration`)."""
     n = true_robot.dof
     steps = scenario.steps + 1  # samples 0..N: t = duration is recorded, and then held one more period
     times = np.arange(steps) * scenario.dt
@@ -162,7 +163,7 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "split") -> RunInputs
             noise[k, 1] = rng.normal(0.0, scenario.noise.velocity_std, n)
     quantum = scenario.quantization.position_resolution if scenario.quantization is not None else 0.0
     external = ExternalTable.from_scenario(scenario.external, n, scenario.edges(), steps * scenario.dt)
-    substeps = scenario.substeps or automatic_substeps(true_robot, scenario.friction, scenario.q0, scenario.dt, scheme)
+    scheme, substeps = integration(true_robot, scenario.friction, scenario.q0, scenario.dt, scheme, scenario.substeps)
     return RunInputs(times, q_ref, v_ref, a_ref, noise, quantum, external, scenario.friction,
                      scenario.mismatch.parameters(n), substeps, scheme, scenario.dt)
 
@@ -183,28 +184,31 @@ def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction
     Newton on ``F(x) = M(x − v) + h D(x)``, Jacobian ``M + h diag(D'(x))`` (SPD), from ``x = v``;
     each step is halved until ``‖F‖`` decreases by the Armijo factor ``1 − 10⁻⁴ α`` (the Newton
     direction descends ``½‖F‖²``, so this converges from any start, quadratically at the end);
-    it stops when a full step is below :data:`NEWTON_TOLERANCE`. The native loop runs the same
-    iteration in C.
+    a full step below :data:`NEWTON_TOLERANCE` is taken without a line search and ends it. The
+    native loop runs the same iteration in C.
     """
     viscous, coulomb, smoothing = friction.viscous, friction.coulomb, friction.smoothing_velocity
+
+    def residual_at(x):
+        slope = np.tanh(x / smoothing)
+        residual = mass_matrix @ (x - v) + h * (viscous * x + coulomb * slope)
+        return residual, float(np.sqrt(residual @ residual)), slope
+
     x = v.copy()
-    residual = h * friction.torque(x)
-    norm = float(np.sqrt(residual @ residual))
+    residual, norm, slope = residual_at(x)
     for _ in range(NEWTON_MAX_ITERATIONS):
-        slope = 1.0 - np.tanh(x / smoothing) ** 2
-        jacobian = mass_matrix + np.diag(h * (viscous + coulomb / smoothing * slope))
+        jacobian = mass_matrix + np.diag(h * (viscous + coulomb / smoothing * (1.0 - slope**2)))
         step = -np.linalg.solve(jacobian, residual)
+        if np.max(np.abs(step)) <= NEWTON_TOLERANCE:  # converged: a line search would only see rounding
+            return x + step
         alpha = 1.0
         for _ in range(LINE_SEARCH_HALVINGS):
             trial = x + alpha * step
-            trial_residual = mass_matrix @ (trial - v) + h * friction.torque(trial)
-            trial_norm = float(np.sqrt(trial_residual @ trial_residual))
+            trial_residual, trial_norm, trial_slope = residual_at(trial)
             if trial_norm <= (1.0 - 1e-4 * alpha) * norm:
                 break
             alpha *= 0.5
-        x, residual, norm = trial, trial_residual, trial_norm
-        if np.max(np.abs(step)) <= NEWTON_TOLERANCE:
-            return x
+        x, residual, norm, slope = trial, trial_residual, trial_norm, trial_slope
     raise RuntimeError("implicit friction step did not converge")
 
 
@@ -262,12 +266,9 @@ class PinocchioPlant:
         h = self.dt / self.substeps
         split = self.scheme == "split" and self.friction is not None
         for k in range(self.substeps):
-            torque = tau - external(t + k * h)
+            q, v = self._rk4(q, v, tau - external(t + k * h), h, with_friction=not split)
             if split:
-                v = self._friction_step(q, v, 0.5 * h)
-            q, v = self._rk4(q, v, torque, h, with_friction=not split)
-            if split:
-                v = self._friction_step(q, v, 0.5 * h)
+                v = self._friction_step(q, v, h)
         return q, v, start_acceleration
 
 
@@ -294,7 +295,13 @@ def split_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: 
     return max(1, math.ceil(rate * dt / SPLIT_VISCOUS_TARGET))
 
 
-def automatic_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float,
-                       scheme: str = "split") -> int:
-    """Substeps per control period for ``scheme`` (:func:`split_substeps` or :func:`explicit_substeps`)."""
-    return (split_substeps if scheme == "split" else explicit_substeps)(robot, friction, q0, dt)
+def integration(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float, scheme: str = "auto",
+                substeps: int | None = None) -> tuple[str, int]:
+    """``(scheme, substeps)`` for a run: ``auto`` takes ``explicit`` RK4 where its substeps are no
+    more than the split scheme's (friction not stiff: fourth order, no splitting error, no Newton),
+    else ``split``; ``substeps`` (from the scenario) overrides the automatic count."""
+    if scheme == "auto":
+        explicit = explicit_substeps(robot, friction, q0, dt)
+        scheme = "explicit" if explicit <= split_substeps(robot, friction, q0, dt) else "split"
+    automatic = split_substeps if scheme == "split" else explicit_substeps
+    return scheme, substeps or automatic(robot, friction, q0, dt)

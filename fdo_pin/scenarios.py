@@ -52,7 +52,7 @@ class Scenario:
     quantization: Quantization | None = None
     rms_start: float = 1.0  # s
     rms_samples: int | None = None  # None: every control sample from rms_start
-    substeps: int | None = None  # None: automatic (plant.automatic_substeps)
+    substeps: int | None = None  # None: automatic (plant.integration)
     seed: int = 0
     notes: dict = field(default_factory=dict)
 

@@ -61,7 +61,7 @@ class RunInfo:
     substeps: int
     backend: str
     plant: str = "pinocchio"
-    friction_scheme: str = "split"
+    friction_scheme: str = "auto"
 
 
 class Sink(Protocol):
@@ -226,15 +226,15 @@ def simulate(
     step_function: StepFunction | None = None,
     backend: str = "casadi",
     plant: str = "pinocchio",
-    friction_scheme: str = "split",
+    friction_scheme: str = "auto",
     progress: Progress | None = None,
 ) -> float:
     """Run ``scenario`` in closed loop with ``controller`` (checked parameter ``values``) on ``plant``.
 
     ``step_function`` and ``backend`` choose the controller step of the Python plants (the native
     plant always runs the compiled step; ``controller`` must then have been built with
-    ``function_name=controller_prefix(...)``). ``friction_scheme`` is ``split`` (implicit friction)
-    or ``explicit`` (:mod:`fdo_pin.plant`). Returns the wall time (s). Raises :class:`RunStopped` on
+    ``function_name=controller_prefix(...)``). ``friction_scheme`` is ``auto``, ``split`` (implicit
+    friction) or ``explicit`` (:func:`fdo_pin.plant.integration`). Returns the wall time (s). Raises :class:`RunStopped` on
     a non-finite state or torque, after every sink has been ended with the reason.
     """
     true_robot = scenario.mismatch.apply(nominal)
@@ -253,7 +253,7 @@ def simulate(
                            inputs, params, q0, v0, state0, len(controller.diagnostics) * controller.dof)
 
     info = RunInfo(nominal, controller.name, scenario, controller.layout.unpack(params), inputs.substeps, backend,
-                   plant, friction_scheme)
+                   plant, inputs.scheme)
     for sink in sinks:
         sink.begin(info)
     steps = inputs.times.size
