@@ -8,9 +8,9 @@
  *   3. record q, q_dot, tau, diagnostics and the lumped disturbance
  *      T_d = qdd_true(q, v, tau - d(t_k) - D(v)) - qdd_nominal(q, v, tau);
  *   4. plant: `substeps` steps of h = dt / substeps with tau held, external torque d sampled at
- *      each substep's start; scheme 0 (split): RK4 without friction over h, then friction alone by
- *      backward Euler over h; scheme 1 (explicit): RK4 with friction.
- * qdd_true at t_k is the first RK4 stage (minus M^-1 D(v) when friction is split off).
+ *      each substep's start; scheme 0 (imex): the rigid body explicit and friction implicit
+ *      (imex_step); scheme 1 (explicit): classical RK4 with friction.
+ * qdd_true at t_k is the first stage's acceleration (minus M^-1 D(v) in the IMEX scheme).
  * See fdo_pin/plant.py for the schemes and their error bound; fdo_pin/native.py for the glue.
  *
  * Reentrant: no global state; every work array is on the stack of fdo_native_run.
@@ -23,6 +23,7 @@
 #define NEWTON_MAX_ITERATIONS 60
 #define LINE_SEARCH_HALVINGS 40
 #define NEWTON_TOLERANCE 1e-8
+#define IMEX_GAMMA (1.0 - 1.0 / sqrt(2.0))
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
        FDO_FAULT_FRICTION = 4 };
@@ -163,6 +164,32 @@ static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, doubl
   FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
+/* One IMEX step of h in place (ARS(2,2,2), Ascher, Ruuth & Spiteri 1997; fdo_pin.plant): the rigid
+ * body explicitly, friction implicitly, g = 1 - 1/sqrt(2), e = 1 - 1/(2g):
+ *   A1 = a(q, v)                                   (a: q_dd without friction)
+ *   Q2 = q + g h v,          V2 = v + g h A1 - g h M(Q2)^-1 D(V2),   G2 = (V2 - v - g h A1) / (g h)
+ *   A2 = a(Q2, V2)
+ *   Q3 = q + h (e v + (1-e) V2),  V3 = v + h (e A1 + (1-e) A2) + h (1-g) G2 - g h M(Q3)^-1 D(V3)
+ *   q <- Q3, v <- V3.  The first stage's acceleration goes to a1, M(Q3) = M(q_new) to M_end. */
+static int imex_step(const fdo_run *r, plant_work *pw, double *q, double *v, const double *torque, double h,
+                     double *a1, double *M_end) {
+  const double g = IMEX_GAMMA, e = 1.0 - 1.0 / (2.0 * IMEX_GAMMA);
+  double q2[N], v2[N], rhs[N], a2[N], M[N * N];
+  acceleration(r, pw, q, v, torque, 0, a1);
+  for (int i = 0; i < N; ++i) { q2[i] = q[i] + g * h * v[i]; rhs[i] = v[i] + g * h * a1[i]; }
+  memcpy(v2, rhs, sizeof v2);
+  mass_matrix(r, pw, q2, M);
+  if (implicit_friction(r, M, v2, g * h)) return 1;
+  acceleration(r, pw, q2, v2, torque, 0, a2);
+  for (int i = 0; i < N; ++i) {
+    double g2 = (v2[i] - rhs[i]) / (g * h);
+    q[i] += h * (e * v[i] + (1.0 - e) * v2[i]);
+    v[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
+  }
+  mass_matrix(r, pw, q, M_end);
+  return implicit_friction(r, M_end, v, g * h);
+}
+
 static const double *external_at(const fdo_run *r, double t, int *cursor) {
   while (*cursor + 1 < r->edge_count && r->edge_times[*cursor + 1] <= t) ++*cursor;
   return r->edge_torques + (size_t)*cursor * N;
@@ -180,11 +207,11 @@ int fdo_native_run(fdo_run *r, int end) {
   plant_work pw;
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
-  double applied[N], friction[N], M[N * N], J[N * N], q_start[N], v_start[N];
+  double applied[N], friction[N], J[N * N], M_start[N * N], M_next[N * N], q_start[N], v_start[N];
   double start_acceleration[N], nominal_acceleration[N], scratch[N];
   double *vm = qm + N;
   double h = r->dt / r->substeps;
-  int split = r->scheme == 0 && r->has_friction;
+  int imex = r->scheme == 0 && r->has_friction;
   int cursor = 0, have_M = 0;
   r->fault = FDO_FAULT_NONE;
   for (int k = r->next; k < end; ++k) {
@@ -221,19 +248,21 @@ int fdo_native_run(fdo_run *r, int end) {
     for (int j = 0; j < r->substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor);
       for (int i = 0; i < N; ++i) applied[i] = tau[i] - d[i];
-      rk4(r, &pw, r->q, r->v, applied, h, !split, j == 0 ? start_acceleration : scratch);
-      if (split) {
-        if (j == 0) { /* true acceleration at t_k: a1 lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) (M still at q_k) */
-          if (!have_M) mass_matrix(r, &pw, q_start, M);
-          memcpy(J, M, sizeof J);
-          friction_torque(r, v_start, friction);
-          spd_solve(J, friction);
-          for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
-        }
-        mass_matrix(r, &pw, r->q, M);
-        have_M = 1;
-        if (implicit_friction(r, M, r->v, h)) { r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault; }
+      double *a_first = j == 0 ? start_acceleration : scratch;
+      if (!imex) {
+        rk4(r, &pw, r->q, r->v, applied, h, 1, a_first);
+      } else if (imex_step(r, &pw, r->q, r->v, applied, h, a_first, M_next)) {
+        r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
+    }
+    if (imex) { /* true acceleration at t_k: the first stage lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) */
+      if (have_M) memcpy(J, M_start, sizeof J); /* M(q_k), from the last stage of the previous period */
+      else mass_matrix(r, &pw, q_start, J);
+      memcpy(M_start, M_next, sizeof M_start);
+      have_M = 1;
+      friction_torque(r, v_start, friction);
+      spd_solve(J, friction);
+      for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
     }
     pw.arg[0] = q_start; pw.arg[1] = v_start; pw.arg[2] = tau;
     pw.res[0] = nominal_acceleration;

@@ -47,12 +47,14 @@ import pinocchio as pin
 from .disturbances import Friction
 from .robot import Robot
 
-FRICTION_SCHEMES = ("split", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
+FRICTION_SCHEMES = ("imex", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
 EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
 SPLIT_VISCOUS_TARGET = 1.0  # largest η_v h / M_ii accepted with implicit friction
 NEWTON_TOLERANCE = 1e-8  # rad/s: a full Newton step below this is the last (error after it ≲ 2 s²/v_s ≈ 2e-14)
 NEWTON_MAX_ITERATIONS = 60
 LINE_SEARCH_HALVINGS = 40
+IMEX_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
+CONFIGURATION_SAMPLES = 20  # points of the reference at which the substeps are sized
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,8 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
             noise[k, 1] = rng.normal(0.0, scenario.noise.velocity_std, n)
     quantum = scenario.quantization.position_resolution if scenario.quantization is not None else 0.0
     external = ExternalTable.from_scenario(scenario.external, n, scenario.edges(), steps * scenario.dt)
-    scheme, substeps = integration(true_robot, scenario.friction, scenario.q0, scenario.dt, scheme, scenario.substeps)
+    configurations = np.vstack([scenario.q0, q_ref[:: max(1, steps // CONFIGURATION_SAMPLES)]])
+    scheme, substeps = integration(true_robot, scenario.friction, configurations, scenario.dt, scheme, scenario.substeps)
     return RunInputs(times, q_ref, v_ref, a_ref, noise, quantum, external, scenario.friction,
                      scenario.mismatch.parameters(n), substeps, scheme, scenario.dt)
 
@@ -220,7 +223,7 @@ class PinocchioPlant:
     friction: Friction | None = None
     external: ExternalTable | None = None
     substeps: int = 1
-    scheme: str = "split"
+    scheme: str = "imex"
     dt: float = 1e-3
     _data: pin.Data = field(init=False, repr=False)
     _continuous: bool = field(init=False, repr=False)
@@ -248,60 +251,75 @@ class PinocchioPlant:
         mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
         return implicit_friction(mass_matrix, v, h, self.friction)
 
-    def _rk4(self, q, v, torque, h, with_friction):
+    def _rk4(self, q, v, torque, h):
         half, sixth = 0.5 * h, h / 6.0
-        a1 = self.acceleration(q, v, torque, with_friction)
+        a1 = self.acceleration(q, v, torque)
         v2 = v + half * a1
-        a2 = self.acceleration(q + half * v, v2, torque, with_friction)
+        a2 = self.acceleration(q + half * v, v2, torque)
         v3 = v + half * a2
-        a3 = self.acceleration(q + half * v2, v3, torque, with_friction)
+        a3 = self.acceleration(q + half * v2, v3, torque)
         v4 = v + h * a3
-        a4 = self.acceleration(q + h * v3, v4, torque, with_friction)
+        a4 = self.acceleration(q + h * v3, v4, torque)
         return q + sixth * (v + 2.0 * (v2 + v3) + v4), v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+
+    def _imex(self, q, v, torque, h):
+        """One ARS(2,2,2) step (see the module docstring)."""
+        g, e = IMEX_GAMMA, 1.0 - 1.0 / (2.0 * IMEX_GAMMA)
+        a1 = self.acceleration(q, v, torque, with_friction=False)
+        q2, rhs = q + g * h * v, v + g * h * a1
+        v2 = self._friction_step(q2, rhs, g * h)
+        a2 = self.acceleration(q2, v2, torque, with_friction=False)
+        q3 = q + h * (e * v + (1.0 - e) * v2)
+        rhs = v + h * (e * a1 + (1.0 - e) * a2 + (1.0 - g) * (v2 - (v + g * h * a1)) / (g * h))
+        return q3, self._friction_step(q3, rhs, g * h)
 
     def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float):
         """Integrate ``[t, t + dt]`` with τ held (see the module docstring); ``(q, q̇, q̈ at t)``."""
         external = self.external.at if self.external is not None else lambda _: 0.0
         start_acceleration = self.acceleration(q, v, tau - external(t))
         h = self.dt / self.substeps
-        split = self.scheme == "split" and self.friction is not None
+        step = self._imex if self.scheme == "imex" and self.friction is not None else self._rk4
         for k in range(self.substeps):
-            q, v = self._rk4(q, v, tau - external(t + k * h), h, with_friction=not split)
-            if split:
-                v = self._friction_step(q, v, h)
+            q, v = step(q, v, tau - external(t + k * h), h)
         return q, v, start_acceleration
 
 
-def _inverse_mass_diagonal(robot: Robot, q0: np.ndarray) -> np.ndarray:
-    mass_matrix = pin.crba(robot.model, robot.model.createData(), robot.pinocchio_q(q0))
-    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
-    return np.diag(np.linalg.inv(mass_matrix))
+def _inverse_mass_diagonal(robot: Robot, configurations: np.ndarray) -> np.ndarray:
+    """Largest ``(M⁻¹)_ii`` over ``configurations`` ((m, n) or (n,), rad), per joint."""
+    data, largest = robot.model.createData(), np.zeros(robot.dof)
+    for q in np.atleast_2d(configurations):
+        mass_matrix = pin.crba(robot.model, data, robot.pinocchio_q(q))
+        mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+        largest = np.maximum(largest, np.diag(np.linalg.inv(mass_matrix)))
+    return largest
 
 
-def explicit_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float) -> int:
-    """RK4 substeps per period with friction explicit: ``|λ| h ≤ 0.25`` for ``λ = (η_v + μ_c/v_s)(M⁻¹)_ii``."""
+def explicit_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float) -> int:
+    """RK4 substeps per period with friction explicit: ``|λ| h ≤ 0.25`` for ``λ = (η_v + μ_c/v_s)(M⁻¹)_ii``
+    at the worst of ``configurations`` (a light wrist gets lighter as the arm moves)."""
     if friction is None:
         return 1
-    rate = float(np.max(friction.stiffness() * _inverse_mass_diagonal(robot, q0)))
+    rate = float(np.max(friction.stiffness() * _inverse_mass_diagonal(robot, configurations)))
     return max(1, math.ceil(rate * dt / EXPLICIT_STIFFNESS_TARGET))
 
 
-def split_substeps(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float) -> int:
+def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float) -> int:
     """Substeps per period with implicit friction: ``η_v (M⁻¹)_ii h ≤ 1`` (the viscous slip rate;
     the Coulomb smoothing stiffness μ_c/v_s no longer limits the step)."""
     if friction is None:
         return 1
-    rate = float(np.max(friction.viscous * _inverse_mass_diagonal(robot, q0)))
+    rate = float(np.max(friction.viscous * _inverse_mass_diagonal(robot, configurations)))
     return max(1, math.ceil(rate * dt / SPLIT_VISCOUS_TARGET))
 
 
-def integration(robot: Robot, friction: Friction | None, q0: np.ndarray, dt: float, scheme: str = "auto",
-                substeps: int | None = None) -> tuple[str, int]:
-    """``(scheme, substeps)`` for a run: ``auto`` takes ``explicit`` RK4 where its substeps are no
-    more than the split scheme's (friction not stiff: fourth order, no splitting error, no Newton),
-    else ``split``; ``substeps`` (from the scenario) overrides the automatic count."""
+def integration(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,
+                scheme: str = "auto", substeps: int | None = None) -> tuple[str, int]:
+    """``(scheme, substeps)`` for a run whose configurations include ``configurations`` ((m, n), rad):
+    ``auto`` takes ``explicit`` RK4 where its substeps are no more than the split scheme's (friction
+    not stiff: fourth order, no splitting error, no Newton), else ``split``; ``substeps`` (from the
+    scenario) overrides the automatic count."""
     if scheme == "auto":
-        explicit = explicit_substeps(robot, friction, q0, dt)
-        scheme = "explicit" if explicit <= split_substeps(robot, friction, q0, dt) else "split"
-    automatic = split_substeps if scheme == "split" else explicit_substeps
-    return scheme, substeps or automatic(robot, friction, q0, dt)
+        explicit = explicit_substeps(robot, friction, configurations, dt)
+        scheme = "explicit" if explicit <= imex_substeps(robot, friction, configurations, dt) else "imex"
+    automatic = imex_substeps if scheme == "imex" else explicit_substeps
+    return scheme, substeps or automatic(robot, friction, configurations, dt)
