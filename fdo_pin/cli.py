@@ -6,6 +6,7 @@ Bad input prints one line ``fdo-pin: <input>: <problem>`` to stderr and exits wi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -115,30 +116,60 @@ def _runner(args: argparse.Namespace):
     """A function (robot, controller, scenario) -> RunOutcome, logging each run as asked."""
     from .codegen import controller_prefix
     from .compile import step_for_backend
+    from .simulate import choose_plant
     from .controllers import build_controller
     from .experiment import run
+
+    plant, plant_note = choose_plant(args.plant)
+    if plant_note:
+        print(f"fdo-pin: {plant_note}", file=sys.stderr)
 
     def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config"):
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
                                       function_name=controller_prefix(robot, controller_name))
-        step, backend, note = step_for_backend(robot, controller, args.backend)
-        if note:
-            print(f"fdo-pin: {note}", file=sys.stderr)
-        with run_log_for(args, robot.name, controller_name) as log:
+        step, backend = None, "compiled"
+        if plant != "native":  # the native loop runs the compiled step itself
+            step, backend, note = step_for_backend(robot, controller, args.backend)
+            if note:
+                print(f"fdo-pin: {note}", file=sys.stderr)
+        with run_log_for(args, robot.name, controller_name) as log, _progress(f"{robot.name} {controller_name}") as progress:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
-                          step_function=step, backend=backend, controller=controller)
+                          step_function=step, backend=backend, controller=controller, plant=plant,
+                          progress=progress)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
+        outcome.summary["plant"] = plant
         return outcome
 
     return run_one
+
+
+PROGRESS_DELAY_S = 2.0  # a run shorter than this shows no progress bar
+
+
+@contextlib.contextmanager
+def _progress(label: str):
+    """A progress callback for :func:`fdo_pin.simulate.simulate`: a bar on stderr (tqdm) that appears
+    after :data:`PROGRESS_DELAY_S` of wall time, only when stderr is a terminal; else ``None``."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=1, desc=label, unit="sample", delay=PROGRESS_DELAY_S, file=sys.stderr, leave=False) as bar:
+        def update(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        yield update
 
 
 def _format_summary(summary: dict) -> str:
     """The readable form of one run's summary: a per-joint table."""
     lines = [
         f"robot {summary['robot']}, controller {summary['controller']}, scenario {summary['scenario']}, "
-        f"dt = {summary['dt'] * 1e3:g} ms, duration = {summary['duration']:g} s, backend {summary.get('backend')}",
+        f"dt = {summary['dt'] * 1e3:g} ms, duration = {summary['duration']:g} s, plant {summary.get('plant')}, "
+        f"backend {summary.get('backend')}",
         f"{'joint':<24}{'rms rad':>12}{'max|e| >1s':>12}{'max|e| steady':>14}{'torque HF':>11}{'torque TV':>11}"
         f"{'T_d - Ω rms':>13}",
     ]
@@ -202,7 +233,11 @@ def command_codegen(args: argparse.Namespace) -> int:
 
 
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
+    parser.add_argument("--plant", default="native", help="native (the whole loop compiled; the default where a C "
+                        "compiler is found, else pinocchio), pinocchio (the Python reference), mujoco (needs the "
+                        "[mujoco] extra)")
+    parser.add_argument("--backend", default="auto", help="controller step of the pinocchio and mujoco plants: auto "
+                        "(compiled if a C compiler is found), compiled, casadi")
     parser.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint "
                         "(default: full-state up to 2 joints)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

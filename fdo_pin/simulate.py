@@ -24,6 +24,7 @@ far the run is, and Ctrl-C is seen. The simulator knows nothing about logging: a
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import time
 import warnings
@@ -36,6 +37,7 @@ import pinocchio as pin
 
 from .controllers import Controller
 from .controllers.base import STATUS_OK, STATUS_TEXT
+from .errors import FdoPinError
 from .plant import PinocchioPlant, Plant, RunInputs, Trace, prepare_run
 from .robot import Robot
 from .scenarios import Scenario
@@ -217,6 +219,23 @@ def _plant(name: str, true_robot: Robot, inputs: RunInputs) -> Plant:
     return PinocchioPlant.for_run(true_robot, inputs)
 
 
+def choose_plant(requested: str) -> tuple[str, str | None]:
+    """``(plant, note)``: ``native`` without a C compiler falls back to ``pinocchio`` with a one-line
+    ``note``; ``mujoco`` without the ``mujoco`` package is refused (:class:`FdoPinError`)."""
+    if requested not in PLANTS:
+        raise FdoPinError(requested, f"unknown plant; choose from {', '.join(PLANTS)}")
+    if requested == "native":
+        from .compile import CompilerMissing, find_compiler
+
+        try:
+            find_compiler()
+        except CompilerMissing as missing:
+            return "pinocchio", f"{missing.problem.split(';')[0]}; using the pinocchio plant instead"
+    if requested == "mujoco" and importlib.util.find_spec("mujoco") is None:
+        raise FdoPinError("--plant mujoco", "needs the mujoco package: python -m pip install -e '.[mujoco]'")
+    return requested, None
+
+
 def simulate(
     nominal: Robot,
     controller: Controller,
@@ -238,6 +257,8 @@ def simulate(
     a non-finite state or torque, after every sink has been ended with the reason.
     """
     true_robot = scenario.mismatch.apply(nominal)
+    if plant == "mujoco":
+        friction_scheme = "explicit"  # MuJoCo's RK4 (fdo_pin.mujoco_plant)
     inputs = prepare_run(true_robot, scenario, friction_scheme)
     params = controller.layout.pack(values)
     q0, v0 = scenario.q0.astype(float).copy(), scenario.v0.astype(float).copy()
