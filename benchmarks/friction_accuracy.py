@@ -61,10 +61,11 @@ def main() -> None:
             "robot": robot_name, "scenario": scenario_name, "controller": controller,
             "explicit substeps": substeps, "explicit s": f"{reference_s:.1f}",
             "imex substeps": imex.record.info.substeps, "imex s": f"{imex.wall_time_s:.2f}",
-            **{key: f"{value:.1e}" for key, value in change.items()},
+            **{key: f"{change[key]:.1e}" if key in change else "-" for key in FIGURES},
             "worst": f"{worst} {change[worst]:.1e}", "≤ 1 %": "yes" if change[worst] <= TARGET else "NO",
             "reference 2× substeps moves": f"{max(convergence.values()):.1e}",
         })
+        print(rows[-1], flush=True)
     print("## Largest relative change of each reported figure, IMEX (automatic substeps) vs fine-step explicit RK4")
     print_table(rows)
 

@@ -1,17 +1,18 @@
-"""Closed-loop simulation speed: wall time per simulated second, CasADi VM vs compiled C vs plain numpy.
+"""Closed-loop simulation speed per plant, and how closely the plants agree.
 
-Run: ``python benchmarks/simulate.py``. Every controller in ``fdo_pin.controllers.REGISTRY`` runs
-through ``fdo_pin.experiment.run`` (no log sink) on the paper arm (``paper``, 10 s) and on UR5 and
-Panda (``stress`` cut to ``SHORT_DURATION`` s), with the CasADi SX VM step and with the compiled
-step (``compiled_controller(...).step``, a ctypes call into the cached shared library; the library is
-built or loaded before timing). The wall time is the simulator's loop (``outcome.wall_time_s``):
-controller, RK4 plant (Pinocchio ABA on the true model), the nominal ABA for T_d and the in-memory
-record. Median over 5 runs (paper arm) or 3 (UR5, Panda).
+Run: ``python benchmarks/simulate.py`` (``pip install -e '.[test]'`` brings MuJoCo). Two tables:
 
-Baseline, same process, same reference, plant, substeps and dt: a plain numpy loop of computed-torque
-control, ``tau = pin.rnea(model, data, q, v, a_ref - kd ė - kp e)`` on the nominal model
-(kp = 400 s⁻², kd = 40 s⁻¹, the computed-torque defaults; no saturation), then ``plant.advance``;
-it records q only. ``× numpy`` = fdo-pin's wall time / the baseline's (> 1: slower than the baseline).
+1. Per case, through ``fdo_pin.experiment.run`` with no log sink: wall time per simulated second
+   (the simulator's loop, ``outcome.wall_time_s``; the library is built or loaded before timing)
+   and × real time for each plant: ``native`` (median of 3), ``pinocchio`` (the Python reference,
+   compiled controller step, 1 run) with the same integrator settings as native, and ``mujoco``
+   (1 run; MuJoCo's RK4, so the fine-step ``explicit`` scheme). Agreement: the largest relative
+   difference over every reported figure and joint, native vs pinocchio (same scheme and substeps)
+   and native vs mujoco (native rerun with the explicit scheme). A plant that would take minutes
+   runs a cut-down duration, stated in the table.
+2. ``fdo-pin sim NAME --scenario stress --no-log`` for every robot of ``fdo-pin robots`` (and the
+   Allegro hand, given as a path), wall time of the whole command: with the cache warm, and cold
+   (an empty ``XDG_CACHE_HOME``, so the native library is generated and compiled).
 """
 
 from __future__ import annotations
@@ -19,120 +20,124 @@ from __future__ import annotations
 import dataclasses
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
-import numpy as np
-import pinocchio as pin
-
 from common import print_table
+from fdo_pin.catalog import CATALOG, example_robot_data_dir
 from fdo_pin.compile import compiled_controller
-from fdo_pin.controllers import REGISTRY
 from fdo_pin.experiment import run
-from fdo_pin.plant import Plant, automatic_substeps
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
+from fdo_pin.simulate import RunStopped
+from friction_accuracy import relative_changes
 
-SHORT_DURATION = 2.0  # s, UR5 and Panda
-# (robot, scenario, duration or None for the scenario's own, runs per case: the median is reported)
-CASES = (("paper_2dof", "paper", None, 5), ("ur5", "stress", SHORT_DURATION, 3), ("panda", "stress", SHORT_DURATION, 3))
-KP, KD = 400.0, 40.0
-TARGET_REAL_TIME = 20.0  # × real time, paper arm, Python-callable path
+ALLEGRO = example_robot_data_dir() / "allegro_hand_description" / "urdf" / "allegro_right_hand.urdf"
+# (label, target, scenario, controller, pinocchio duration, mujoco duration; None = the scenario's)
+CASES = (
+    ("paper_2dof", "paper_2dof", "paper", "fdo-ntsmc", None, None),
+    ("ur5", "ur5", "stress", "fdo-ntsmc", None, None),
+    ("panda", "panda", "stress", "fdo-ntsmc", None, None),
+    ("z1", "z1", "stress", "ntsmc", None, 1.2),  # fdo-ntsmc's default loop is unstable on z1 (friction_accuracy.py)
+    ("xarm7", "xarm7", "stress", "fdo-ntsmc", None, 1.2),
+    ("allegro", str(ALLEGRO), "stress", "fdo-ntsmc", 1.2, 0.0),  # 0: not run (MuJoCo's RK4 would need 10⁶ substeps)
+)
+TARGETS = {"ur5": 300.0, "panda": 300.0, "paper_2dof": 1000.0}
 
 
-def numpy_computed_torque(robot, scenario) -> tuple[float, float]:
-    """Wall time (s) of the plain numpy / Pinocchio loop, and its worst joint RMS error from rms_start (rad)."""
-    true_robot = scenario.mismatch.apply(robot)
-    substeps = scenario.substeps or automatic_substeps(true_robot, scenario.friction, scenario.q0, scenario.dt)
-    plant = Plant(true_robot, scenario.friction, scenario.external, substeps)
-    times = np.arange(scenario.steps + 1) * scenario.dt
-    q_ref, v_ref, a_ref = scenario.trajectory.evaluate(times)
-    model, data = robot.model, robot.model.createData()
-    continuous = model.nq != model.nv
-    dt = scenario.dt
-    q, v = scenario.q0.astype(float).copy(), scenario.v0.astype(float).copy()
-    record = np.empty((times.size, robot.dof))
+def _timed(robot, controller, scenario, **options):
+    outcome = run(robot, controller, scenario, **options)
+    return outcome, outcome.wall_time_s / (scenario.steps * scenario.dt + scenario.dt)
+
+
+def _worst(a: dict, b: dict) -> str:
+    changes = relative_changes(a, b)
+    return f"{max(changes.values()):.1e}" if changes else "-"
+
+
+def plant_table() -> list[dict]:
+    rows = []
+    for label, target, scenario_name, controller, pinocchio_duration, mujoco_duration in CASES:
+        robot = load_robot(target)
+        scenario = make_scenario(robot, scenario_name)
+        step = compiled_controller(robot, controller).step
+        run(robot, controller, dataclasses.replace(scenario, duration=0.01), plant="native")  # build or load
+        walls = []
+        for _ in range(3):
+            native, per_second = _timed(robot, controller, scenario, plant="native")
+            walls.append(per_second)
+        native_s = statistics.median(walls)
+        info = native.record.info
+        short = dataclasses.replace(scenario, duration=pinocchio_duration or scenario.duration)
+        native_short = native if pinocchio_duration is None else run(robot, controller, short, plant="native")
+        pinocchio, pinocchio_s = _timed(robot, controller, short, plant="pinocchio", step_function=step,
+                                        backend="compiled")
+        row = {
+            "robot": label, "scenario": f"{scenario_name} {scenario.duration:g} s", "controller": controller,
+            "scheme/substeps": f"{info.friction_scheme}/{info.substeps}",
+            "native s/sim-s": f"{native_s:.2e}", "native ×RT": f"{1 / native_s:.0f}",
+            "pinocchio s/sim-s": f"{pinocchio_s:.2e}" + ("" if pinocchio_duration is None else f" ({short.duration:g} s)"),
+            "pinocchio ×RT": f"{1 / pinocchio_s:.1f}", "native / pinocchio speed": f"{pinocchio_s / native_s:.0f}",
+            "max rel diff native-pinocchio": _worst(native_short.summary, pinocchio.summary),
+        }
+        if mujoco_duration == 0.0:
+            row.update({"mujoco s/sim-s": "-", "mujoco ×RT": "-", "max rel diff native-mujoco": "-"})
+        else:
+            cut = dataclasses.replace(scenario, duration=mujoco_duration or scenario.duration)
+            try:
+                mujoco_run, mujoco_s = _timed(robot, controller, cut, plant="mujoco", step_function=step,
+                                              backend="compiled")
+                explicit = run(robot, controller, cut, plant="native", friction_scheme="explicit")
+                row.update({"mujoco s/sim-s": f"{mujoco_s:.2e}" + ("" if mujoco_duration is None else f" ({cut.duration:g} s)"),
+                            "mujoco ×RT": f"{1 / mujoco_s:.1f}",
+                            "max rel diff native-mujoco": _worst(explicit.summary, mujoco_run.summary)
+                            + f" (explicit/{mujoco_run.record.info.substeps})"})
+            except RunStopped as stopped:
+                row.update({"mujoco s/sim-s": f"stopped: {stopped}", "mujoco ×RT": "-", "max rel diff native-mujoco": "-"})
+        rows.append(row)
+        print(row, file=sys.stderr, flush=True)
+    return rows
+
+
+def _command_seconds(target: str, environment: dict) -> tuple[float, str]:
     started = time.perf_counter()
-    for k in range(times.size):
-        record[k] = q
-        q_pin = robot.pinocchio_q(q) if continuous else q
-        tau = pin.rnea(model, data, q_pin, v, a_ref[k] - KD * (v - v_ref[k]) - KP * (q - q_ref[k])).copy()
-        q, v, _ = plant.advance(q, v, tau, times[k], dt)
-    wall = time.perf_counter() - started
-    return wall, _worst_rms(times, record, q_ref, scenario.rms_start)
+    result = subprocess.run([sys.executable, "-m", "fdo_pin.cli", "sim", target, "--scenario", "stress", "--no-log"],
+                            capture_output=True, text=True, env=environment, check=False)
+    last = (result.stderr.strip().splitlines() or ["ok"])[-1] if result.returncode else "ok"
+    return time.perf_counter() - started, last
 
 
-def _worst_rms(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, start: float) -> float:
-    window = t >= start - 1e-12
-    return float(np.sqrt(np.mean((q[window] - q_ref[window]) ** 2, axis=0)).max())
+def command_table() -> list[dict]:
+    rows = []
+    for name in [*CATALOG, str(ALLEGRO)]:
+        cold_cache = tempfile.mkdtemp(prefix="fdo-pin-cold-")
+        cold, _ = _command_seconds(name, {**os.environ, "XDG_CACHE_HOME": cold_cache})
+        warm, outcome = _command_seconds(name, dict(os.environ))
+        rows.append({"robot": "allegro_right_hand" if name == str(ALLEGRO) else name,
+                     "warm cache s": f"{warm:.1f}", "cold cache s": f"{cold:.1f}", "< 10 s warm": "yes" if warm < 10 else "NO",
+                     "outcome": outcome.removeprefix("fdo-pin: ")})
+        print(rows[-1], file=sys.stderr, flush=True)
+    return rows
 
 
 def main() -> None:
-    script_started = time.perf_counter()
-    load_before = os.getloadavg()[0]
-    rows, checks, paper_compiled_rt, builds, casadi_rt = [], [], {}, [], []
-    for robot_name, scenario_name, duration, repeats in CASES:
-        robot = load_robot(robot_name)
-        scenario = make_scenario(robot, scenario_name)
-        if duration is not None:
-            scenario = dataclasses.replace(scenario, duration=duration)
-        simulated = scenario.steps * scenario.dt + scenario.dt  # samples 0..N, each holds for dt
-        label = f"{scenario_name} {scenario.duration:g} s"
-        baseline_walls, baseline_rms = [], 0.0
-        for _ in range(repeats):
-            wall, baseline_rms = numpy_computed_torque(robot, scenario)
-            baseline_walls.append(wall)
-        baseline = statistics.median(baseline_walls) / simulated
-        rows.append({
-            "robot": robot_name, "scenario": label, "controller": "numpy CTC baseline",
-            "casadi s/sim-s": "-", "casadi ×RT": "-", "casadi × numpy": "-",
-            "compiled s/sim-s": f"{baseline:.3f}", "compiled ×RT": f"{1 / baseline:.1f}", "compiled × numpy": "1.00",
-        })
-        for name in REGISTRY:
-            started = time.perf_counter()
-            compiled = compiled_controller(robot, name)
-            builds.append((f"{robot_name}/{name}", time.perf_counter() - started, compiled.from_cache))
-            per_second, all_walls = {}, {}
-            for backend in ("casadi", "compiled"):
-                step = compiled.step if backend == "compiled" else None
-                walls = []
-                for _ in range(repeats):
-                    outcome = run(robot, name, scenario, step_function=step, backend=backend)
-                    walls.append(outcome.wall_time_s)
-                per_second[backend] = statistics.median(walls) / simulated
-                all_walls[backend] = walls
-                if name == "computed-torque" and backend == "compiled":
-                    record = outcome.record
-                    fdo_rms = _worst_rms(record.t, record.signals["q"], record.signals["q_ref"], scenario.rms_start)
-                    checks.append(f"{robot_name}: worst joint RMS error from t = {scenario.rms_start:g} s, numpy "
-                                  f"baseline {baseline_rms:.3e} rad, fdo-pin computed-torque {fdo_rms:.3e} rad")
-            if robot_name == "paper_2dof":
-                casadi_rt.append(1 / per_second["casadi"])
-                paper_compiled_rt[name] = (1 / per_second["compiled"], simulated / min(all_walls["compiled"]))
-            rows.append({
-                "robot": robot_name, "scenario": label, "controller": name,
-                "casadi s/sim-s": f"{per_second['casadi']:.3f}", "casadi ×RT": f"{1 / per_second['casadi']:.1f}",
-                "casadi × numpy": f"{per_second['casadi'] / baseline:.2f}",
-                "compiled s/sim-s": f"{per_second['compiled']:.3f}", "compiled ×RT": f"{1 / per_second['compiled']:.1f}",
-                "compiled × numpy": f"{per_second['compiled'] / baseline:.2f}",
-            })
-
-    print(f"## Wall time per simulated second (median of 5 runs on the paper arm, `paper` 10 s; of 3 on UR5 and Panda, "
-          f"`stress` cut to {SHORT_DURATION:g} s; ×RT = simulated s / wall s; × numpy = wall / numpy baseline wall)")
+    started, load_before = time.perf_counter(), os.getloadavg()[0]
+    rows = plant_table()
+    print("## Wall time per simulated second and × real time per plant (native: median of 3 runs; "
+          "max rel diff: over every reported figure and joint)")
     print_table(rows)
+    for label, target in TARGETS.items():
+        row = next(r for r in rows if r["robot"] == label)
+        ratio = float(row["native ×RT"])
+        print(f"- {label}: native {ratio:.0f}× real time (target ≥ {target:g}×: {'met' if ratio >= target else 'NOT met'}); "
+              f"{row['native / pinocchio speed']}× the pinocchio plant (target ≥ 50×)")
     print()
-    worst = min(paper_compiled_rt, key=lambda name: paper_compiled_rt[name][0])
-    met = all(median >= TARGET_REAL_TIME for median, _ in paper_compiled_rt.values())
-    print(f"target ≥ {TARGET_REAL_TIME:g}× real time on the paper arm, compiled step called from Python: "
-          f"{'met' if met else 'NOT met'} for the median of every controller (slowest: {worst} at "
-          f"{paper_compiled_rt[worst][0]:.1f}× median, {paper_compiled_rt[worst][1]:.1f}× best run); the CasADi VM "
-          f"step reaches {min(casadi_rt):.1f}–{max(casadi_rt):.1f}×")
-    for line in checks:
-        print(line)
-    cached = sum(1 for _, _, from_cache in builds if from_cache)
-    build_s = sum(seconds for _, seconds, _ in builds)
-    print(f"compiled libraries: {cached}/{len(builds)} loaded from cache, {build_s:.1f} s to build or load (untimed)")
+    print("## `fdo-pin sim NAME --scenario stress --no-log`, wall time of the command (s)")
+    print_table(command_table())
     print(f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after; "
-          f"total run time {time.perf_counter() - script_started:.0f} s")
+          f"total {time.perf_counter() - started:.0f} s")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ second run loads it without generating or compiling anything. Without a C compil
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -61,7 +62,7 @@ def cache_key(robot: Robot, controller: Controller, compiler: str, extra: Sequen
     whatever else a library is built from (the native loop adds its plant Functions and C source).
     """
     rule_base = getattr(controller.observer, "rule_base", None)
-    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
+    version = _compiler_version(compiler)
     parts = [
         _file_bytes(robot.urdf_path), _file_bytes(robot.sidecar_path), repr(sorted(robot.locked.items())).encode(),
         controller.name.encode(), repr(rule_base).encode(), __version__.encode(), ca.__version__.encode(),
@@ -70,6 +71,11 @@ def cache_key(robot: Robot, controller: Controller, compiler: str, extra: Sequen
         Path(codegen.__file__).read_bytes(), *extra,
     ]
     return hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+
+
+@functools.lru_cache(maxsize=None)
+def _compiler_version(compiler: str) -> str:
+    return subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
 
 
 def compile_sources(compiler: str, sources: list[Path], output: Path, shared: bool) -> None:

@@ -143,12 +143,26 @@ def _load(path: Path, from_cache: bool, dof: int, state_size: int, diagnostics_s
     return NativeLibrary(path, from_cache, dof, state_size, diagnostics_size)
 
 
+_LOADED: dict[tuple[int, int], tuple[Robot, Controller, NativeLibrary]] = {}
+
+
 def native_library(robot: Robot, controller: Controller) -> NativeLibrary:
     """Generate, compile and load (or load from the cache, or from this process) the native loop.
 
     ``controller`` must have been built with ``function_name=controller_prefix(robot, name)``.
-    Raises :class:`fdo_pin.compile.CompilerMissing` without a C compiler.
+    The same (robot, controller) objects get the loaded library back at no cost (a sweep builds
+    them once); a library file is loaded once per process. Raises
+    :class:`fdo_pin.compile.CompilerMissing` without a C compiler.
     """
+    known = _LOADED.get((id(robot), id(controller)))
+    if known is not None:
+        return known[2]
+    library = _build(robot, controller)
+    _LOADED[(id(robot), id(controller))] = (robot, controller, library)  # keeps the ids alive
+    return library
+
+
+def _build(robot: Robot, controller: Controller) -> NativeLibrary:
     compiler = find_compiler()
     symbol = controller_prefix(robot, controller.name)
     plant_prefix = f"{c_identifier(robot.name)}_plant"

@@ -49,7 +49,8 @@ from .robot import Robot
 
 FRICTION_SCHEMES = ("imex", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
 EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
-SPLIT_VISCOUS_TARGET = 1.0  # largest η_v h / M_ii accepted with implicit friction
+IMEX_RATE_TARGET = 2.5  # largest λ h of a resolved friction mode with implicit friction
+IMEX_SLAVED_RATE = 30.0  # λ dt above which a friction mode is slaved at the control period
 NEWTON_TOLERANCE = 1e-8  # rad/s: a full Newton step below this is the last (error after it ≲ 2 s²/v_s ≈ 2e-14)
 NEWTON_MAX_ITERATIONS = 60
 LINE_SEARCH_HALVINGS = 40
@@ -166,6 +167,7 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     quantum = scenario.quantization.position_resolution if scenario.quantization is not None else 0.0
     external = ExternalTable.from_scenario(scenario.external, n, scenario.edges(), steps * scenario.dt)
     configurations = np.vstack([scenario.q0, q_ref[:: max(1, steps // CONFIGURATION_SAMPLES)]])
+    configurations = configurations[np.all(np.isfinite(configurations), axis=1)]  # a NaN q0 stops the run later
     scheme, substeps = integration(true_robot, scenario.friction, configurations, scenario.dt, scheme, scenario.substeps)
     return RunInputs(times, q_ref, v_ref, a_ref, noise, quantum, external, scenario.friction,
                      scenario.mismatch.parameters(n), substeps, scheme, scenario.dt)
@@ -304,12 +306,19 @@ def explicit_substeps(robot: Robot, friction: Friction | None, configurations: n
 
 
 def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float) -> int:
-    """Substeps per period with implicit friction: ``η_v (M⁻¹)_ii h ≤ 1`` (the viscous slip rate;
-    the Coulomb smoothing stiffness μ_c/v_s no longer limits the step)."""
+    """Substeps per period with implicit friction, from the friction modes that stay stiff.
+
+    Per joint, ``λ_i = (η_v + μ_c/v_s)(M⁻¹)_ii`` (the friction mode at q̇ = 0). A mode with
+    ``λ_i dt ≥ 30`` is slaved at the control period (it settles within a substep; the L-stable
+    implicit stage puts it on its slow manifold), so it sets no step. The others are resolved:
+    ``λ_i h ≤ 2.5``. Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
+    this moves no reported figure by more than 1 % on UR5, Panda, z1 and xarm7.
+    """
     if friction is None:
         return 1
-    rate = float(np.max(friction.viscous * _inverse_mass_diagonal(robot, configurations)))
-    return max(1, math.ceil(rate * dt / SPLIT_VISCOUS_TARGET))
+    rates = friction.stiffness() * _inverse_mass_diagonal(robot, configurations) * dt
+    resolved = rates[rates < IMEX_SLAVED_RATE]
+    return max(1, math.ceil(float(resolved.max()) / IMEX_RATE_TARGET)) if resolved.size else 1
 
 
 def integration(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,

@@ -1,12 +1,16 @@
-"""The plant: RK4 accuracy, the true-model mismatch, and automatic substeps."""
+"""The plant: RK4 and IMEX accuracy, the implicit friction solve, the external table, the true-model
+mismatch, and the substep rules."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pinocchio as pin
 
-from fdo_pin.disturbances import Friction
-from fdo_pin.plant import Mismatch, Plant, automatic_substeps
+from fdo_pin.disturbances import Friction, SquareWave, Step
+from fdo_pin.plant import (ExternalTable, Mismatch, PinocchioPlant, explicit_substeps, imex_substeps,
+                           implicit_friction, integration)
 from fdo_pin.robot import load_robot
 
 from conftest import PAPER_URDF
@@ -21,13 +25,34 @@ def _energy(robot, q, v):
 
 def test_rk4_conserves_energy_without_friction_or_torque():
     robot = load_robot("ur5")
-    plant = Plant(robot, substeps=2)
+    plant = PinocchioPlant(robot, substeps=2, scheme="explicit")
     q, v = np.array([0.3, -1.0, 1.2, 0.1, 0.4, 0.0]), np.zeros(6)
     start = _energy(robot, q, v)
     for k in range(1000):
-        q, v, _ = plant.advance(q, v, np.zeros(6), k * 1e-3, 1e-3)
+        q, v, _ = plant.advance(q, v, np.zeros(6), k * 1e-3)
     assert abs(_energy(robot, q, v) - start) < 1e-6 * max(1.0, abs(start))
     assert np.abs(v).max() > 0.5  # it did move
+
+
+def test_implicit_friction_solves_the_backward_euler_equation_from_far_away():
+    mass_matrix = np.array([[2e-3, 5e-4], [5e-4, 1e-3]])  # light links: μ_c h / (v_s M) ≈ 10³
+    friction = Friction(np.array([0.5, 0.2]), np.array([2.0, 1.0]))
+    h = 1e-3
+    for v in (np.array([3.0, -0.02]), np.array([0.03, 0.03]), np.array([-50.0, 40.0])):
+        x = implicit_friction(mass_matrix, v, h, friction)
+        residual = mass_matrix @ (x - v) + h * friction.torque(x)
+        assert np.abs(residual).max() < 1e-14
+    # one joint by hand: m (x − v) + h (η x + μ tanh(x / v_s)) = 0 at x = 0 exactly when v = 0
+    assert implicit_friction(np.eye(1), np.zeros(1), h, Friction(np.ones(1), np.ones(1)))[0] == 0.0
+
+
+def test_external_table_sums_steps_and_square_waves():
+    step = Step(np.array([5.0, 0.0]), start=0.3, duration=0.5)
+    wave = SquareWave(np.array([0.0, 2.0]), period=0.4, duty=0.5, start=0.1)
+    edges = sorted(step.edges(1.0) + wave.edges(1.0))
+    table = ExternalTable.from_scenario((step, wave), 2, edges, 1.0)
+    for t in (0.0, 0.15, 0.29, 0.31, 0.45, 0.6, 0.79, 0.81, 0.95):  # between edges (at an edge: rounding)
+        assert np.array_equal(table.at(t), step.torque(t) + wave.torque(t)), t
 
 
 def test_mismatch_changes_the_true_model_only():
@@ -36,16 +61,20 @@ def test_mismatch_changes_the_true_model_only():
     assert np.isclose(true.model.inertias[2].mass, 1.5 * 1.2 + 0.5)
     assert np.allclose(true.armature, [10.0, 10.0])
     assert nominal.model.inertias[2].mass == 1.5 and nominal.armature.tolist() == [5.0, 5.0]
+    parameters = Mismatch(last_link_mass_scale=1.2, payload_kg=0.5, mass_scale=0.9, armature_scale=2.0).parameters(2)
+    assert np.allclose(parameters, [0.9, 0.9 * 1.2, 0.5, 2.0, 2.0])
 
 
-def test_automatic_substeps_follow_the_friction_stiffness():
+def test_substep_rules_follow_the_friction_stiffness():
     robot = load_robot("panda")
-    light = Friction(np.zeros(7), np.full(7, 0.5))
+    light = Friction(np.full(7, 0.1), np.full(7, 0.5))
     q = np.array([0, 0, 0, -1.5, 0, 1.5, 0.0])
-    substeps = automatic_substeps(robot, light, q, 1e-3)
     data = robot.model.createData()
     mass_matrix = pin.crba(robot.model, data, q)
     inverse = np.diag(np.linalg.inv(np.triu(mass_matrix) + np.triu(mass_matrix, 1).T))
+    explicit = explicit_substeps(robot, light, q, 1e-3)
     rate = np.max(light.stiffness() * inverse)
-    assert rate * 1e-3 / substeps <= 0.25 < rate * 1e-3 / (substeps - 1)
-    assert automatic_substeps(robot, None, q, 1e-3) == 1
+    assert rate * 1e-3 / explicit <= 0.25 < rate * 1e-3 / (explicit - 1)
+    assert imex_substeps(robot, light, q, 1e-3) == max(1, math.ceil(np.max(0.1 * inverse) * 1e-3))
+    assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
+    assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)

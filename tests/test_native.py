@@ -1,0 +1,114 @@
+"""The native plant and loop against the pinocchio plant (same integrator settings), against a
+fine-step reference, and on faults."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fdo_pin.codegen import controller_prefix
+from fdo_pin.compile import compiled_controller
+from fdo_pin.controllers import build_controller
+from fdo_pin.experiment import controller_values, run
+from fdo_pin.plant import Mismatch
+from fdo_pin.robot import load_robot
+from fdo_pin.scenarios import make_scenario, override_scenario
+from fdo_pin.simulate import MemorySink, RunStopped, simulate
+
+from conftest import PAPER_URDF, tree_urdf
+
+FIGURES = ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "torque_total_variation",
+           "disturbance_estimation_rms", "saturated_fraction")
+
+
+def _figures_agree(a: dict, b: dict, rtol: float) -> None:
+    for key in FIGURES:
+        if b[key] is None:
+            assert a[key] is None, key
+            continue
+        x, y = np.atleast_1d(np.asarray(a[key], float)), np.atleast_1d(np.asarray(b[key], float))
+        assert np.all(np.abs(x - y) <= rtol * np.abs(y)), (key, x, y)
+
+
+def _native_and_pinocchio(robot, scenario, controller="fdo-ntsmc", scheme="auto"):
+    step = compiled_controller(robot, controller).step
+    native = run(robot, controller, scenario, plant="native", friction_scheme=scheme)
+    reference = run(robot, controller, scenario, plant="pinocchio", friction_scheme=scheme, step_function=step,
+                    backend="compiled")
+    assert native.record.info.substeps == reference.record.info.substeps
+    return native, reference
+
+
+@pytest.mark.parametrize("case", ["paper_2dof", "ur5", "tree"])
+def test_native_and_pinocchio_agree_to_1e_9_on_every_reported_figure(case, write_urdf):
+    if case == "tree":  # branched, with prismatic and continuous joints; noise and an encoder; a payload
+        robot = load_robot(write_urdf(tree_urdf(), "tree"))
+        scenario = override_scenario(make_scenario(robot, "stress"), {"duration": 1.3, "position_noise_std": 1e-5,
+                                                                       "velocity_noise_std": 1e-4,
+                                                                       "encoder_resolution": 1e-6}, "test")
+        scenario = replace(scenario, mismatch=Mismatch(payload_kg=0.3, mass_scale=0.9, armature_scale=1.5))
+    elif case == "ur5":  # stiff friction: the IMEX scheme
+        robot = load_robot("ur5")
+        scenario = replace(make_scenario(robot, "stress"), duration=1.3)
+    else:
+        robot = load_robot(PAPER_URDF)
+        scenario = replace(make_scenario(robot, "paper"), duration=2.5)
+    native, reference = _native_and_pinocchio(robot, scenario)
+    _figures_agree(native.summary, reference.summary, 1e-9)
+    assert native.record.status == reference.record.status == "complete"
+    assert np.allclose(native.record.signals["q"], reference.record.signals["q"], rtol=0, atol=1e-12)
+    if case == "ur5":
+        assert native.record.info.friction_scheme == "imex"
+
+
+def test_imex_reports_the_figures_of_a_fine_step_explicit_reference_on_light_links():
+    robot = load_robot("z1")  # light wrist links: explicit RK4 needs ~10³ substeps, IMEX 3
+    scenario = replace(make_scenario(robot, "stress"), duration=1.2)
+    reference = run(robot, "ntsmc", scenario, plant="native", friction_scheme="explicit")
+    imex = run(robot, "ntsmc", scenario, plant="native", friction_scheme="imex")
+    assert reference.record.info.substeps > 100 * imex.record.info.substeps
+    _figures_agree(imex.summary, reference.summary, 0.01)
+
+
+def _controller(robot, name):
+    return build_controller(robot, name, function_name=controller_prefix(robot, name))
+
+
+def test_a_nan_measurement_stops_the_native_run_before_any_torque():
+    robot = load_robot(PAPER_URDF)
+    scenario = replace(make_scenario(robot, "paper"), duration=0.3, q0=np.array([0.1, np.nan]))
+    controller = _controller(robot, "pd")
+    memory = MemorySink(scenario.steps + 1, robot.dof)
+    with pytest.raises(RunStopped, match="measured state is not finite at t = 0.0000 s .*'joint2'"):
+        simulate(robot, controller, controller_values(robot, controller, scenario), scenario, [memory], plant="native")
+    assert memory.count == 0 and memory.status.startswith("stopped")
+
+
+def test_a_faulty_step_stops_the_native_run_where_the_python_loop_stops():
+    robot = load_robot(PAPER_URDF)
+    scenario = replace(make_scenario(robot, "paper"), duration=0.3)
+    controller = _controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, scenario)
+    values["k"] = np.full(2, np.inf)  # makes the command non-finite at the first sample
+    for plant in ("native", "pinocchio"):
+        memory = MemorySink(scenario.steps + 1, robot.dof)
+        with pytest.raises(RunStopped, match="step failed at t = 0.0000 s: the torque command is not finite"):
+            simulate(robot, controller, values, scenario, [memory], plant=plant)
+        assert memory.count == 0, plant
+
+
+def test_the_native_run_is_a_function_of_its_arguments_and_reports_progress():
+    robot = load_robot(PAPER_URDF)
+    scenario = replace(make_scenario(robot, "paper"), duration=1.0)
+    controller = _controller(robot, "fdo-ntsmc")
+    values = controller_values(robot, controller, scenario)
+    records = []
+    for _ in range(2):
+        memory, seen = MemorySink(scenario.steps + 1, robot.dof), []
+        simulate(robot, controller, values, scenario, [memory], plant="native",
+                 progress=lambda done, total: seen.append((done, total)))
+        records.append(memory)
+        assert seen == [(250, 1001), (500, 1001), (750, 1001), (1000, 1001), (1001, 1001)]
+    assert np.array_equal(records[0].signals["tau"], records[1].signals["tau"])
