@@ -7,8 +7,10 @@ with twice those substeps (to show the reference has converged), and the default
 at its automatic substeps (``fdo_pin.plant.imex_substeps``). Printed: per reported figure, the
 largest relative change over the joints, ``|imex − reference| / |reference|``.
 
-z1 runs ``ntsmc``: with the default FDO-NTSMC gains its closed loop is unstable on z1 (the fine-step
-reference itself stops at t ≈ 0.71 s with a non-finite command, as the IMEX run does).
+z1 and xarm7 run ``ntsmc``: with the default FDO-NTSMC gains the closed loop is unstable on z1 (the
+fine-step reference itself stops at t ≈ 0.71 s with a non-finite command, as the IMEX run does) and
+chaotic on xarm7 (doubling the fine reference's substeps moves its figures by 43 %), so no
+integrator can be held to 1 % there.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from fdo_pin.scenarios import make_scenario
 FIGURES = ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "torque_total_variation",
            "disturbance_estimation_rms", "saturated_fraction")
 CASES = (("ur5", "stress", "fdo-ntsmc"), ("panda", "stress", "fdo-ntsmc"), ("z1", "stress", "ntsmc"),
-         ("xarm7", "stress", "fdo-ntsmc"))
+         ("xarm7", "stress", "ntsmc"))
 TARGET = 0.01
 
 

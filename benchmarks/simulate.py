@@ -41,7 +41,7 @@ CASES = (
     ("ur5", "ur5", "stress", "fdo-ntsmc", None, None),
     ("panda", "panda", "stress", "fdo-ntsmc", None, None),
     ("z1", "z1", "stress", "ntsmc", None, 1.2),  # fdo-ntsmc's default loop is unstable on z1 (friction_accuracy.py)
-    ("xarm7", "xarm7", "stress", "fdo-ntsmc", None, 1.2),
+    ("xarm7", "xarm7", "stress", "ntsmc", None, 1.2),  # fdo-ntsmc is chaotic there (friction_accuracy.py)
     ("allegro", str(ALLEGRO), "stress", "fdo-ntsmc", 1.2, 0.0),  # 0: not run (MuJoCo's RK4 would need 10⁶ substeps)
 )
 TARGETS = {"ur5": 300.0, "panda": 300.0, "paper_2dof": 1000.0}

@@ -115,11 +115,13 @@ def _positive_seconds(name: str, value: float | None) -> None:
 def _runner(args: argparse.Namespace):
     """A function (robot, controller, scenario) -> RunOutcome, logging each run as asked."""
     from .codegen import controller_prefix
-    from .compile import step_for_backend
+    from .compile import BACKENDS, step_for_backend
     from .simulate import choose_plant
     from .controllers import build_controller
     from .experiment import run
 
+    if args.backend not in BACKENDS:
+        raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
     plant, plant_note = choose_plant(args.plant)
     if plant_note:
         print(f"fdo-pin: {plant_note}", file=sys.stderr)

@@ -12,27 +12,33 @@ under a held torque): :class:`PinocchioPlant` here (the reference), the native C
 from one preparation, :func:`prepare_run` (reference, sensor noise, external table, friction, true-
 model parameters), so they see bit-identical inputs.
 
-Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q̇) − C q̇ − G``:
+Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q̇) − C q̇ − G`` with
+``D(q̇) = η_v q̇ + μ_c tanh(q̇/v_s)``:
 
-* ``explicit``: classical RK4 on the whole right-hand side. Smoothed Coulomb friction
-  ``μ_c tanh(q̇/v_s)`` is stiff on light links (``λ ≈ (η_v + μ_c/v_s)/M_ii``), so RK4 needs
-  ``|λ| h ≤ 0.25``: up to 10⁵–10⁶ substeps per period (:func:`explicit_substeps`). This is the
-  fine-step reference.
-* ``split`` (default): Strang splitting ``F(h/2) ∘ R(h) ∘ F(h/2)``. ``R`` is RK4 on the rigid body
-  under the held torques without friction (non-stiff); ``F`` is friction alone at frozen q, taken by
-  backward Euler: ``M(q)(v⁺ − v) + (h/2) D(v⁺) = 0`` (:func:`implicit_friction`). ``D`` is a
-  diagonal, monotone map, so ``v⁺`` is the unique minimiser of the strictly convex
-  ``½(x − v)ᵀM(x − v) + (h/2) Σ_i ∫D_i`` and Newton with a residual line search converges from any
-  start. Backward Euler is L-stable: a friction mode with ``λ h ≫ 1`` is damped, never amplified,
-  and on the stuck (slow) manifold ``D(v⁺) ≈`` the other torques, as in the exact flow.
+* ``explicit``: classical RK4 on the whole right-hand side. Smoothed Coulomb friction is stiff on
+  light links (``λ ≈ (η_v + μ_c/v_s)/M_ii``), so RK4 needs ``|λ| h ≤ 0.25``: 10³–10⁶ substeps per
+  period on z1, xarm7 or the Allegro hand (:func:`explicit_substeps`). This is the fine-step reference.
+* ``imex``: the IMEX Runge–Kutta scheme ARS(2,2,2) (Ascher, Ruuth & Spiteri 1997): the rigid body
+  (``q̇ = v``, ``v̇ = M⁻¹(τ − d − C v − G)``) explicit, friction ``v̇ = −M⁻¹ D(v)`` implicit, with
+  ``γ = 1 − 1/√2``, ``δ = 1 − 1/(2γ)``::
 
-  Error bound: the local error per substep is ``O(h²)`` (global ``O(h)``); on a linear friction
-  mode it is ``e^{−λh} − (1 + λh/2)⁻²``, at most ``(λh)²/4`` for small ``λh`` and bounded by 1 for
-  any ``λh`` (no instability, the mode is absorbed). What stays stiff after this is only the
-  viscous part on the slip phase, so the substeps (:func:`split_substeps`) keep
-  ``η_v h / M_ii ≤ 1``; measured against the fine-step explicit reference
-  (``benchmarks/friction_accuracy.py``), no reported figure moves by more than 1 % on z1, xarm7, UR5,
-  Panda and the paper arm.
+      A₁ = a(q, v)
+      Q₂ = q + γh v,               V₂: M(Q₂)(V₂ − v − γh A₁) + γh D(V₂) = 0
+      A₂ = a(Q₂, V₂),              G₂ = (V₂ − v − γh A₁)/(γh)
+      Q₃ = q + h(δ v + (1−δ) V₂),  V₃: M(Q₃)(V₃ − v − h(δA₁ + (1−δ)A₂) − h(1−γ)G₂) + γh D(V₃) = 0
+      q ← Q₃, v ← V₃
+
+  Each implicit stage is a backward-Euler friction solve (:func:`implicit_friction`): D is diagonal
+  and monotone, so the stage velocity is the unique minimiser of a strictly convex function and
+  Newton converges from any start. The positions use the post-friction stage velocities, so a
+  stuck joint does not fly between stages (operator splitting, tried first, moved q by ``½h²a``
+  per step and was first order). Error bound: second order in h (local error ``O(h³)``) on the
+  resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
+  slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
+  explicit reference (``python benchmarks/friction_accuracy.py``, README), the largest change of a
+  reported figure is 0.45 % on UR5, 0.91 % on Panda and 0.013 % on z1.
+* ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
+  ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fdo_pin.catalog import example_robot_data_dir
@@ -126,6 +127,7 @@ def test_sim_table_output(capfd):
         ([], "[controller]\nfoo = 1\n", "unknown parameter"),
         ([], "[plant]\nx = 1\n", "unknown section"),
         (["--backend", "gpu"], None, "unknown backend"),
+        (["--plant", "moon"], None, "unknown plant"),
     ],
 )
 def test_sim_bad_input_is_one_line_and_status_2(capfd, tmp_path, args, config, message):
@@ -152,3 +154,25 @@ def test_a_diverging_run_stops_with_one_line_and_status_1(capfd, tmp_path):
                              "--log-dir", str(tmp_path / "logs"))
     assert status == 1 and err.startswith("fdo-pin: run stopped: ") and len(err.strip().splitlines()) == 1
     assert len(list((tmp_path / "logs").glob("*.mcap"))) == 1  # the log of the stopped run is kept
+
+
+def test_sim_plants_native_and_pinocchio_report_the_same_figures(capfd):
+    import json
+
+    summaries = {}
+    for plant in ("native", "pinocchio"):
+        status, out, err = run_cli(capfd, "sim", "--json", "--duration", "1.2", "--no-log", "--plant", plant)
+        assert status == 0, err
+        summaries[plant] = json.loads(out)
+    assert summaries["native"]["plant"] == "native" and summaries["pinocchio"]["plant"] == "pinocchio"
+    assert np.allclose(summaries["native"]["max_abs_error_after_1s"], summaries["pinocchio"]["max_abs_error_after_1s"],
+                       rtol=1e-9, atol=0)
+
+
+def test_sim_without_a_c_compiler_falls_back_to_the_pinocchio_plant_with_a_note(capfd, monkeypatch):
+    import json
+
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    status, out, err = run_cli(capfd, "sim", "--json", "--duration", "0.2", "--no-log")
+    assert status == 0 and json.loads(out)["plant"] == "pinocchio"
+    assert "fdo-pin: no C compiler found; using the pinocchio plant instead" in err.splitlines()

@@ -67,14 +67,16 @@ def test_mismatch_changes_the_true_model_only():
 
 def test_substep_rules_follow_the_friction_stiffness():
     robot = load_robot("panda")
-    light = Friction(np.full(7, 0.1), np.full(7, 0.5))
+    light = Friction(np.full(7, 0.1), np.full(7, 5.0))
     q = np.array([0, 0, 0, -1.5, 0, 1.5, 0.0])
     data = robot.model.createData()
     mass_matrix = pin.crba(robot.model, data, q)
     inverse = np.diag(np.linalg.inv(np.triu(mass_matrix) + np.triu(mass_matrix, 1).T))
+    rates = light.stiffness() * inverse * 1e-3  # λ_i dt
     explicit = explicit_substeps(robot, light, q, 1e-3)
-    rate = np.max(light.stiffness() * inverse)
-    assert rate * 1e-3 / explicit <= 0.25 < rate * 1e-3 / (explicit - 1)
-    assert imex_substeps(robot, light, q, 1e-3) == max(1, math.ceil(np.max(0.1 * inverse) * 1e-3))
+    assert rates.max() / explicit <= 0.25 < rates.max() / (explicit - 1)
+    resolved = rates[rates < 30.0]  # the others are slaved at the control period
+    assert 0 < resolved.size < rates.size
+    assert imex_substeps(robot, light, q, 1e-3) == math.ceil(resolved.max() / 2.5)
     assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
     assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)

@@ -163,20 +163,22 @@ def test_interrupted_run_finalizes_both_files_marked_incomplete(robot, scenario,
         def begin(self, info):
             pass
 
-        def write(self, t, sample):
-            if t >= 0.6:
+        def write(self, t, samples):  # the chunk reaching 0.6 s went to the log sinks before this one
+            if t[-1] >= 0.6:
+                self.last = t[-1]
                 raise interruption("stop")
 
         def end(self, status):
             pass
 
+    interrupt = InterruptAt()
     with pytest.raises(interruption):
         with open_run_log(tmp_path, robot.name, CONTROLLER) as log:
-            run(robot, CONTROLLER, scenario, sinks=[*log.sinks, InterruptAt()])
+            run(robot, CONTROLLER, scenario, sinks=[*log.sinks, interrupt])
     record = read_run_log(log.mcap_path)
     assert record.status == f"incomplete: {interruption.__name__}"
     assert not record.truncated  # summary and footer written
-    assert record.recovered_until_s == pytest.approx(0.6)
+    assert 0.6 <= interrupt.last and record.recovered_until_s == pytest.approx(interrupt.last)
     verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", str(log.rrd_path)],
                             capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr

@@ -10,7 +10,6 @@ import pytest
 from fdo_pin.compile import compiled_controller
 from fdo_pin.controllers import build_controller
 from fdo_pin.experiment import controller_values, run
-from fdo_pin.plant import automatic_substeps
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 from fdo_pin.simulate import MemorySink, RunStopped, casadi_step, simulate
@@ -25,9 +24,10 @@ class RecordingSink:
     def begin(self, info):
         self.info = info
 
-    def write(self, t, sample):
-        assert np.all(np.isfinite(sample["tau"]))  # a NaN torque is never applied, nor recorded
-        self.count += 1
+    def write(self, t, samples):
+        assert np.all(np.isfinite(samples["tau"]))  # a NaN torque is never applied, nor recorded
+        assert all(values.shape == (t.size, 2) for values in samples.values())
+        self.count += t.size
 
     def end(self, status):
         self.status = status
@@ -91,14 +91,3 @@ def test_memory_sink_records_every_sample_including_the_last():
     assert isinstance(outcome.record, MemorySink)
     assert outcome.record.t.size == 201 and np.isclose(outcome.record.t[-1], 0.2)
     assert outcome.record.status == "complete"
-
-
-def test_doubling_the_automatic_substeps_changes_no_reported_figure():
-    robot = load_robot("ur5")
-    scenario = replace(make_scenario(robot, "stress"), duration=3.6)
-    step = compiled_controller(robot, "fdo-ntsmc").step
-    base = run(robot, "fdo-ntsmc", scenario, step_function=step)
-    substeps = automatic_substeps(scenario.mismatch.apply(robot), scenario.friction, scenario.q0, scenario.dt)
-    doubled = run(robot, "fdo-ntsmc", replace(scenario, substeps=2 * substeps), step_function=step)
-    for key in ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "disturbance_estimation_rms"):
-        assert np.allclose(base.summary[key], doubled.summary[key], rtol=5e-3), key  # 3 significant digits
