@@ -13,8 +13,9 @@ symbolic scalar keeps every snapped constant of the transcription (:mod:`fdo_pin
 expression stays as small as the nominal one plus 13 products per body. Friction, external torques,
 reference, noise and controller gains are arrays passed at each call.
 
-:func:`run_native` is the Python entry point: ``(library, controller, values, inputs, q0, v0)``
-fills caller-owned arrays, segment by segment; :func:`fdo_pin.simulate.simulate` drives it.
+:class:`NativeRun` fills caller-owned arrays (:class:`fdo_pin.plant.Trace`) segment by segment;
+:func:`fdo_pin.simulate.simulate` (``plant="native"``) drives it and feeds the sinks, and
+:func:`fdo_pin.experiment.run` wraps that as ``(robot, controller, scenario) -> record``.
 """
 
 from __future__ import annotations

@@ -23,6 +23,9 @@
 #define NEWTON_MAX_ITERATIONS 60
 #define LINE_SEARCH_HALVINGS 40
 #define NEWTON_TOLERANCE 1e-8
+#define MIN_NEWTON_FRACTION 0.125
+#define SCALAR_MAX_ITERATIONS 100
+#define SCALAR_TOLERANCE 1e-15
 #define IMEX_GAMMA (1.0 - 1.0 / sqrt(2.0))
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
@@ -125,10 +128,48 @@ static double friction_residual(const fdo_run *r, const double *M, const double 
   return sqrt(norm);
 }
 
+/* The convex potential whose gradient is F: 1/2 (x-v)' M (x-v) + h sum(eta x^2/2 + mu v_s logcosh(x/v_s)). */
+static double friction_potential(const fdo_run *r, const double *M, const double *v, const double *x, double h) {
+  double total = 0.0;
+  for (int i = 0; i < N; ++i) {
+    double s = 0.0, y = fabs(x[i] / r->smoothing);
+    for (int j = 0; j < N; ++j) s += M[i * N + j] * (x[j] - v[j]);
+    total += 0.5 * (x[i] - v[i]) * s
+             + h * (0.5 * r->viscous[i] * x[i] * x[i] + r->coulomb[i] * r->smoothing * (y + log1p(exp(-2.0 * y)) - log(2.0)));
+  }
+  return total;
+}
+
+/* One nonlinear Gauss-Seidel sweep on the potential: each x_i in turn becomes the root of the scalar,
+ * increasing g(y) = M_ii (y - c) + h (eta y + mu tanh(y / v_s)) with the others fixed, by Newton kept
+ * inside the bracket [(M_ii c - h mu), (M_ii c + h mu)] / (M_ii + h eta) (bisection where it would leave). */
+static void gauss_seidel_sweep(const fdo_run *r, const double *M, const double *v, double *x, double h) {
+  for (int i = 0; i < N; ++i) {
+    double a = M[i * N + i], eta = r->viscous[i], mu = r->coulomb[i], coupling = 0.0;
+    for (int j = 0; j < N; ++j) if (j != i) coupling += M[i * N + j] * (x[j] - v[j]);
+    double c = v[i] - coupling / a;
+    double lo = (a * c - h * mu) / (a + h * eta), hi = (a * c + h * mu) / (a + h * eta);
+    double y = fmin(fmax(x[i], lo), hi);
+    for (int k = 0; k < SCALAR_MAX_ITERATIONS && hi - lo > SCALAR_TOLERANCE; ++k) {
+      double t = tanh(y / r->smoothing), g = a * (y - c) + h * (eta * y + mu * t);
+      if (g == 0.0) break;
+      if (g > 0.0) hi = y; else lo = y;
+      double next = y - g / (a + h * (eta + mu / r->smoothing * (1.0 - t * t)));
+      if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
+      if (fabs(next - y) <= SCALAR_TOLERANCE) { y = next; break; }
+      y = next;
+    }
+    x[i] = y;
+  }
+}
+
 /* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.plant.implicit_friction). */
 static int implicit_friction(const fdo_run *r, const double *M, double *v, double h) {
   double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
-  memcpy(x, v, sizeof x);
+  for (int i = 0; i < N; ++i) { /* the decoupled stick-slip solution (v_s -> 0, diagonal M) as the start */
+    double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
+    x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
+  }
   double norm = friction_residual(r, M, v, x, h, residual, t);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
     memcpy(J, M, sizeof J);
@@ -137,18 +178,25 @@ static int implicit_friction(const fdo_run *r, const double *M, double *v, doubl
       step[i] = -residual[i];
     }
     spd_solve(J, step);
-    double largest = 0.0;
-    for (int i = 0; i < N; ++i) largest = fmax(largest, fabs(step[i]));
+    double largest = 0.0, slope = 0.0;
+    for (int i = 0; i < N; ++i) { largest = fmax(largest, fabs(step[i])); slope += residual[i] * step[i]; }
     if (largest <= NEWTON_TOLERANCE) { /* converged: take the step (a line search would only see rounding) */
       for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
       return 0;
     }
-    double alpha = 1.0, trial_norm = 0.0;
+    int far = largest > r->smoothing; /* far: the potential decides; near: the residual norm does */
+    double alpha = 1.0, trial_norm = 0.0, potential = far ? friction_potential(r, M, v, x, h) : 0.0;
     for (int halving = 0; halving < LINE_SEARCH_HALVINGS; ++halving) {
       for (int i = 0; i < N; ++i) trial[i] = x[i] + alpha * step[i];
       trial_norm = friction_residual(r, M, v, trial, h, trial_residual, trial_t);
-      if (trial_norm <= (1.0 - 1e-4 * alpha) * norm) break;
+      if (far ? friction_potential(r, M, v, trial, h) <= potential + 1e-4 * alpha * slope
+              : trial_norm <= (1.0 - 1e-4 * alpha) * norm) break;
       alpha *= 0.5;
+    }
+    if (alpha < MIN_NEWTON_FRACTION) { /* the linearization is poor (saturated tanh): a sweep descends instead */
+      gauss_seidel_sweep(r, M, v, x, h);
+      norm = friction_residual(r, M, v, x, h, residual, t);
+      continue;
     }
     memcpy(x, trial, sizeof x);
     memcpy(residual, trial_residual, sizeof residual);

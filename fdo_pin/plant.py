@@ -60,6 +60,9 @@ IMEX_SLAVED_RATE = 30.0  # λ dt above which a friction mode is slaved at the co
 NEWTON_TOLERANCE = 1e-8  # rad/s: a full Newton step below this is the last (error after it ≲ 2 s²/v_s ≈ 2e-14)
 NEWTON_MAX_ITERATIONS = 60
 LINE_SEARCH_HALVINGS = 40
+MIN_NEWTON_FRACTION = 0.125  # a Newton step cut below this fraction gives way to a Gauss–Seidel sweep
+SCALAR_MAX_ITERATIONS = 100
+SCALAR_TOLERANCE = 1e-15  # rad/s, the sweep's scalar roots
 IMEX_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 CONFIGURATION_SAMPLES = 20  # points of the reference at which the substeps are sized
 
@@ -192,11 +195,18 @@ class Plant(Protocol):
 def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction: Friction) -> np.ndarray:
     """Backward-Euler friction step: the ``x`` (rad/s) with ``M (x − v) + h D(x) = 0``.
 
-    Newton on ``F(x) = M(x − v) + h D(x)``, Jacobian ``M + h diag(D'(x))`` (SPD), from ``x = v``;
-    each step is halved until ``‖F‖`` decreases by the Armijo factor ``1 − 10⁻⁴ α`` (the Newton
-    direction descends ``½‖F‖²``, so this converges from any start, quadratically at the end);
-    a full step below :data:`NEWTON_TOLERANCE` is taken without a line search and ends it. The
-    native loop runs the same iteration in C.
+    ``F(x) = M(x − v) + h D(x)`` is the gradient of the strictly convex
+    ``Φ(x) = ½(x − v)ᵀM(x − v) + h Σ_i (½η_i x_i² + μ_i v_s log cosh(x_i/v_s))``, so the root is
+    unique. Newton (Jacobian ``M + h diag(D'(x))``, SPD) starts from the decoupled stick–slip
+    solution ``x_i = sgn(v_i) max(0, |v_i| − h μ_i/M_ii) / (1 + h η_i/M_ii)`` (exact for diagonal
+    M as v_s → 0). Each step is halved until it decreases Φ by the Armijo amount (steps larger
+    than v_s, where tanh saturates and the linearization overshoots) or ``‖F‖`` by the factor
+    ``1 − 10⁻⁴ α`` (smaller steps, where Φ's decrease drowns in rounding); both are descent
+    directions, so this converges from any start, quadratically at the end. A full step below
+    :data:`NEWTON_TOLERANCE` is taken without a line search and ends it. Where the line search cuts
+    a step below :data:`MIN_NEWTON_FRACTION` (tanh saturated on joints whose solution sticks), one
+    nonlinear Gauss–Seidel sweep (:func:`_gauss_seidel_sweep`) replaces it. The native loop runs
+    the same iteration in C.
     """
     viscous, coulomb, smoothing = friction.viscous, friction.coulomb, friction.smoothing_velocity
 
@@ -205,22 +215,70 @@ def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction
         residual = mass_matrix @ (x - v) + h * (viscous * x + coulomb * slope)
         return residual, float(np.sqrt(residual @ residual)), slope
 
-    x = v.copy()
+    def potential(x):
+        y = np.abs(x / smoothing)
+        log_cosh = y + np.log1p(np.exp(-2.0 * y)) - math.log(2.0)
+        return float(0.5 * (x - v) @ mass_matrix @ (x - v) + h * np.sum(0.5 * viscous * x**2 + coulomb * smoothing * log_cosh))
+
+    diagonal = np.diag(mass_matrix)
+    x = np.sign(v) * np.maximum(0.0, np.abs(v) - h * coulomb / diagonal) / (1.0 + h * viscous / diagonal)
     residual, norm, slope = residual_at(x)
     for _ in range(NEWTON_MAX_ITERATIONS):
         jacobian = mass_matrix + np.diag(h * (viscous + coulomb / smoothing * (1.0 - slope**2)))
         step = -np.linalg.solve(jacobian, residual)
-        if np.max(np.abs(step)) <= NEWTON_TOLERANCE:  # converged: a line search would only see rounding
+        largest = float(np.max(np.abs(step)))
+        if largest <= NEWTON_TOLERANCE:  # converged: a line search would only see rounding
             return x + step
+        far, descent = largest > smoothing, float(residual @ step)
+        start_potential = potential(x) if far else 0.0
         alpha = 1.0
         for _ in range(LINE_SEARCH_HALVINGS):
             trial = x + alpha * step
             trial_residual, trial_norm, trial_slope = residual_at(trial)
-            if trial_norm <= (1.0 - 1e-4 * alpha) * norm:
+            if (potential(trial) <= start_potential + 1e-4 * alpha * descent) if far else \
+                    (trial_norm <= (1.0 - 1e-4 * alpha) * norm):
                 break
             alpha *= 0.5
+        if alpha < MIN_NEWTON_FRACTION:  # the linearization is poor (saturated tanh): a sweep descends instead
+            x = _gauss_seidel_sweep(mass_matrix, v, x, h, friction)
+            residual, norm, slope = residual_at(x)
+            continue
         x, residual, norm, slope = trial, trial_residual, trial_norm, trial_slope
     raise RuntimeError("implicit friction step did not converge")
+
+
+def _gauss_seidel_sweep(mass_matrix: np.ndarray, v: np.ndarray, x: np.ndarray, h: float, friction: Friction) -> np.ndarray:
+    """One nonlinear Gauss–Seidel sweep on Φ: each ``x_i`` in turn becomes the root of the scalar,
+    increasing ``g(y) = M_ii (y − c) + h (η y + μ tanh(y/v_s))`` with the others fixed, by Newton
+    kept inside the bracket ``[M_ii c − hμ, M_ii c + hμ] / (M_ii + hη)`` (bisection where it would
+    leave). Each coordinate's exact minimisation decreases Φ, so a sweep always makes progress."""
+    x = x.copy()
+    smoothing = friction.smoothing_velocity
+    for i in range(x.size):
+        a, eta, mu = mass_matrix[i, i], friction.viscous[i], friction.coulomb[i]
+        c = v[i] - (mass_matrix[i] @ (x - v) - a * (x[i] - v[i])) / a
+        low, high = (a * c - h * mu) / (a + h * eta), (a * c + h * mu) / (a + h * eta)
+        y = min(max(x[i], low), high)
+        for _ in range(SCALAR_MAX_ITERATIONS):
+            if high - low <= SCALAR_TOLERANCE:
+                break
+            t = math.tanh(y / smoothing)
+            g = a * (y - c) + h * (eta * y + mu * t)
+            if g == 0.0:
+                break
+            if g > 0.0:
+                high = y
+            else:
+                low = y
+            following = y - g / (a + h * (eta + mu / smoothing * (1.0 - t * t)))
+            if not low < following < high:
+                following = 0.5 * (low + high)
+            converged = abs(following - y) <= SCALAR_TOLERANCE
+            y = following
+            if converged:
+                break
+        x[i] = y
+    return x
 
 
 @dataclass
