@@ -91,26 +91,27 @@ static void rk4(const fdo_run *r, plant_work *pw, double *q, double *v, const do
   }
 }
 
-/* Solve J x = b in place for symmetric positive definite J (row-major, destroyed): Cholesky. */
+/* Solve J x = b in place for symmetric positive definite J (row-major, destroyed): Cholesky J = L L',
+ * with the reciprocals of L's diagonal kept so that only N divisions are made. */
 static void spd_solve(double *J, double *b) {
+  double inverse[N];
   for (int j = 0; j < N; ++j) {
     double d = J[j * N + j];
     for (int k = 0; k < j; ++k) d -= J[j * N + k] * J[j * N + k];
-    d = sqrt(d);
-    J[j * N + j] = d;
+    inverse[j] = 1.0 / sqrt(d);
     for (int i = j + 1; i < N; ++i) {
       double s = J[i * N + j];
       for (int k = 0; k < j; ++k) s -= J[i * N + k] * J[j * N + k];
-      J[i * N + j] = s / d;
+      J[i * N + j] = s * inverse[j];
     }
   }
   for (int i = 0; i < N; ++i) {
     for (int k = 0; k < i; ++k) b[i] -= J[i * N + k] * b[k];
-    b[i] /= J[i * N + i];
+    b[i] *= inverse[i];
   }
   for (int i = N - 1; i >= 0; --i) {
     for (int k = i + 1; k < N; ++k) b[i] -= J[k * N + i] * b[k];
-    b[i] /= J[i * N + i];
+    b[i] *= inverse[i];
   }
 }
 
