@@ -114,6 +114,7 @@ def command_table() -> list[dict]:
     for name in [*CATALOG, str(ALLEGRO)]:
         cold_cache = tempfile.mkdtemp(prefix="fdo-pin-cold-")
         cold, _ = _command_seconds(name, {**os.environ, "XDG_CACHE_HOME": cold_cache})
+        _command_seconds(name, dict(os.environ))  # fills the user's cache if this robot was never run
         warm, outcome = _command_seconds(name, dict(os.environ))
         rows.append({"robot": "allegro_right_hand" if name == str(ALLEGRO) else name,
                      "warm cache s": f"{warm:.1f}", "cold cache s": f"{cold:.1f}", "< 10 s warm": "yes" if warm < 10 else "NO",

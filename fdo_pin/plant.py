@@ -192,6 +192,10 @@ class Plant(Protocol):
     def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
+class FrictionSolveFailed(RuntimeError):
+    """The implicit friction solve did not converge (never seen; the run stops if it happens)."""
+
+
 def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction: Friction) -> np.ndarray:
     """Backward-Euler friction step: the ``x`` (rad/s) with ``M (x − v) + h D(x) = 0``.
 
@@ -244,7 +248,7 @@ def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction
             residual, norm, slope = residual_at(x)
             continue
         x, residual, norm, slope = trial, trial_residual, trial_norm, trial_slope
-    raise RuntimeError("implicit friction step did not converge")
+    raise FrictionSolveFailed("implicit friction step did not converge")
 
 
 def _gauss_seidel_sweep(mass_matrix: np.ndarray, v: np.ndarray, x: np.ndarray, h: float, friction: Friction) -> np.ndarray:

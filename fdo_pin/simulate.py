@@ -38,7 +38,7 @@ import pinocchio as pin
 from .controllers import Controller
 from .controllers.base import STATUS_OK, STATUS_TEXT
 from .errors import FdoPinError
-from .plant import PinocchioPlant, Plant, RunInputs, Trace, prepare_run
+from .plant import FrictionSolveFailed, PinocchioPlant, Plant, RunInputs, Trace, prepare_run
 from .robot import Robot
 from .scenarios import Scenario
 
@@ -140,6 +140,10 @@ def _step_fault(t: float, code: int) -> RunStopped:
                       "its torque was not applied")
 
 
+def _friction_fault(t: float) -> RunStopped:
+    return RunStopped(f"implicit friction step did not converge at t = {t:.4f} s")
+
+
 def _torque_fault(t: float, joint: str) -> RunStopped:
     return RunStopped(f"controller returned a non-finite torque at t = {t:.4f} s (joint {joint!r}); it was not applied")
 
@@ -178,7 +182,11 @@ class _PythonLoop:
                 self.done = k
                 raise _torque_fault(t, names[int(np.flatnonzero(~np.isfinite(tau))[0])])
             state = state_next.copy()
-            q_next, v_next, acceleration = self.plant.advance(q, v, tau, t)
+            try:
+                q_next, v_next, acceleration = self.plant.advance(q, v, tau, t)
+            except FrictionSolveFailed:
+                self.done = k
+                raise _friction_fault(t) from None
             q_pin = self.nominal.pinocchio_q(q) if self._continuous else q
             trace.q[k], trace.v[k], trace.tau[k], trace.diagnostics[k] = q, v, tau, diagnostics
             trace.td[k] = acceleration - pin.aba(self.nominal.model, self._data, q_pin, v, tau)
@@ -191,11 +199,12 @@ class _NativeLoop:
 
     def __init__(self, nominal: Robot, controller: Controller, inputs: RunInputs, params: np.ndarray,
                  q0: np.ndarray, v0: np.ndarray, state0: np.ndarray) -> None:
-        from .native import FAULT_FRICTION, FAULT_MEASUREMENT, FAULT_STEP, NativeRun, native_library
+        from .native import FAULT_FRICTION, FAULT_MEASUREMENT, FAULT_STEP, FAULT_TORQUE, NativeRun, native_library
 
         self._faults = {FAULT_MEASUREMENT: lambda t, d: _measurement_fault(t, nominal.joint_names[d]),
                         FAULT_STEP: _step_fault,
-                        FAULT_FRICTION: lambda t, d: RunStopped(f"implicit friction step did not converge at t = {t:.4f} s")}
+                        FAULT_TORQUE: lambda t, d: _torque_fault(t, nominal.joint_names[d]),
+                        FAULT_FRICTION: lambda t, d: _friction_fault(t)}
         self._native = NativeRun(native_library(nominal, controller), params, inputs, q0, v0, state0)
         self.trace, self.inputs, self.nominal = self._native.record, inputs, nominal
 
@@ -207,8 +216,7 @@ class _NativeLoop:
         fault, detail = self._native.advance(end)
         if fault:
             t = self.inputs.times[self.done]
-            make = self._faults.get(fault, lambda t, d: _torque_fault(t, self.nominal.joint_names[d]))
-            raise make(t, detail)
+            raise self._faults[fault](t, detail)
 
 
 def _plant(name: str, true_robot: Robot, inputs: RunInputs) -> Plant:
