@@ -36,7 +36,7 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
   slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
   explicit reference (``python benchmarks/friction_accuracy.py``, README), the largest change of a
-  reported figure is 0.45 % on UR5, 0.91 % on Panda and 0.013 % on z1.
+  reported figure is 0.45 % on UR5, 0.91 % on Panda, 0.013 % on z1 and 0.10 % on xarm7.
 * ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
   ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 """
@@ -380,7 +380,7 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     ``λ_i dt ≥ 30`` is slaved at the control period (it settles within a substep; the L-stable
     implicit stage puts it on its slow manifold), so it sets no step. The others are resolved:
     ``λ_i h ≤ 2.5``. Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
-    this moves no reported figure by more than 1 % on UR5, Panda, z1 and xarm7.
+    this moves no reported figure by more than 1 % on UR5, Panda, z1 and xarm7 (at most 0.91 %).
     """
     if friction is None:
         return 1
