@@ -27,8 +27,9 @@ from fdo_pin.scenarios import make_scenario
 
 FIGURES = ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "torque_total_variation",
            "disturbance_estimation_rms", "saturated_fraction")
-CASES = (("ur5", "stress", "fdo-ntsmc"), ("panda", "stress", "fdo-ntsmc"), ("z1", "stress", "ntsmc"),
+CASES = (("paper_3joint", "section7", "fdo-ntsmc"), ("ur5", "stress", "fdo-ntsmc"), ("panda", "stress", "fdo-ntsmc"), ("z1", "stress", "ntsmc"),
          ("xarm7", "stress", "ntsmc"))
+LOCKS = {"paper_3joint": {"joint3": 0.0}}  # as `fdo-pin paper` runs Section 7 (dt = 3 ms)
 TARGET = 0.01
 
 
@@ -47,7 +48,7 @@ def relative_changes(summary: dict, reference: dict) -> dict[str, float]:
 def main() -> None:
     rows = []
     for robot_name, scenario_name, controller in CASES:
-        robot = load_robot(robot_name)
+        robot = load_robot(robot_name, lock=LOCKS.get(robot_name))
         scenario = make_scenario(robot, scenario_name)
         started = time.perf_counter()
         reference = run(robot, controller, scenario, plant="native", friction_scheme="explicit")

@@ -55,7 +55,7 @@ from .robot import Robot
 
 FRICTION_SCHEMES = ("imex", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
 EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
-IMEX_RATE_TARGET = 2.5  # largest λ h of a resolved friction mode with implicit friction
+IMEX_RATE_TARGET = 1.0  # largest λ h of a resolved friction mode with implicit friction
 IMEX_SLAVED_RATE = 30.0  # λ dt above which a friction mode is slaved at the control period
 NEWTON_TOLERANCE = 1e-8  # rad/s: a full Newton step below this is the last (error after it ≲ 2 s²/v_s ≈ 2e-14)
 NEWTON_MAX_ITERATIONS = 60
@@ -379,7 +379,8 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     Per joint, ``λ_i = (η_v + μ_c/v_s)(M⁻¹)_ii`` (the friction mode at q̇ = 0). A mode with
     ``λ_i dt ≥ 30`` is slaved at the control period (it settles within a substep; the L-stable
     implicit stage puts it on its slow manifold), so it sets no step. The others are resolved:
-    ``λ_i h ≤ 2.5``. Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
+    ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
+    by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
     this moves no reported figure by more than 1 % on UR5, Panda, z1 and xarm7 (at most 0.91 %).
     """
     if friction is None:

@@ -77,6 +77,6 @@ def test_substep_rules_follow_the_friction_stiffness():
     assert rates.max() / explicit <= 0.25 < rates.max() / (explicit - 1)
     resolved = rates[rates < 30.0]  # the others are slaved at the control period
     assert 0 < resolved.size < rates.size
-    assert imex_substeps(robot, light, q, 1e-3) == math.ceil(resolved.max() / 2.5)
+    assert imex_substeps(robot, light, q, 1e-3) == math.ceil(resolved.max())
     assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
     assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)
