@@ -36,7 +36,8 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
   slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
   explicit reference (``python benchmarks/friction_accuracy.py``, README), the largest change of a
-  reported figure is 0.45 % on UR5, 0.91 % on Panda, 0.013 % on z1 and 0.10 % on xarm7.
+  reported figure is 0.20 % on the Section 7 arm (dt = 3 ms), 0.19 % on UR5, 0.16 % on Panda,
+  0.002 % on z1 and 0.004 % on xarm7.
 * ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
   ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 """
@@ -381,7 +382,7 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     implicit stage puts it on its slow manifold), so it sets no step. The others are resolved:
     ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
     by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
-    this moves no reported figure by more than 1 % on UR5, Panda, z1 and xarm7 (at most 0.91 %).
+    this moves no reported figure by more than 0.2 % on the Section 7 arm, UR5, Panda, z1 and xarm7.
     """
     if friction is None:
         return 1
