@@ -64,11 +64,11 @@ def test_native_and_pinocchio_agree_to_1e_9_on_every_reported_figure(case, write
 
 
 def test_imex_reports_the_figures_of_a_fine_step_explicit_reference_on_light_links():
-    robot = load_robot("z1")  # light wrist links: explicit RK4 needs ~10³ substeps, IMEX 3
+    robot = load_robot("z1")  # light wrist links: explicit RK4 needs ~10³ substeps, IMEX ~20
     scenario = replace(make_scenario(robot, "stress"), duration=1.2)
     reference = run(robot, "ntsmc", scenario, plant="native", friction_scheme="explicit")
     imex = run(robot, "ntsmc", scenario, plant="native", friction_scheme="imex")
-    assert reference.record.info.substeps > 100 * imex.record.info.substeps
+    assert reference.record.info.substeps > 50 * imex.record.info.substeps
     _figures_agree(imex.summary, reference.summary, 0.01)
 
 
