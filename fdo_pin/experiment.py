@@ -7,13 +7,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from . import __version__
+from .codegen import controller_prefix
 from .controllers import Controller, build_controller
 from .design import OperatingRange
 from .gains import controller_values
 from .metrics import summarize
 from .robot import Robot
 from .scenarios import Scenario
-from .simulate import MemorySink, Sink, StepFunction, simulate
+from .simulate import MemorySink, Progress, Sink, StepFunction, choose_plant, simulate
 
 
 @dataclass
@@ -35,12 +36,27 @@ def run(
     rule_base: str | None = None,
     controller: Controller | None = None,
     where: OperatingRange | None = None,
+    plant: str | None = None,
+    friction_scheme: str = "auto",
+    progress: Progress | None = None,
 ) -> RunOutcome:
-    """Simulate one controller on one scenario and summarize it from the record."""
-    controller = controller or build_controller(robot, controller_name, rule_base)
+    """Simulate one controller on one scenario and summarize it from the record.
+
+    ``where`` is the operating range the default gains are sized over (:mod:`fdo_pin.design`);
+    ``plant``, ``friction_scheme`` and ``progress`` go to :func:`fdo_pin.simulate.simulate`.
+    ``plant=None`` is ``native`` where a C compiler exists (else ``pinocchio``), or ``pinocchio``
+    when a ``step_function`` is given (the native loop runs its own compiled step); for the native
+    plant the controller is built with its C symbol prefix (if not given).
+    """
+    if plant is None:
+        plant = "pinocchio" if step_function is not None else choose_plant("native")[0]
+    if controller is None:
+        prefix = controller_prefix(robot, controller_name) if plant == "native" else None
+        controller = build_controller(robot, controller_name, rule_base, function_name=prefix)
     values = controller_values(robot, controller, scenario.dt, overrides, source, where)
     memory = MemorySink(scenario.steps + 1, robot.dof)
-    wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend)
+    wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend, plant,
+                    friction_scheme, progress)
     summary = run_summary(robot, controller, values, scenario, memory)
     return RunOutcome(summary, memory, wall)
 

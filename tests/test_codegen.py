@@ -10,7 +10,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fdo_pin.codegen import C_FLAGS, controller_prefix, generate_controller, generate_dynamics
+from fdo_pin.codegen import (
+    C_FLAGS,
+    controller_prefix,
+    generate_controller,
+    generate_dynamics,
+)
 from fdo_pin.compile import LibraryFunction, compile_sources, find_compiler
 from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values

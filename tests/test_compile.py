@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import PAPER_URDF, joint, link, robot_xml
 
-from fdo_pin.compile import CompilerMissing, cache_key, compiled_controller, find_compiler, step_for_backend
+from fdo_pin.compile import (
+    CompilerMissing,
+    cache_key,
+    compiled_controller,
+    find_compiler,
+    step_for_backend,
+)
 from fdo_pin.controllers import build_controller
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF, joint, link, robot_xml
 
 
 def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):

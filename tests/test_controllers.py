@@ -7,18 +7,17 @@ from functools import lru_cache
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import PAPER_URDF, tree_urdf
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.controllers import REGISTRY, build_controller
-from fdo_pin.errors import FdoPinError
 from fdo_pin.design import design_point
+from fdo_pin.errors import FdoPinError
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
-
-from conftest import PAPER_URDF, tree_urdf
 
 
 def spow(x, a):

@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import PAPER_URDF
 
 from fdo_pin.design import design_point, full_range, operating_range
 from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF
 
 
 def test_the_paper_arm_inertia_scale_matches_its_closed_form_mass_matrix():

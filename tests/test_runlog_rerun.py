@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
-import subprocess
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -13,15 +13,20 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from fdo_pin.cli import main
 from fdo_pin.catalog import CATALOG
+from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
-from fdo_pin.runlog.schema import SCALAR_ENTITIES
 from fdo_pin.runlog.rerun_log import camera, link_bounds
-from fdo_pin.runlog.view_urdf import GHOST_RGBA, GHOST_SCALE, ghost_view_urdf, robot_view_urdf
+from fdo_pin.runlog.schema import SCALAR_ENTITIES
+from fdo_pin.runlog.view_urdf import (
+    GHOST_RGBA,
+    GHOST_SCALE,
+    ghost_view_urdf,
+    robot_view_urdf,
+)
 from fdo_pin.scenarios import make_scenario
 
 CONTROLLER = "fdo-ntsmc"
