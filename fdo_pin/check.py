@@ -41,7 +41,8 @@ from .design import UNLIMITED_EFFORT_NM, full_range
 from .disturbances import Quantization, SensorNoise
 from .plant import Mismatch
 from .robot import Robot
-from .scenarios import Scenario, hold_scenario, make_scenario, point_to_point_scenario
+from .scenarios import (REFERENCE_LOAD_FRACTION, Scenario, centre, hold_scenario, make_scenario,
+                        point_to_point_scenario, scenario_friction)
 
 TOLERANCE_RAD = 5e-3  # at a 1 ms control period
 REFERENCE_PERIOD_S = 1e-3
@@ -67,9 +68,13 @@ class Task:
 def loaded_poses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """The most gravity-loaded configuration found in the range, and the most loaded one whose
     gravity torque points the other way (``G(q_b)·G(q_a) < 0``), among :data:`POSE_SAMPLES`
-    seeded samples whose gravity torque each actuator can hold with 20 % to spare.
+    seeded samples that each actuator can hold, and break away from against the hold's friction,
+    within 70 % of its limit (``|G_i| + μ_c,i ≤ 0.7 τ_i``, as every scenario's reference).
 
     Load is ``Σ_i (G_i(q)/τ_i)²`` with τ_i the effort limit (the largest |G_i| seen where none).
+    Where no sample loaded the other way can be held, the second pose is the next most loaded one;
+    where fewer than two can be held (an arm whose actuators barely carry it), the scenarios'
+    centre (:func:`fdo_pin.scenarios.centre`) stands in.
     """
     where = full_range(robot)
     rng = np.random.default_rng(1)
@@ -78,12 +83,17 @@ def loaded_poses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     gravity = np.array([pin.computeGeneralizedGravity(robot.model, data, robot.pinocchio_q(q)) for q in samples])
     scale = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, np.max(np.abs(gravity), axis=0))
     scale = np.where(scale > 0, scale, 1.0)
-    feasible = np.all(np.abs(gravity) <= 0.8 * scale, axis=1)
+    friction = scenario_friction(robot, True, 0.5 * (where.position_lower + where.position_upper))
+    coulomb = friction.coulomb if friction is not None else 0.0
+    feasible = np.all(np.abs(gravity) + coulomb <= REFERENCE_LOAD_FRACTION * scale, axis=1)
     load = np.where(feasible, np.sum((gravity / scale) ** 2, axis=1), -np.inf)
-    first = int(np.argmax(load))
-    opposite = np.where(gravity @ gravity[first] < 0, load, -np.inf)
-    second = int(np.argmax(opposite)) if np.isfinite(opposite.max()) else int(np.argsort(load)[-2])
-    return samples[first], samples[second]
+    ranked = [int(i) for i in np.argsort(load)[::-1] if np.isfinite(load[i])]  # most loaded first
+    if not ranked:
+        return centre(robot), centre(robot)
+    first = ranked[0]
+    opposite = [i for i in ranked[1:] if gravity[i] @ gravity[first] < 0]
+    second = (opposite or ranked[1:] or [None])[0]
+    return samples[first], centre(robot) if second is None else samples[second]
 
 
 def _fast_move(robot: Robot) -> Scenario:
@@ -125,7 +135,7 @@ TASKS = (
     Task("payload-minus-30", "stress, last link 30 % lighter", _stress(mismatch=Mismatch(last_link_mass_scale=0.7))),
     Task("payload-plus-30", "stress, last link 30 % heavier", _stress(mismatch=Mismatch(last_link_mass_scale=1.3))),
     Task("friction-3x", "stress, 3 × the default friction",
-         _stress(friction=lambda scenario: scenario.friction.scaled(3.0))),
+         lambda robot: make_scenario(robot, "stress", friction_scale=3.0)),
     Task("sensor-noise", "stress, 1e-5 rad / 1e-3 rad/s noise", _stress(noise=SensorNoise(1e-5, 1e-3, seed=0))),
     Task("encoder-17bit", "stress, 17-bit encoder on q",
          _stress(quantization=Quantization(2 * math.pi / 2**ENCODER_BITS))),

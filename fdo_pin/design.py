@@ -4,8 +4,11 @@ One controller per arm: every scenario, ``check`` and ``codegen`` size the defau
 :class:`~fdo_pin.controllers.base.DesignPoint`, never from a scenario's reference.
 
 * The **operating range** is each joint's position limits (±π where the URDF gives none) and
-  speeds up to the velocity limit, capped at :data:`SPEED_CAP_RAD_S`; a config's
-  ``[operating_range]`` may narrow it (:class:`OperatingRange`). The FDO's fuzzy sets span it.
+  speeds up to the velocity limit, kept within [π, 2π] rad/s (:data:`SPEED_SPAN_RAD_S`); a
+  config's ``[operating_range]`` may narrow it (:class:`OperatingRange`). The FDO's fuzzy sets
+  span it. The floor matters: Ω = Ŵᵀξ(q, q̇) feeds back ∂Ω/∂q̇ = Ŵᵀ∂ξ/∂q̇, and with SO-100's
+  1 rad/s limit (sets 0.8 rad/s wide) that velocity feedback destabilized its 20 g gripper
+  under a 30 % lighter payload; with ±π it tracks to 2.7 mrad.
 * The **inertia scale** of joint i is the median of ``M0_ii(q)`` over :data:`INERTIA_SAMPLES`
   configurations drawn uniformly (seeded) from the position range, in kg·m² (kg for prismatic).
 * The **acceleration authority** of joint i is the largest ``Σ_j |M0⁻¹(q)_ij| τ_max,j`` over the same
@@ -29,7 +32,7 @@ from .robot import Robot
 
 INERTIA_SAMPLES = 64
 UNLIMITED_EFFORT_NM = 1e3
-SPEED_CAP_RAD_S = math.pi  # fuzzy velocity sets never span more than ±π rad/s (finger_edu declares 1000)
+SPEED_SPAN_RAD_S = (math.pi, 2 * math.pi)  # velocity sets span ±v_limit within this (finger_edu declares 1000)
 RANGE_KEYS = {
     "position_lower": "rad (m), per joint or one value, ≥ the joint's lower limit",
     "position_upper": "rad (m), per joint or one value, ≤ the joint's upper limit",
@@ -47,8 +50,9 @@ class OperatingRange:
 
 
 def full_range(robot: Robot) -> OperatingRange:
-    """The whole joint range: URDF limits (±π where none), speeds to min(velocity limit, π rad/s)."""
-    return OperatingRange(*robot.position_range(), np.minimum(robot.velocity_limit, SPEED_CAP_RAD_S))
+    """The whole joint range: URDF limits (±π where none), speeds to the velocity limit kept within
+    [π, 2π] rad/s."""
+    return OperatingRange(*robot.position_range(), np.clip(robot.velocity_limit, *SPEED_SPAN_RAD_S))
 
 
 def operating_range(robot: Robot, table: Mapping, source: object) -> OperatingRange:
@@ -97,6 +101,8 @@ def design_point(robot: Robot, control_period: float, where: OperatingRange | No
         inertia_scale=np.median(np.diagonal(matrices, axis1=1, axis2=2), axis=0),
         acceleration_authority=authority,
         effort_limit=robot.effort_limit.copy(),
+        viscous_friction=robot.viscous_friction.copy(),
+        coulomb_friction=robot.coulomb_friction.copy(),
         control_period=control_period,
         position_low=where.position_lower.copy(),
         position_high=where.position_upper.copy(),

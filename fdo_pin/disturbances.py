@@ -28,10 +28,6 @@ class Friction:
     def torque(self, v: np.ndarray) -> np.ndarray:
         return self.viscous * v + self.coulomb * np.tanh(v / self.smoothing_velocity)
 
-    def scaled(self, factor: float) -> Friction:
-        """Viscous and Coulomb parts both multiplied by ``factor``."""
-        return Friction(self.viscous * factor, self.coulomb * factor, self.smoothing_velocity)
-
     def stiffness(self) -> np.ndarray:
         """``∂D/∂q̇`` at q̇ = 0 (N·m·s/rad), which sets the plant's integration step."""
         return self.viscous + self.coulomb / self.smoothing_velocity

@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from .disturbances import Friction, Quantization, SensorNoise, SquareWave, Step
 from .errors import FdoPinError
@@ -33,6 +34,8 @@ STEP_AMPLITUDE_NM = 5.0
 DISTURBANCE_EFFORT_FRACTION = 0.5  # a disturbance never exceeds half a joint's effort limit ...
 DISTURBANCE_ACCELERATION_RAD_S2 = 1000.0  # ... nor this acceleration of the joint it acts on
 FRICTION_ACCELERATION_RAD_S2 = 100.0  # default Coulomb friction ≤ this acceleration (keeps RK4 non-stiff)
+CENTRE_LOAD_FRACTION = 0.5  # the scenarios leave the middle of the range if gravity there needs more
+REFERENCE_LOAD_FRACTION = 0.7  # a reference never needs more of any effort limit than this
 
 
 @dataclass(frozen=True)
@@ -95,39 +98,104 @@ def _inertia(robot: Robot, q: np.ndarray) -> np.ndarray:
     return 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q)))
 
 
-def _capped(robot: Robot, amplitude_nm: float, path: np.ndarray) -> np.ndarray:
-    """``amplitude_nm`` per joint, so that no joint is accelerated by more than 1000 rad/s².
+def _capped(robot: Robot, amplitude_nm: float, path: np.ndarray, required: np.ndarray) -> np.ndarray:
+    """``amplitude_nm`` per joint, within what the actuator has left and so that no joint is
+    accelerated by more than 1000 rad/s².
 
-    Per joint: capped by half the effort limit and by 1000 rad/s² × 1/(M0⁻¹)_ii (a bare UR10 wrist,
-    3·10⁻⁴ kg·m², would otherwise see 16,000 rad/s²). Then the whole vector d is scaled down so that
-    ``max_j |(M0⁻¹(q) d)_j| ≤ 1000 rad/s²`` at every configuration q of ``path`` (k × n): torques on
-    the shoulder of a light arm accelerate its wrist through the off-diagonal terms of M0⁻¹ (on
-    SO-100 the gripper saw 3400 rad/s² from its own cap alone).
+    Per joint: capped by half the torque the reference leaves (``½ (τ_max − max_t |τ_ref|)``, with
+    ``required`` the reference's torques, :func:`required_torque`) and by 1000 rad/s² × 1/(M0⁻¹)_ii
+    (a bare UR10 wrist, 3·10⁻⁴ kg·m², would otherwise see 16,000 rad/s²). Then the whole vector d is
+    scaled down so that ``max_j |(M0⁻¹(q) d)_j| ≤ 1000 rad/s²`` at every configuration q of ``path``
+    (k × n): torques on the shoulder of a light arm accelerate its wrist through the off-diagonal
+    terms of M0⁻¹ (on SO-100 the gripper saw 3400 rad/s² from its own cap alone).
     """
+    headroom = robot.effort_limit - np.max(required, axis=0)
     amplitude = np.minimum.reduce([
         np.full(robot.dof, amplitude_nm),
-        DISTURBANCE_EFFORT_FRACTION * robot.effort_limit,
+        np.maximum(DISTURBANCE_EFFORT_FRACTION * headroom, 0.0),
         DISTURBANCE_ACCELERATION_RAD_S2 * _inertia(robot, path[0]),
     ])
     worst = max(np.max(np.abs(np.linalg.solve(robot.mass_matrix(q), amplitude))) for q in path)
-    return amplitude * min(1.0, DISTURBANCE_ACCELERATION_RAD_S2 / worst)
+    return amplitude * min(1.0, DISTURBANCE_ACCELERATION_RAD_S2 / worst) if worst > 0 else amplitude
 
 
-def _friction(robot: Robot, at_least_default: bool, q: np.ndarray) -> Friction | None:
-    """The robot's friction; with ``at_least_default``, no less than 1 % (viscous, per rad/s) and
-    2 % (Coulomb) of each joint's effort limit (50 N·m where none is given), the Coulomb part
-    capped at 100 rad/s² × 1/(M0⁻¹)_ii(q) where the robot declares none."""
+def required_torque(robot: Robot, trajectory, friction: Friction | None, duration: float,
+                    samples: int = 41) -> np.ndarray:
+    """How much torque the reference needs on the nominal model (samples × n, N·m, magnitudes):
+    ``|M0 q̈_ref + C0 q̇_ref + G0 + η_v q̇_ref| + μ_c``, the Coulomb friction counted in full against
+    it (a slow or resting joint still has to break away), at evenly spaced times."""
+    data = robot.model.createData()
+    q_ref, v_ref, a_ref = trajectory.evaluate(np.linspace(0.0, duration, samples))
+    torques = np.array([pin.rnea(robot.model, data, robot.pinocchio_q(q), v, a) for q, v, a in zip(q_ref, v_ref, a_ref)])
+    if friction is None:
+        return np.abs(torques)
+    return np.abs(torques + friction.viscous * v_ref) + friction.coulomb
+
+
+def centre(robot: Robot) -> np.ndarray:
+    """Where the scenarios run: the middle of each joint's range, unless holding it against gravity
+    needs more than half of some effort limit (Talos's and Baxter's arms stretched out need 97 % and
+    95 %); then the least gravity-loaded (``max_i |G_i|/τ_i``) of 256 seeded configurations."""
+    middle, _ = _ranges(robot)
+    data = robot.model.createData()
+
+    def load(q: np.ndarray) -> float:
+        return float(np.max(np.abs(pin.computeGeneralizedGravity(robot.model, data, robot.pinocchio_q(q)))
+                            / robot.effort_limit))
+
+    if load(middle) <= CENTRE_LOAD_FRACTION:
+        return middle
+    rng = np.random.default_rng(3)
+    candidates = [robot.sample_configuration(rng) for _ in range(256)]
+    return min(candidates, key=load)
+
+
+def _within_limits(robot: Robot, build, friction: Friction | None, duration: float):
+    """``(trajectory, its required torque, scale)``: ``build(scale)`` with each joint's motion
+    halved (up to 6 times, then held still, scale 0) until the reference needs at most 70 % of every
+    effort limit (:func:`required_torque`): a light joint with heavy friction (Talos's gripper: 1 N·m
+    of Coulomb friction on a 1 N·m motor) cannot follow a sine at all."""
+    scale = np.ones(robot.dof)
+    for halving in range(7):
+        trajectory = build(scale)
+        required = required_torque(robot, trajectory, friction, duration)
+        over = np.any(required > REFERENCE_LOAD_FRACTION * robot.effort_limit, axis=0)
+        if not over.any():
+            break
+        scale = np.where(over, 0.5 * scale if halving < 5 else 0.0, scale)
+    return trajectory, required, scale
+
+
+def scenario_friction(robot: Robot, at_least_default: bool, q: np.ndarray, scale: float = 1.0) -> Friction | None:
+    """The robot's friction × ``scale``; with ``at_least_default``, no less than 1 % (viscous, per
+    rad/s) and 2 % (Coulomb) of each joint's effort limit (50 N·m where none is given), where the
+    robot declares less, each default part capped so that it accelerates the joint by at most
+    100 rad/s² (at 1 rad/s for the viscous part) × 1/(M0⁻¹)_ii(q): 1 % of SO-100's 35 N·m on its
+    2·10⁻⁵ kg·m² gripper would be a 17,500 s⁻¹ damper. Friction added by ``scale > 1`` is a
+    disturbance like any other: its acceleration is capped at 1000 rad/s² (at 1 rad/s) per joint."""
     viscous, coulomb = robot.viscous_friction.copy(), robot.coulomb_friction.copy()
+    inertia = _inertia(robot, q)
     if at_least_default:
         effort = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, 50.0)
-        default_coulomb = np.minimum(0.02 * effort, FRICTION_ACCELERATION_RAD_S2 * _inertia(robot, q))
-        viscous, coulomb = np.maximum(viscous, 0.01 * effort), np.maximum(coulomb, default_coulomb)
+        cap = FRICTION_ACCELERATION_RAD_S2 * inertia
+        viscous = np.maximum(viscous, np.minimum(0.01 * effort, cap))
+        coulomb = np.maximum(coulomb, np.minimum(0.02 * effort, cap))
+    added = DISTURBANCE_ACCELERATION_RAD_S2 * inertia
+    viscous = np.minimum(scale * viscous, viscous + added) if scale > 1 else scale * viscous
+    coulomb = np.minimum(scale * coulomb, coulomb + added) if scale > 1 else scale * coulomb
     return Friction(viscous, coulomb) if np.any(viscous > 0) or np.any(coulomb > 0) else None
 
 
 def _path(trajectory, duration: float, samples: int = 21) -> np.ndarray:
     """Reference positions at ``samples`` evenly spaced times in [0, duration] (samples × n)."""
     return trajectory.evaluate(np.linspace(0.0, duration, samples))[0]
+
+
+def _stress_span(robot: Robot) -> np.ndarray:
+    """1 rad per joint, or 80 % of a narrower range around the centre (rad)."""
+    low, high = robot.position_range()
+    where = centre(robot)
+    return np.minimum.reduce([np.ones(robot.dof), 0.8 * (high - low), 1.6 * np.minimum(where - low, high - where)])
 
 
 def require_scenario(name: str) -> str:
@@ -137,44 +205,62 @@ def require_scenario(name: str) -> str:
     return name
 
 
-def make_scenario(robot: Robot, name: str) -> Scenario:
-    """Build scenario ``name`` for ``robot`` (see the module docstring)."""
+def make_scenario(robot: Robot, name: str, friction_scale: float = 1.0) -> Scenario:
+    """Build scenario ``name`` for ``robot`` (see the module docstring), its friction × ``friction_scale``
+    (the reference and the disturbances are sized with it)."""
     require_scenario(name)
     n = robot.dof
     middle, half_range = _ranges(robot)
+    low, high = robot.position_range()
+    where = centre(robot)
+    room = np.minimum(where - low, high - where)  # from the centre to the nearer limit
     if name in ("paper", "paper-mismatch"):
-        offset, amplitude = middle, np.minimum(1.0, 0.4 * half_range)  # the paper's arm: 0 and 1 rad
-        trajectory = Sinusoid(offset, amplitude, 0.2 * math.pi)
-        wave = SquareWave(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 10.0)), period=4.0, duty=0.5, start=1.0)
+        amplitude = np.minimum.reduce([np.ones(n), 0.4 * half_range, 0.8 * room])  # the paper's arm: 1 rad
+        friction = scenario_friction(robot, False, where, friction_scale)
+        trajectory, required, scale = _within_limits(
+            robot, lambda scale: Sinusoid(where, scale * amplitude, 0.2 * math.pi), friction, 10.0)
+        wave = SquareWave(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 10.0), required), period=4.0, duty=0.5,
+                          start=1.0)
         mismatch = Mismatch(last_link_mass_scale=1.2) if name == "paper-mismatch" else Mismatch()
-        return Scenario(name, trajectory, offset + 0.1, np.zeros(n), 10.0, 1e-3, mismatch=mismatch,
-                        friction=_friction(robot, False, offset), external=(wave,), rms_start=2.0, rms_samples=641)
+        start_error = np.where(scale > 0, 0.1, 0.0)  # 0.1 rad, on every joint its actuator can move
+        return Scenario(name, trajectory, where + start_error, np.zeros(n), 10.0, 1e-3, mismatch=mismatch,
+                        friction=friction, external=(wave,), rms_start=2.0, rms_samples=641)
     if name == "stress":
-        span = np.minimum(1.0, 1.6 * half_range)  # 1 rad, or 80 % of a narrower joint's range
-        start = middle - 0.5 * span
-        waypoints = np.stack([start, start + span, start])
-        trajectory = QuinticSegments(waypoints, np.array([0.0, 2.5, 5.0]))
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 5.0)), start=3.0, duration=0.5)
+        span, friction = _stress_span(robot), scenario_friction(robot, True, where, friction_scale)
+
+        def quintic(scale: np.ndarray) -> QuinticSegments:
+            start = where - 0.5 * scale * span
+            return QuinticSegments(np.stack([start, start + scale * span, start]), np.array([0.0, 2.5, 5.0]))
+
+        trajectory, required, _ = _within_limits(robot, quintic, friction, 5.0)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, 5.0), required), start=3.0, duration=0.5)
+        start = trajectory.waypoints[0]
         return Scenario(name, trajectory, start.copy(), np.zeros(n), 5.0, 1e-3, mismatch=Mismatch(last_link_mass_scale=1.2),
-                        friction=_friction(robot, True, start), external=(step,))
+                        friction=friction, external=(step,))
     if name == "hold":
-        return hold_scenario(robot, middle, name)
+        return hold_scenario(robot, where, name, friction_scale)
     if name == "section7":
         rng = np.random.default_rng(7)
         times = np.arange(0.0, 81.0, 10.0)
         waypoints = middle + rng.uniform(-0.5, 0.5, (times.size, n)) * np.minimum(1.0, half_range)
         waypoints[0] = 0.0
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints), start=40.0, duration=0.5)
-        return Scenario(name, QuinticSegments(waypoints, times), np.zeros(n), np.zeros(n), 80.0, 3e-3,
-                        friction=_friction(robot, True, waypoints[0]), external=(step,), rms_start=1.0)
+        trajectory, friction = QuinticSegments(waypoints, times), scenario_friction(robot, True, waypoints[0],
+                                                                                    friction_scale)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints, required_torque(robot, trajectory, friction, 80.0)),
+                    start=40.0, duration=0.5)
+        return Scenario(name, trajectory, np.zeros(n), np.zeros(n), 80.0, 3e-3, friction=friction, external=(step,),
+                        rms_start=1.0)
     raise AssertionError(name)  # require_scenario admitted a name with no branch above
 
 
-def hold_scenario(robot: Robot, position: np.ndarray, name: str) -> Scenario:
-    """Hold ``position`` (rad) for 5 s under the default friction and the 5 N·m step at t = 2 s."""
-    step = Step(_capped(robot, STEP_AMPLITUDE_NM, position[None, :]), start=2.0, duration=0.5)
-    return Scenario(name, Hold(position.copy()), position.copy(), np.zeros(robot.dof), 5.0, 1e-3,
-                    friction=_friction(robot, True, position), external=(step,))
+def hold_scenario(robot: Robot, position: np.ndarray, name: str, friction_scale: float = 1.0) -> Scenario:
+    """Hold ``position`` (rad) for 5 s under the default friction (× ``friction_scale``) and the
+    5 N·m step at t = 2 s."""
+    trajectory, friction = Hold(position.copy()), scenario_friction(robot, True, position, friction_scale)
+    step = Step(_capped(robot, STEP_AMPLITUDE_NM, position[None, :], required_torque(robot, trajectory, friction, 5.0)),
+                start=2.0, duration=0.5)
+    return Scenario(name, trajectory, position.copy(), np.zeros(robot.dof), 5.0, 1e-3, friction=friction,
+                    external=(step,))
 
 
 def point_to_point_scenario(robot: Robot, speed_max: np.ndarray, acceleration_max: np.ndarray,
@@ -185,11 +271,16 @@ def point_to_point_scenario(robot: Robot, speed_max: np.ndarray, acceleration_ma
     A quintic over Δ in T peaks at 1.875 Δ/T in speed and 5.77 Δ/T² in acceleration, so
     ``T = max_i max(1.875 Δ_i / v_i, (5.77 Δ_i / a_i)^½)``.
     """
-    middle, half_range = _ranges(robot)
-    span = np.minimum(1.0, 1.6 * half_range)
-    start = middle - 0.5 * span
+    where, span = centre(robot), _stress_span(robot)
     duration_s = float(np.max(np.maximum(1.875 * span / speed_max, np.sqrt(5.77 * span / acceleration_max))))
     times = np.array([0.0, 1.0, 1.0 + duration_s, 1.5 + duration_s, 1.5 + 2 * duration_s])
-    trajectory = QuinticSegments(np.stack([start, start, start + span, start + span, start]), times)
+    friction = scenario_friction(robot, True, where)
+
+    def move(scale: np.ndarray) -> QuinticSegments:
+        start = where - 0.5 * scale * span
+        return QuinticSegments(np.stack([start, start, start + scale * span, start + scale * span, start]), times)
+
+    trajectory, _, _ = _within_limits(robot, move, friction, float(times[-1]))
+    start = trajectory.waypoints[0]
     return Scenario(name, trajectory, start.copy(), np.zeros(robot.dof), float(times[-1]) + 1.0, 1e-3,
-                    friction=_friction(robot, True, start), notes={"move_duration_s": duration_s})
+                    friction=friction, notes={"move_duration_s": duration_s})

@@ -22,8 +22,10 @@ def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):
     first = compiled_controller(robot, "pd")
     second = compiled_controller(robot, "pd")
     assert not first.from_cache and second.from_cache and first.library_path == second.library_path
-    tau, _, _, _ = second.step(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(0),
-                            np.array([1e-3, 100, 100, 400, 400, 100, 100, 0]))
+    values = {"control_period": 1e-3, "effort_limit": 100.0, "friction_viscous": 0.0, "friction_coulomb": 0.0,
+              "kp": 400.0, "kd": 100.0, "gravity_compensation": 0.0}
+    params = build_controller(robot, "pd").layout.pack(build_controller(robot, "pd").layout.check(values, "test"))
+    tau, _, _, _ = second.step(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(0), params)
     assert np.allclose(tau, [100.0, 100.0])  # −k_P e = +400 N·m, saturated at the 100 N·m limit
 
 

@@ -53,6 +53,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     """Eqs. 16–22 (torque form), eqs. 6, 7, 12 and D10, forward Euler with the newest innovation."""
     e, e_dot = q - q_ref, v - v_ref
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    nle = nle + p["friction_viscous"] * v_ref + p["friction_coulomb"] * np.tanh(v_ref / 0.01)  # D̂(q̇_ref)
     gh, pq = p["exp_g"][0] / p["exp_h"][0], p["exp_p"][0] / p["exp_q"][0]
     s = e + spow(e, gh) / p["alpha"] + spow(e_dot, pq) / p["beta"]
     power = (e_dot * (e_dot**2 + p["delta"] ** 2) ** ((1 - pq) / 2)) if np.all(p["delta"] > 0) else spow(e_dot, 2 - pq)
@@ -69,7 +70,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
     tau_command = feedforward + feedback
     tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
-    nominal_acceleration = pin.aba(robot.model, robot.model.createData(), q, v, tau)
+    nominal_acceleration = np.linalg.solve(mass_matrix, tau - nle)  # f0 + b0 u with D̂(q̇_ref) in the model
     mu_next = mu + p["control_period"] * (p["sigma"] * varsigma + nominal_acceleration + omega)
     return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
         [s, omega, np.linalg.norm(weights_next, axis=0), tau_command])
@@ -119,7 +120,11 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     values = controller_values(robot, controller, 1e-3)
     inertia = design_point(robot, 1e-3).inertia_scale
     assert np.allclose(values["epsilon"] * inertia, 5.0)  # ε_i = ε_τ / M0_ii
-    assert np.allclose(values["k"], 0.5 * 300.0**2) and np.allclose(values["phi"], 2 * values["epsilon"] / 300.0**2)
+    # ω_i = min(0.3/h, (½ τ_max / (M0_ii · 3 mrad))^½): heavy joints are bounded by their actuator
+    omega = np.minimum(300.0, np.sqrt(0.5 * robot.effort_limit / (inertia * 3e-3)))
+    assert np.any(omega < 300.0) and np.any(omega == 300.0)
+    assert np.allclose(values["k"], 0.5 * omega**2) and np.allclose(values["phi"], 2 * values["epsilon"] / omega**2)
+    assert np.allclose(values["friction_coulomb"], robot.coulomb_friction)  # the declared friction, fed forward
     assert controller.observer.rule_base.kind == "per-joint"
 
 

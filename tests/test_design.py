@@ -37,10 +37,12 @@ def test_acceleration_authority_bounds_what_every_actuator_together_can_do():
         assert np.all(reachable <= design.acceleration_authority * 1.05)
 
 
-def test_the_full_range_uses_limits_and_caps_speeds():
+def test_the_full_range_uses_limits_and_keeps_speeds_within_pi_and_two_pi():
     robot = load_robot("finger_edu")  # declares 1000 rad/s
     where = full_range(robot)
-    assert np.allclose(where.velocity_max, math.pi)
+    assert np.allclose(where.velocity_max, 2 * math.pi)
+    assert np.allclose(full_range(load_robot("so100")).velocity_max, math.pi)  # declares 1 rad/s
+    assert np.allclose(full_range(load_robot("ur5")).velocity_max, [3.15] * 3 + [3.2] * 3)
     assert np.allclose(where.position_lower, robot.position_lower)
     unbounded = full_range(load_robot("double_pendulum"))
     assert np.allclose(unbounded.position_lower, -math.pi) and np.allclose(unbounded.position_upper, math.pi)

@@ -33,6 +33,8 @@ from .base import DesignPoint, Law, LawInputs, LawTorque, signed_power
 # Defaults for robots without [controller] gains in their sidecar (see default_values).
 EPSILON_TORQUE_NM = 5.0
 BANDWIDTH_TIMES_PERIOD = 0.3  # ω_c h: the loop's linear bandwidth as a fraction of the sample rate
+LINEAR_ERROR_RAD = 3e-3  # ... and at most the bandwidth at which a 3 mrad error asks for ...
+LINEAR_TORQUE_FRACTION = 0.5  # ... half of the joint's effort limit
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
 ERROR_NORM_LIMIT_RAD = 1.0
@@ -82,9 +84,14 @@ class AdaptiveNTSMC(Law):
 
         * ``ε_i = ε_τ / M0_ii`` with ε_τ = 5 N·m: the switching action is the same torque on every
           joint, so a light wrist is not under-gained against torque disturbances.
-        * Inside the boundary layer the law is linear, ``ë ≈ −K e − D ė``. K = ω_c², D = 2ζω_c with
-          ω_c = 0.3/h (300 rad/s at 1 kHz), split as ``k = K/2`` and ``ε/φ = K/2`` (so
-          ``φ_i = 2 ε_i / K``); δ = 1 rad/s keeps the regularized ``β (q/p) ė^[2−p/q]`` term linear
+        * Inside the boundary layer the law is linear, ``ë ≈ −K e − D ė``. K = ω_c², D = 2ζω_c per
+          joint with ``ω_c = min(0.3/h, (½ τ_max / (M0_ii · 3 mrad))^½)``: 300 rad/s at 1 kHz where
+          the actuator allows it, and otherwise the bandwidth at which a 3 mrad error asks for half
+          the effort limit. Without the second bound a heavy joint (xArm7's shoulder, Panda's) asks
+          for 50–120 × its limit at the paper's 0.1 rad start, and the saturated start turned
+          chaotic; 2–5 mrad gave the same results on every arm and task (`fdo-pin robots` ×
+          paper/paper-mismatch/stress/hold). K is split as ``k = K/2`` and ``ε/φ = K/2`` (so
+          ``φ_i = 2 ε_i / K_i``); δ = 1 rad/s keeps the regularized ``β (q/p) ė^[2−p/q]`` term linear
           over the speeds that matter, and β makes its slope D (the surface's ``ė^[p/q]/β`` term is
           then softer than D up to 1 rad/s).
         * α = 3, g/h = 7/3, p/q = 5/3 and c = 5 as for the paper's arm (D24, equations.md §5);
@@ -92,15 +99,16 @@ class AdaptiveNTSMC(Law):
         """
         n, inertia = design.dof, design.inertia_scale
         p_over_q = 5.0 / 3.0
-        omega = BANDWIDTH_TIMES_PERIOD / design.control_period
+        stiffness_cap = LINEAR_TORQUE_FRACTION * design.effort_limit / (inertia * LINEAR_ERROR_RAD)  # s⁻²
+        omega = np.minimum(BANDWIDTH_TIMES_PERIOD / design.control_period, np.sqrt(stiffness_cap))
         stiffness, damping = omega**2, 2 * DAMPING_RATIO * omega
         epsilon = EPSILON_TORQUE_NM / inertia
         delta = REGULARIZATION_RAD_S
         beta = damping * p_over_q / delta ** (1 - p_over_q)  # slope of β (q/p) ė (ė² + δ²)^{(1−p/q)/2} at 0 = D
         return {
-            "alpha": np.full(n, 3.0), "beta": np.full(n, beta),
+            "alpha": np.full(n, 3.0), "beta": beta,
             "exp_g": np.array([7.0]), "exp_h": np.array([3.0]), "exp_p": np.array([5.0]), "exp_q": np.array([3.0]),
-            "epsilon": epsilon, "k": np.full(n, stiffness / 2), "c": np.array([5.0]),
+            "epsilon": epsilon, "k": stiffness / 2, "c": np.array([5.0]),
             "error_norm_limit": np.array([ERROR_NORM_LIMIT_RAD]),
             "phi": 2 * epsilon / stiffness, "delta": np.full(n, delta),
         }

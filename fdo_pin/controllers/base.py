@@ -18,7 +18,12 @@ A controller is a pure discrete-time step, one CasADi Function::
   and a fault means the caller must stop the arm (brakes or a safe stop); a stale torque held by
   a step that no longer sees the arm is not safe.
 
-Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0 q̇ + G0``, or
+The nominal model is ``M0(q) q̈ + C0(q, q̇) q̇ + G0(q) + D̂(q̇_ref) = τ``, with ``D̂`` the friction the
+robot declares (URDF ``<dynamics>`` or sidecar: parameters ``friction_viscous``,
+``friction_coulomb``) evaluated at the *reference* speed, ``D̂ = η̂_v q̇_ref + μ̂_c tanh(q̇_ref/v_s)``
+(D7's v_s = 0.01 rad/s): known friction is fed forward along the planned motion, where the measured
+speed would make its sign chatter, and the observer estimates only what the model does not know.
+Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0 q̇ + G0 + D̂``, or
 nothing for PD) and a feedback part; the observer's estimate enters the feedforward as ``−M0 Ω``
 (eq. 22 torque form, D13, D20, D22). The torque is then limited **along the feedback's direction**
 (:func:`directional_saturation`), and the observer advances with that applied torque:
@@ -34,6 +39,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..disturbances import SMOOTHING_VELOCITY_RAD_S
 from ..dynamics import TreeModel, crba, rnea, tree_solve
 from ..parameters import Parameter, ParameterLayout
 from ..signals import Signal
@@ -57,6 +63,10 @@ COMMON_PARAMETERS = (
     Parameter("control_period", "s", "sample time h of the discrete step (observers integrate over it)"),
     Parameter("effort_limit", "N·m", "actuator limit |τ_i| ≤ τ_max,i (D19); inf for none", per_joint=True,
               constraint="limit"),
+    Parameter("friction_viscous", "N·m·s/rad", "nominal viscous friction η̂_v, fed forward at q̇_ref",
+              per_joint=True, constraint="nonnegative"),
+    Parameter("friction_coulomb", "N·m", "nominal Coulomb friction μ̂_c, fed forward at q̇_ref", per_joint=True,
+              constraint="nonnegative"),
 )
 
 
@@ -68,6 +78,8 @@ class DesignPoint:
     inertia_scale: np.ndarray  # median M0_ii over the operating range, kg·m² (kg)
     acceleration_authority: np.ndarray  # largest Σ_j |M0⁻¹_ij| τ_max,j over the range, rad/s²
     effort_limit: np.ndarray  # N·m, inf where the URDF gives none
+    viscous_friction: np.ndarray  # the robot's declared friction, N·m·s/rad
+    coulomb_friction: np.ndarray  # N·m
     control_period: float  # s
     position_low: np.ndarray  # operating range, rad
     position_high: np.ndarray
@@ -86,7 +98,7 @@ class LawInputs:
     e: ca.SX
     e_dot: ca.SX
     mass_matrix: ca.SX  # M0(q), kg·m²
-    nonlinear_effects: ca.SX  # C0(q, q̇) q̇ + G0(q), N·m
+    nonlinear_effects: ca.SX  # C0(q, q̇) q̇ + G0(q) + D̂(q̇_ref), N·m
     gravity: ca.SX  # G0(q), N·m
     tree: TreeModel
     p: dict[str, ca.SX]
@@ -201,7 +213,8 @@ class Controller:
         return np.asarray(self.initial(v0, self.layout.pack(values))).reshape(-1)
 
     def default_values(self, design: DesignPoint) -> dict[str, np.ndarray]:
-        values = {"control_period": np.array([design.control_period]), "effort_limit": design.effort_limit.copy()}
+        values = {"control_period": np.array([design.control_period]), "effort_limit": design.effort_limit.copy(),
+                  "friction_viscous": design.viscous_friction.copy(), "friction_coulomb": design.coulomb_friction.copy()}
         values.update(self.law.default_values(design))
         if self.observer is not None:
             values.update(self.observer.default_values(design))
@@ -227,7 +240,8 @@ def build_step(
     mass_matrix = crba(tree, q)
     zeros = ca.SX.zeros(n, 1)
     gravity = rnea(tree, q, zeros, zeros)
-    nonlinear_effects = rnea(tree, q, v, zeros)
+    friction = p["friction_viscous"] * v_ref + p["friction_coulomb"] * ca.tanh(v_ref / SMOOTHING_VELOCITY_RAD_S)
+    nonlinear_effects = rnea(tree, q, v, zeros) + friction  # C0 q̇ + G0 + D̂(q̇_ref)
     law_torque = law.torque(LawInputs(q, v, q_ref, v_ref, a_ref, q - q_ref, v - v_ref, mass_matrix,
                                       nonlinear_effects, gravity, tree, p))
     feedforward, signals = law_torque.feedforward, dict(law_torque.signals)
