@@ -245,8 +245,10 @@ def command_sim(args: argparse.Namespace) -> int:
     require_scenario(args.scenario)
     _positive_seconds("--duration", args.duration)
     config = load_config(args.config)
+    if args.seed is not None and args.scenario != "random":
+        raise FdoPinError("--seed", f"draws the random scenario; {args.scenario!r} is fixed")
     robot = _load(args, args.target or str(DEFAULT_TARGET))
-    scenario = make_scenario(robot, args.scenario)
+    scenario = make_scenario(robot, args.scenario, seed=0 if args.seed is None else args.seed)
     settings = dict(config.scenario)
     if args.duration is not None:
         settings["duration"] = args.duration
@@ -326,11 +328,17 @@ def command_check(args: argparse.Namespace) -> int:
 
 def command_codegen(args: argparse.Namespace) -> int:
     """Write self-contained C99 for a robot's dynamics and controllers, with build files."""
+    from .config import load_config
     from .deploy import write_deployment
 
+    config = load_config(args.config)
+    if config.scenario:
+        raise FdoPinError(config.path, "[scenario] settings do not apply to codegen")
     robot = _load(args, args.target)
     controllers = args.controller or ["fdo-ntsmc"]
-    written = write_deployment(robot, controllers, args.output, force=args.force, rule_base=args.rule_base)
+    written = write_deployment(robot, controllers, args.output, force=args.force, rule_base=args.rule_base,
+                               overrides=config.controller, source=config.path or "config",
+                               where=config.range_for(robot))
     document = {"robot": robot.name, "controllers": list(dict.fromkeys(controllers)), "output": str(args.output),
                 "files": [str(path) for path in written]}
     emit(args.json, document, "\n".join(document["files"]))
@@ -370,7 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim = commands.add_parser("sim", help="simulate a controller in closed loop (default: the paper's arm)")
     _add_target(sim, required=False)
     sim.add_argument("--controller", default="fdo-ntsmc", help="controller name (default fdo-ntsmc)")
-    sim.add_argument("--scenario", default="paper", help="paper, paper-mismatch, stress, hold, section7")
+    sim.add_argument("--scenario", default="paper", help="paper, paper-mismatch, stress, hold, section7, random")
+    sim.add_argument("--seed", type=int, default=None, metavar="N",
+                     help="the random scenario's seed (default 0): reproduces run N of a sweep")
     sim.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
     sim.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
                      help="[controller] gain overrides and [scenario] settings")
@@ -400,10 +410,15 @@ def build_parser() -> argparse.ArgumentParser:
                          help="controller to generate (repeatable; default fdo-ntsmc)")
     codegen.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint")
     codegen.add_argument("--force", action="store_true", help="write into a non-empty output folder")
+    codegen.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
+                         help="[controller] gains (e.g. from `fdo-pin tune`) and [operating_range] for the defaults")
     add_json_argument(codegen)
     codegen.set_defaults(run=command_codegen)
 
     add_commands(commands)
+    from .campaigns.commands import add_commands as add_campaign_commands  # imports nothing heavy
+
+    add_campaign_commands(commands, _add_target, _add_plant_options)
     return parser
 
 

@@ -15,6 +15,7 @@ import os
 import shutil
 import string
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from .codegen import (
     generate_dynamics,
 )
 from .controllers import build_controller
+from .design import OperatingRange
 from .errors import FdoPinError
 from .gains import controller_values
 from .plant import explicit_substeps
@@ -91,8 +93,10 @@ def _controller_mapping(robot: Robot, name: str, generated: GeneratedController)
 
 
 def write_deployment(robot: Robot, controller_names: list[str], folder: Path, force: bool = False,
-                     rule_base: str | None = None) -> list[Path]:
-    """Generate everything into ``folder``; return the files written."""
+                     rule_base: str | None = None, overrides: Mapping | None = None, source: object = "config",
+                     where: OperatingRange | None = None) -> list[Path]:
+    """Generate everything into ``folder``; return the files written. The headers' default gains are
+    the robot's (sized over ``where``), then ``overrides`` (a ``[controller]`` table, :mod:`fdo_pin.gains`)."""
     existing = _check_output(folder, force)
     scenario = make_scenario(robot, "paper")
     substeps = explicit_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
@@ -105,7 +109,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
         generated: list[tuple[str, GeneratedController]] = []
         for name in dict.fromkeys(controller_names):
             controller = build_controller(robot, name, rule_base, function_name=controller_prefix(robot, name))
-            defaults = controller.layout.pack(controller_values(robot, controller, scenario.dt))
+            defaults = controller.layout.pack(controller_values(robot, controller, scenario.dt, overrides, source, where))
             description, controller_paths = generate_controller(robot, controller, defaults, scratch)
             generated.append((name, description))
             paths += controller_paths

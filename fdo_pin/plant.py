@@ -169,11 +169,9 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     q_ref, v_ref, a_ref = scenario.trajectory.evaluate(times)
     noise = None
     if scenario.noise is not None:
-        rng = np.random.default_rng(scenario.noise.seed)
-        noise = np.empty((steps, 2, n))
-        for k in range(steps):
-            noise[k, 0] = rng.normal(0.0, scenario.noise.position_std, n)
-            noise[k, 1] = rng.normal(0.0, scenario.noise.velocity_std, n)
+        rng = np.random.default_rng(scenario.noise.seed)  # standard normals in that order, then scaled:
+        scales = np.array([scenario.noise.position_std, scenario.noise.velocity_std])[None, :, None]
+        noise = rng.standard_normal((steps, 2, n)) * scales  # the same numbers as normal(0, std, n) per row
     quantum = scenario.quantization.position_resolution if scenario.quantization is not None else 0.0
     external = ExternalTable.from_scenario(scenario.external, n, scenario.edges(), steps * scenario.dt)
     configurations = np.vstack([scenario.q0, q_ref[:: max(1, steps // CONFIGURATION_SAMPLES)]])

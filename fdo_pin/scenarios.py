@@ -13,6 +13,9 @@
 * ``hold``: hold the middle of the range for 5 s under friction and the 5 N·m step at t = 2 s.
 * ``section7``: the Section 7 experiment: quintic segments between seeded waypoints, the 5 N·m step
   for 0.5 s at t = 40 s, 80 s at the paper's 3 ms feedback period.
+* ``random``: one member of the Monte-Carlo family, drawn from an integer seed
+  (:func:`random_scenario`): payload, friction, step disturbance, initial error, sensor noise and a
+  quintic reference, each sized to the arm as the fixed scenarios are.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from .plant import Mismatch
 from .robot import Robot
 from .trajectories import Hold, QuinticSegments, Sinusoid
 
-SCENARIOS = ("paper", "paper-mismatch", "stress", "hold", "section7")
+SCENARIOS = ("paper", "paper-mismatch", "stress", "hold", "section7", "random")
 STEP_AMPLITUDE_NM = 5.0
 DISTURBANCE_EFFORT_FRACTION = 0.5  # a disturbance never exceeds half a joint's effort limit ...
 DISTURBANCE_ACCELERATION_RAD_S2 = 1000.0  # ... nor this acceleration of the joint it acts on
@@ -205,10 +208,12 @@ def require_scenario(name: str) -> str:
     return name
 
 
-def make_scenario(robot: Robot, name: str, friction_scale: float = 1.0) -> Scenario:
+def make_scenario(robot: Robot, name: str, friction_scale: float = 1.0, seed: int = 0) -> Scenario:
     """Build scenario ``name`` for ``robot`` (see the module docstring), its friction × ``friction_scale``
-    (the reference and the disturbances are sized with it)."""
+    (the reference and the disturbances are sized with it); ``seed`` draws the ``random`` one."""
     require_scenario(name)
+    if name == "random":
+        return random_scenario(robot, seed, friction_scale)
     n = robot.dof
     middle, half_range = _ranges(robot)
     low, high = robot.position_range()
@@ -284,3 +289,89 @@ def point_to_point_scenario(robot: Robot, speed_max: np.ndarray, acceleration_ma
     start = trajectory.waypoints[0]
     return Scenario(name, trajectory, start.copy(), np.zeros(robot.dof), float(times[-1]) + 1.0, 1e-3,
                     friction=friction, notes={"move_duration_s": duration_s})
+
+
+RANDOM_DURATION_S = 5.0
+RANDOM_HOLD_S = 0.5  # the reference rests at its last waypoint for the last 0.5 s
+RANDOM_SEGMENTS = (2, 4)  # quintic segments of the reference, drawn from this range (inclusive)
+RANDOM_MIN_SEGMENT_S = 0.8
+RANDOM_LIMIT_MARGIN = 0.1  # waypoints keep 10 % of each joint's range away from either limit
+RANDOM_SPEED_FRACTION = 0.8  # the reference's speed peaks at ≤ 80 % of each velocity limit ...
+RANDOM_SEGMENT_SPAN_RAD = 1.0  # ... and a segment moves a joint by ≤ 1 rad (m)
+RANDOM_LAST_LINK_SCALE = (0.7, 1.3)
+RANDOM_FRICTION_SCALE = (0.0, 3.0)
+RANDOM_STEP_START_S = (1.0, 3.5)
+RANDOM_STEP_DURATION_S = (0.1, 1.0)
+RANDOM_INITIAL_ERROR_RAD = 0.1  # the paper's start error, at most, per joint
+RANDOM_POSITION_NOISE_RAD = 1e-5  # noise standard deviations up to these (the check battery's)
+RANDOM_VELOCITY_NOISE_RAD_S = 1e-3
+QUINTIC_PEAK_SPEED = 1.875  # max over τ of d/dτ (10τ³ − 15τ⁴ + 6τ⁵)
+
+
+def random_scenario(robot: Robot, seed: int, friction_scale: float = 1.0) -> Scenario:
+    """One run of the Monte-Carlo family, reproducible from ``seed`` (a non-negative integer).
+
+    5 s at 1 kHz. Drawn uniformly, the scalars first (so seed N has the same payload, friction, step
+    timing and noise on any arm), then the per-joint draws:
+
+    * the true last link's mass and inertia × s_m ∈ [0.7, 1.3] (:class:`~fdo_pin.plant.Mismatch`);
+    * friction × s_f ∈ [0, 3] (× ``friction_scale``) on the default friction of ``stress``
+      (:func:`scenario_friction`);
+    * a step disturbance ``A = ±f · a_cap`` with f ∈ [0, 1], on at t_s ∈ [1, 3.5] s for
+      T_s ∈ [0.1, 1] s, where ``a_cap`` is the 5 N·m step capped per joint as every scenario's is
+      (:func:`_capped`: half the torque the reference leaves, and ≤ 1000 rad/s² through M0⁻¹ along
+      the reference); one f and one sign for all joints keep every cap, coupling included;
+    * an initial error e₀,ᵢ ∈ [−0.1, 0.1] rad on every joint the reference moves, q(0) = q_ref(0) + e₀
+      (inside the limits), q̇(0) = 0;
+    * Gaussian sensor noise with standard deviations σ_q ∈ [0, 10⁻⁵] rad and σ_q̇ ∈ [0, 10⁻³] rad/s;
+    * a reference of 2–4 rest-to-rest quintic segments (durations ≥ 0.8 s, drawn to end at 4.5 s,
+      then held) from the scenarios' centre (:func:`centre`) through waypoints inside each joint's
+      range less a 10 % margin; segment k moves joint i by at most
+      ``min(1 rad, 0.8 v_max,i T_k / 1.875)``, so the reference's speed (a quintic over Δ in T peaks
+      at 1.875 Δ/T) stays below 80 % of the velocity limit; then each joint's motion is shrunk
+      towards the start until the reference needs ≤ 70 % of every effort limit
+      (:func:`_within_limits`).
+
+    The draws are in ``notes["drawn"]`` (and in :meth:`Scenario.describe`).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise FdoPinError("seed", f"the random scenario's seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    n = robot.dof
+    segments = int(rng.integers(RANDOM_SEGMENTS[0], RANDOM_SEGMENTS[1] + 1))
+    link_scale, friction_draw = rng.uniform(*RANDOM_LAST_LINK_SCALE), rng.uniform(*RANDOM_FRICTION_SCALE)
+    step_fraction, step_sign = rng.uniform(), rng.choice((-1.0, 1.0))
+    step_start, step_duration = rng.uniform(*RANDOM_STEP_START_S), rng.uniform(*RANDOM_STEP_DURATION_S)
+    position_std = rng.uniform(0.0, RANDOM_POSITION_NOISE_RAD)
+    velocity_std = rng.uniform(0.0, RANDOM_VELOCITY_NOISE_RAD_S)
+    error_unit = rng.uniform(-1.0, 1.0, n)
+    moving = RANDOM_DURATION_S - RANDOM_HOLD_S
+    durations = RANDOM_MIN_SEGMENT_S + (moving - segments * RANDOM_MIN_SEGMENT_S) * rng.dirichlet(np.ones(segments))
+    moves = rng.uniform(-1.0, 1.0, (segments, n))
+
+    low, high = robot.position_range()
+    margin = RANDOM_LIMIT_MARGIN * (high - low)
+    inner_low, inner_high = low + margin, high - margin
+    start = np.clip(centre(robot), inner_low, inner_high)
+    points = [start]
+    for duration, move in zip(durations, moves):
+        reach = np.minimum(RANDOM_SEGMENT_SPAN_RAD, RANDOM_SPEED_FRACTION * robot.velocity_limit * duration
+                           / QUINTIC_PEAK_SPEED)
+        points.append(np.clip(points[-1] + move * reach, inner_low, inner_high))  # clipping only shortens a move
+    waypoints, times = np.stack(points), np.concatenate([[0.0], np.cumsum(durations)])
+    friction = scenario_friction(robot, True, start, friction_draw * friction_scale)
+    trajectory, required, scale = _within_limits(
+        robot, lambda scale: QuinticSegments(start + scale * (waypoints - start), times), friction, RANDOM_DURATION_S)
+    cap = _capped(robot, STEP_AMPLITUDE_NM, _path(trajectory, RANDOM_DURATION_S), required)
+    step = Step(step_sign * step_fraction * cap, start=step_start, duration=step_duration)
+    initial_error = np.where(scale > 0, RANDOM_INITIAL_ERROR_RAD * error_unit, 0.0)
+    q0 = np.clip(start + initial_error, low, high)
+    drawn = {
+        "segments": segments, "last_link_scale": link_scale, "friction_scale": friction_draw * friction_scale,
+        "step_peak_nm": float(np.max(np.abs(step.amplitude))), "step_start_s": step_start,
+        "step_duration_s": step_duration, "initial_error_rad": float(np.max(np.abs(q0 - start))),
+        "position_noise_std_rad": position_std, "velocity_noise_std_rad_s": velocity_std,
+    }
+    return Scenario("random", trajectory, q0, np.zeros(n), RANDOM_DURATION_S, 1e-3,
+                    mismatch=Mismatch(last_link_mass_scale=link_scale), friction=friction, external=(step,),
+                    noise=SensorNoise(position_std, velocity_std, int(seed)), seed=int(seed), notes={"drawn": drawn})

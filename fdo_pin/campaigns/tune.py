@@ -1,0 +1,323 @@
+"""``fdo-pin tune``: Optuna searches a controller's gains; every trial's runs are Dask tasks.
+
+**Objective** of a gain set θ over the runs r = 1..M of the search seeds (the worst joint i of each run):
+
+    J(θ) = p95_r( max_i max_{t ≥ 1 s} |e_i| ) + w · p95_r( max_i HF_i / τ_max,i )      (rad)
+
+with HF the high-frequency torque RMS (:mod:`fdo_pin.metrics`) and τ_max the effort limit, so the
+second term is chatter relative to what the actuator can give; the weight w is in rad (default
+:data:`CHATTER_WEIGHT_RAD` = 1 rad: chatter of 1 % of the effort limit costs as much as 10 mrad of
+error). p95 is ``numpy.percentile(·, 95)``. A trial is **rejected** (told to Optuna as failed, so it is
+never the best) when any of its runs failed (:mod:`fdo_pin.campaigns.work`: stopped, refused,
+not finite, diverged) or saturated more than :data:`SATURATION_LIMIT` of its samples.
+
+**Search space** (:func:`search_space`), from the model through the gains it is started from (the
+defaults sized from the robot, then the sidecar's and the config's gains, :mod:`fdo_pin.gains`):
+every parameter the controller exposes, one dimension per joint where it is per joint, except
+
+* what is the plant's, not a gain: ``control_period`` (the scenario's dt), ``effort_limit``, and the
+  declared friction fed forward (``friction_viscous``, ``friction_coulomb``);
+* the fuzzy sets (``fuzzy_centres``, ``fuzzy_widths``): they follow the operating range by design
+  (:func:`fdo_pin.fuzzy.default_sets`); tuning them to the random references would fit the sets
+  to the draws, not to the arm;
+* flags (a variant of the law, not a gain) and a non-negative gain that is 0 where the search starts
+  (φ = 0 is sgn switching, δ = 0 the exact power: the law as printed, a structural choice).
+
+A positive (or non-negative) gain d is searched log-uniformly in ``[d/10, 10 d]``, capped where the
+observer's own stability rule bounds it (:data:`STABILITY_CAPS`, with h the control period: the FDO
+refuses hσ ≥ 2 and is stable for every fuzzy state when h²η < 4 − 2hσ, so hσ ≤ 1 and h²η ≤ 2
+keep it stable everywhere; the NDO refuses hL ≥ 2, and hL ≤ 1 is its dead-beat bound). An odd
+exponent d is chosen from ``{d−4, d−2, d, d+2, d+4}`` (positive ones). Every proposal is checked by
+the controller's own rules (:meth:`fdo_pin.controllers.base.Controller.check`: e.g. 1 < p/q < 2 and
+g/h > p/q); one they refuse is told to Optuna as failed without being run, and does not count as a trial.
+
+**Procedure**: the starting gains are trial 0 (enqueued), so the best is never worse than them on
+the search seeds; then TPE (seeded) proposes, in lockstep batches of ``batch`` trials: ask
+``batch`` trials, run their ``batch × M`` runs at once on the cluster, tell the results in trial
+order. The result does not depend on the cluster's size or timing: the same command gives the same
+gains. The best gains are then run against the starting gains on **held-out** seeds (from
+:data:`HELD_OUT_FIRST_SEED`, which no search seed reaches). A fixed scenario (not ``random``) is
+the same run for every seed: each trial is then one run, and the comparison is on that scenario.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FdoPinError
+from .cluster import run_rows
+from .work import FAILED, RunSpec
+
+CHATTER_WEIGHT_RAD = 1.0
+SATURATION_LIMIT = 0.1  # a run whose commands exceed the limits in more than 10 % of its samples rejects its trial
+HELD_OUT_FIRST_SEED = 1_000_000
+SEARCH_DECADES = 1.0  # log-uniform over [d / 10, 10 d]
+ODD_STEPS = (-4, -2, 0, 2, 4)
+FIXED_PARAMETERS = ("control_period", "effort_limit", "friction_viscous", "friction_coulomb", "fuzzy_centres",
+                    "fuzzy_widths")
+STABILITY_CAPS = {"sigma": (1.0, 1), "eta": (2.0, 2), "ndo_gain": (1.0, 1)}  # name -> (c, k): value ≤ c / h^k
+MAX_INVALID_PER_TRIAL = 200  # proposals the controller refuses before the search gives up
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One searched number: entry ``index`` of parameter ``parameter``; log-uniform on
+    ``[low, high]``, or one of ``choices`` (odd integers)."""
+
+    name: str  # Optuna's name: "k[2]", or "c" for a one-value parameter
+    parameter: str
+    index: int
+    start: float  # where the search starts (trial 0)
+    low: float = math.nan
+    high: float = math.nan
+    choices: tuple[int, ...] = ()
+
+    def suggest(self, trial) -> float:
+        if self.choices:
+            return float(trial.suggest_categorical(self.name, self.choices))
+        return trial.suggest_float(self.name, self.low, self.high, log=True)
+
+    def enqueued(self) -> float | int:
+        return int(self.start) if self.choices else self.start
+
+
+def search_space(controller, start: Mapping[str, np.ndarray]) -> tuple[Dimension, ...]:
+    """The dimensions of the search around the checked values ``start`` (module docstring)."""
+    period = float(start["control_period"][0])
+    dimensions = []
+    for parameter in controller.layout.parameters:
+        if parameter.name in FIXED_PARAMETERS or parameter.constraint in ("flag", "any", "limit"):
+            continue
+        values = np.asarray(start[parameter.name], dtype=float)
+        for index, value in enumerate(values):
+            name = f"{parameter.name}[{index}]" if values.size > 1 else parameter.name
+            if parameter.constraint == "odd":
+                choices = tuple(int(value) + step for step in ODD_STEPS if int(value) + step >= 1)
+                dimensions.append(Dimension(name, parameter.name, index, value, choices=choices))
+                continue
+            if value == 0:  # a structural zero (sgn, the exact power): left as it is
+                continue
+            high = value * 10**SEARCH_DECADES
+            if parameter.name in STABILITY_CAPS:
+                factor, power = STABILITY_CAPS[parameter.name]
+                high = max(min(high, factor / period**power), value)
+            dimensions.append(Dimension(name, parameter.name, index, value, min(value, high) / 10**SEARCH_DECADES, high))
+    return tuple(dimensions)
+
+
+def propose(trial, space: Sequence[Dimension], start: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The gains of ``trial``: ``start`` with every dimension set to Optuna's suggestion."""
+    values = {name: np.array(array, dtype=float) for name, array in start.items()}
+    for dimension in space:
+        values[dimension.parameter][dimension.index] = dimension.suggest(trial)
+    return values
+
+
+def gain_table(values: Mapping[str, np.ndarray]) -> dict[str, list[float] | float]:
+    """Every gain but the control period (which the scenario sets), as TOML-ready numbers: a
+    one-value parameter as a number, odd exponents as integers."""
+    table = {}
+    for name, array in values.items():
+        if name == "control_period":
+            continue
+        numbers = [int(v) if name.startswith("exp_") else float(v) for v in np.asarray(array).reshape(-1)]
+        table[name] = numbers[0] if len(numbers) == 1 else numbers
+    return table
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A gain set on a set of runs: J and its two terms (p95 over the runs that did not fail), the
+    failures, the largest saturated fraction, and why it is rejected (None if it is not)."""
+
+    objective: float
+    error_p95: float  # rad
+    chatter_p95: float  # HF RMS / effort limit
+    runs: int
+    failed: int
+    saturated_max: float
+    rejected: str | None
+
+    @staticmethod
+    def of(rows: Sequence[Mapping], weight: float) -> Evaluation:
+        """J = p95 max|e| after 1 s + ``weight`` × p95 chatter over ``rows`` (module docstring)."""
+        good = [row for row in rows if row["status"] != FAILED]
+        failed = [row for row in rows if row["status"] == FAILED]
+        error = float(np.percentile([r["max_abs_error_after_1s"] for r in good], 95)) if good else math.nan
+        chatter = float(np.percentile([r["chatter"] for r in good], 95)) if good else math.nan
+        saturated = max((r["saturated_fraction"] for r in good), default=math.nan)
+        rejected = None
+        if failed:
+            first = min(failed, key=lambda row: row["seed"])
+            rejected = f"{len(failed)} of {len(rows)} runs failed (seed {first['seed']}: {first['message']})"
+        elif saturated > SATURATION_LIMIT:
+            rejected = f"saturates: {saturated:.1%} of the samples of a run > {SATURATION_LIMIT:.0%}"
+        return Evaluation(error + weight * chatter, error, chatter, len(rows), len(failed), saturated, rejected)
+
+
+@dataclass
+class SearchResult:
+    """What the search found: the best gains and their J, trial 0's J, and the trial counts."""
+
+    best_values: dict[str, np.ndarray] | None
+    best_trial: int | None
+    best: Evaluation | None
+    start: Evaluation | None
+    completed: int = 0
+    rejected: int = 0
+    invalid: int = 0
+    interrupted: bool = False
+
+
+def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], space: Sequence[Dimension],
+           trials: int, seeds: Sequence[int], weight: float, batch: int, sampler_seed: int,
+           report: Callable[[int, Evaluation], None] | None = None) -> SearchResult:
+    """``trials`` trials in lockstep batches of ``batch`` (module docstring), each run on ``seeds``."""
+    import optuna
+    from optuna.trial import TrialState
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
+    study.enqueue_trial({dimension.name: dimension.enqueued() for dimension in space})
+    result = SearchResult(None, None, None, None)
+    asked = 0
+    while asked < trials and not result.interrupted:
+        proposals = []
+        while len(proposals) < min(batch, trials - asked):
+            trial = study.ask()
+            values = propose(trial, space, start)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    controller.check(values, f"trial {trial.number}")
+            except FdoPinError as refused:
+                study.tell(trial, state=TrialState.FAIL)
+                result.invalid += 1
+                if result.invalid > MAX_INVALID_PER_TRIAL * trials:
+                    raise FdoPinError("tune", f"the controller refused {result.invalid} proposals ({refused.problem})")
+                continue
+            proposals.append((trial, values, replace(spec, overrides={spec.controller: gain_table(values)})))
+            asked += 1
+        tasks = [(trial_spec, seed) for _, _, trial_spec in proposals for seed in seeds]
+        rows: list[list[dict]] = [[] for _ in proposals]
+        label = f"trials {proposals[0][0].number}-{proposals[-1][0].number}"
+        result.interrupted = run_rows(client, tasks, lambda task, row: rows[task // len(seeds)].append(row), label)
+        if result.interrupted:
+            for trial, _, _ in proposals:
+                study.tell(trial, state=TrialState.FAIL)
+            break
+        for (trial, values, _), trial_rows in zip(proposals, rows):
+            evaluation = Evaluation.of(trial_rows, weight)
+            if report is not None:
+                report(trial.number, evaluation)
+            if result.start is None:  # the first trial run is the enqueued start
+                result.start = evaluation
+            if evaluation.rejected:
+                study.tell(trial, state=TrialState.FAIL)
+                result.rejected += 1
+                continue
+            study.tell(trial, evaluation.objective)
+            result.completed += 1
+            if result.best is None or evaluation.objective < result.best.objective:
+                result.best, result.best_values, result.best_trial = evaluation, values, trial.number
+    return result
+
+
+def held_out(client, spec: RunSpec, tuned: Mapping[str, np.ndarray], seeds: Sequence[int],
+             weight: float) -> tuple[Evaluation, Evaluation, bool]:
+    """The starting gains (``spec`` as given) and the ``tuned`` gains on ``seeds``, run together:
+    ``(start, tuned, interrupted)``."""
+    specs = (spec, replace(spec, overrides={spec.controller: gain_table(tuned)}))
+    rows: list[list[dict]] = [[], []]
+    tasks = [(one, seed) for one in specs for seed in seeds]
+    interrupted = run_rows(client, tasks, lambda task, row: rows[task // len(seeds)].append(row), "held-out")
+    return Evaluation.of(rows[0], weight), Evaluation.of(rows[1], weight), interrupted
+
+
+def _toml_number(value: float | int) -> str:
+    if isinstance(value, int):
+        return str(value)
+    return "inf" if value == math.inf else repr(float(value))  # repr: the shortest text that reads back exactly
+
+
+def tuned_toml(controller_name: str, values: Mapping[str, np.ndarray], comments: Sequence[str]) -> str:
+    """A ``--config`` file whose ``[controller.<name>]`` table holds every gain of ``values`` but the
+    control period (:func:`gain_table`), after ``comments`` (one ``#`` line each): ``sim``, ``check``,
+    ``sweep``, ``tune`` and ``codegen`` read it and get exactly these gains."""
+    lines = [f"# {line}" for line in comments] + ["", f"[controller.{controller_name}]"]
+    for name, value in gain_table(values).items():
+        text = "[" + ", ".join(map(_toml_number, value)) + "]" if isinstance(value, list) else _toml_number(value)
+        lines.append(f"{name} = {text}")
+    return "\n".join(lines) + "\n"
+
+
+def write_new(path: Path, text: str) -> None:
+    """Write ``text`` to ``path``, which must not exist (nothing is ever overwritten)."""
+    try:
+        with path.open("x") as handle:
+            handle.write(text)
+    except FileExistsError:
+        raise FdoPinError(path, "already exists; choose another file (nothing is overwritten)") from None
+    except OSError as error:
+        raise FdoPinError(path, f"cannot be written ({error.strerror or error})") from None
+
+
+def changed_gains(space: Sequence[Dimension], start: Mapping[str, np.ndarray],
+                  tuned: Mapping[str, np.ndarray]) -> dict[str, dict[str, list[float]]]:
+    """``parameter -> {start, tuned}`` for every searched parameter."""
+    names = dict.fromkeys(dimension.parameter for dimension in space)
+    return {name: {"start": np.asarray(start[name]).tolist(), "tuned": np.asarray(tuned[name]).tolist()}
+            for name in names}
+
+
+def _format_values(values: list[float]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]" if len(values) > 1 else f"{values[0]:.4g}"
+
+
+def format_tune(document: Mapping) -> str:
+    """The readable report of a ``tune`` document: the search, the held-out comparison, the gains."""
+    objective, trials, best = document["objective"], document["trials"], document["best"]
+    seeds = objective["search_seeds"]
+    lines = [
+        f"tune {document['controller']} on {document['robot']} (scenario {document['scenario']}): "
+        f"{trials['requested']} trials × {objective['runs_per_trial']} runs (seeds {seeds[0]}..{seeds[-1]}), "
+        f"{document['workers']} workers, {document['wall_time_s']:.1f} s",
+        f"  J = p95 worst-joint max |e| after 1 s + {objective['chatter_weight']:g} rad × p95 max_i HF RMS_i / "
+        f"effort limit_i; a trial with a failed run or > {objective['saturation_limit']:.0%} saturation is rejected",
+        f"  trials: {trials['completed']} completed, {trials['rejected']} rejected, "
+        f"{trials['invalid']} proposals refused by the controller's rules (not run)",
+    ]
+    start = document["start"]
+    lines.append(f"  starting gains (trial 0): J = {start['objective']:.4g}"
+                 + (f" — rejected: {start['rejected']}" if start["rejected"] else ""))
+    if best is None:
+        lines.append("  no trial passed: nothing written")
+        return "\n".join(lines)
+    lines.append(f"  best: trial {best['trial']}, J = {best['evaluation']['objective']:.4g}; wrote {document['output']}")
+    held = document["held_out"]
+    if held is not None:
+        first, last = held["seeds"][0], held["seeds"][-1]
+        lines.append(f"held-out: seeds {first}..{last} ({len(held['seeds'])} runs each, none seen by the search)"
+                     if document["scenario"] == "random" else
+                     f"held-out: scenario {document['scenario']} is the same run for every seed; compared on it")
+        rows = (("J", "objective", ".4g"), ("p95 max |e| after 1 s (rad)", "error_p95", ".4g"),
+                ("p95 chatter (HF RMS / effort limit)", "chatter_p95", ".4g"), ("failed runs", "failed", "d"),
+                ("max saturated fraction", "saturated_max", ".4f"))
+        lines.append(f"  {'':<38}{'start':>14}{'tuned':>14}")
+        for label, key, spec in rows:
+            lines.append(f"  {label:<38}{format(held['start'][key], spec):>14}{format(held['tuned'][key], spec):>14}")
+        for which in ("start", "tuned"):
+            if held[which]["rejected"]:
+                lines.append(f"  {which}: {held[which]['rejected']}")
+        lines.append(f"  tuned gains {'BEAT' if held['tuned_better'] else 'do NOT beat'} the starting gains "
+                     "on the held-out seeds by J")
+    lines.append("gains (start -> tuned):")
+    for name, pair in document["gains"].items():
+        lines.append(f"  {name:<18} {_format_values(pair['start'])} -> {_format_values(pair['tuned'])}")
+    return "\n".join(lines)
