@@ -4,12 +4,13 @@ mismatch, and the substep rules."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
 from conftest import PAPER_URDF
 
-from fdo_pin.disturbances import Friction, SquareWave, Step
+from fdo_pin.disturbances import Friction, SensorNoise, SquareWave, Step
 from fdo_pin.plant import (
     ExternalTable,
     Mismatch,
@@ -18,8 +19,10 @@ from fdo_pin.plant import (
     imex_substeps,
     implicit_friction,
     integration,
+    prepare_run,
 )
 from fdo_pin.robot import load_robot
+from fdo_pin.scenarios import make_scenario
 
 
 def _energy(robot, q, v):
@@ -86,3 +89,12 @@ def test_substep_rules_follow_the_friction_stiffness():
     assert imex_substeps(robot, light, q, 1e-3) == math.ceil(resolved.max())
     assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
     assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)
+
+
+def test_sensor_noise_is_drawn_per_sample_q_then_v_from_its_seed():
+    robot = load_robot(PAPER_URDF)
+    scenario = replace(make_scenario(robot, "paper"), duration=0.05, noise=SensorNoise(3e-6, 7e-4, seed=4))
+    noise = prepare_run(robot, scenario).noise
+    rng = np.random.default_rng(4)
+    expected = np.array([[rng.normal(0.0, 3e-6, 2), rng.normal(0.0, 7e-4, 2)] for _ in range(scenario.steps + 1)])
+    assert np.array_equal(noise, expected)

@@ -7,11 +7,13 @@ import math
 import numpy as np
 import pytest
 from conftest import PAPER_URDF
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fdo_pin.config import override_scenario
 from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
-from fdo_pin.scenarios import make_scenario
+from fdo_pin.scenarios import make_scenario, required_torque
 
 
 def test_paper_scenario_is_section_6():
@@ -54,3 +56,50 @@ def test_overrides_are_validated(settings, message):
 def test_unknown_scenario_is_refused():
     with pytest.raises(FdoPinError, match="unknown scenario"):
         make_scenario(load_robot(PAPER_URDF), "moon")
+
+
+RANDOM_ROBOTS = {name: load_robot(name) for name in ("paper_2dof", "ur5", "panda", "paper_3joint")}
+
+
+def _random_arrays(scenario) -> list[np.ndarray]:
+    step = scenario.external[0]
+    return [scenario.trajectory.waypoints, scenario.trajectory.times, scenario.q0, step.amplitude,
+            np.array([step.start, step.duration, scenario.mismatch.last_link_mass_scale, scenario.noise.position_std,
+                      scenario.noise.velocity_std, scenario.noise.seed]), scenario.friction.viscous]
+
+
+def test_a_random_scenario_is_reproduced_from_its_seed_and_seeds_differ():
+    robot = RANDOM_ROBOTS["ur5"]
+    first, again, other = (make_scenario(robot, "random", seed=seed) for seed in (11, 11, 12))
+    assert all(np.array_equal(a, b) for a, b in zip(_random_arrays(first), _random_arrays(again)))
+    assert first.notes == again.notes and first.seed == 11
+    assert not np.array_equal(first.q0, other.q0) and first.notes != other.notes
+    with pytest.raises(FdoPinError, match="non-negative integer"):
+        make_scenario(robot, "random", seed=-1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(name=st.sampled_from(sorted(RANDOM_ROBOTS)), seed=st.integers(0, 2**32 - 1))
+def test_every_random_draw_is_inside_the_limits_and_its_disturbance_within_the_caps(name, seed):
+    robot = RANDOM_ROBOTS[name]
+    scenario = make_scenario(robot, "random", seed=seed)
+    drawn = scenario.notes["drawn"]
+    assert 0.7 <= scenario.mismatch.last_link_mass_scale <= 1.3 and 0.0 <= drawn["friction_scale"] <= 3.0
+    assert 0 <= scenario.noise.position_std <= 1e-5 and 0 <= scenario.noise.velocity_std <= 1e-3
+    step = scenario.external[0]
+    assert 1.0 <= step.start <= 3.5 and 0.1 <= step.duration <= 1.0 and 2 <= drawn["segments"] <= 4
+    times = np.linspace(0.0, scenario.duration, 2001)
+    q, v, _ = scenario.trajectory.evaluate(times)
+    low, high = robot.position_range()
+    assert np.all(q >= low) and np.all(q <= high)
+    assert np.all(np.abs(v) <= 0.8 * robot.velocity_limit + 1e-12)  # below the velocity limits
+    assert np.all(scenario.q0 >= low) and np.all(scenario.q0 <= high)
+    assert np.all(np.abs(scenario.q0 - q[0]) <= 0.1 + 1e-12) and np.allclose(scenario.v0, 0.0)
+    required = required_torque(robot, scenario.trajectory, scenario.friction, scenario.duration)
+    assert np.all(required <= 0.7 * robot.effort_limit + 1e-9)  # the reference itself needs ≤ 70 % of each limit
+    amplitude = np.abs(step.amplitude)
+    assert np.all(amplitude <= 5.0 + 1e-12)
+    assert np.all(amplitude <= 0.5 * (robot.effort_limit - required.max(axis=0)) + 1e-9)  # within the headroom
+    path = scenario.trajectory.evaluate(np.linspace(0.0, scenario.duration, 21))[0]
+    accelerations = [np.linalg.solve(robot.mass_matrix(configuration), step.amplitude) for configuration in path]
+    assert np.max(np.abs(accelerations)) <= 1000.0 * (1 + 1e-9)  # ≤ 1000 rad/s² through M0⁻¹, coupling included

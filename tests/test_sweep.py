@@ -189,3 +189,11 @@ def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, sche
     assert seeds == list(range(runs))  # every run came back, once
     assert all(row["status"] == "ok" for row in rows())
     assert len({row["worker"] for row in rows()}) == 2  # both did work; the survivor finished the rest
+
+
+def test_sim_with_the_seed_reproduces_a_sweep_row_exactly(capfd):
+    row = run_row(RunSpec(PAPER_SOURCE, "fdo-ntsmc"), 17)
+    assert main(["sim", "paper_2dof", "--scenario", "random", "--seed", "17", "--no-log", "--json"]) == 0
+    summary = strict_loads(capfd.readouterr().out)
+    assert max(summary["max_abs_error_after_1s"]) == row["max_abs_error_after_1s"]
+    assert max(summary["torque_hf_rms"]) == row["torque_hf_rms"] and max(summary["rms"]) == row["rms_worst"]
