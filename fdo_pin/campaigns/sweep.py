@@ -62,7 +62,6 @@ class RowWriter:
     the rows arrive; :meth:`close` finishes the file (a Parquet file is readable only after it)."""
 
     def __init__(self, path: Path) -> None:
-        self.path, self.count = path, 0
         self._pending: list[dict] = []
         self._handle = self._csv = self._parquet = None
         if path.suffix == ".csv":
@@ -79,7 +78,7 @@ class RowWriter:
             self._parquet = pq.ParquetWriter(self._handle, self._schema)
 
     def write(self, row: Mapping) -> None:
-        self.count += 1
+        """Append one row (CSV: flushed now; Parquet: with the next row group)."""
         if self._csv is not None:
             self._csv.writerow({name: row[name] for name in ROW_COLUMNS})
             self._handle.flush()
@@ -97,6 +96,7 @@ class RowWriter:
             self._pending = []
 
     def close(self) -> None:
+        """Write what is pending and close the file."""
         if self._parquet is not None:
             self._flush()
             self._parquet.close()

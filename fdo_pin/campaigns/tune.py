@@ -7,9 +7,10 @@
 with HF the high-frequency torque RMS (:mod:`fdo_pin.metrics`) and τ_max the effort limit, so the
 second term is chatter relative to what the actuator can give; the weight w is in rad (default
 :data:`CHATTER_WEIGHT_RAD` = 1 rad: chatter of 1 % of the effort limit costs as much as 10 mrad of
-error). p95 is ``numpy.percentile(·, 95)``. A trial is **rejected** (told to Optuna as failed, so it is
-never the best) when any of its runs failed (:mod:`fdo_pin.campaigns.work`: stopped, refused,
-not finite, diverged) or saturated more than :data:`SATURATION_LIMIT` of its samples.
+error). p95 is ``numpy.percentile(·, 95)``. A trial is **rejected** (never the best; told to the
+sampler as :data:`REJECTED_OBJECTIVE`, worse than any real J) when any of its runs failed
+(:mod:`fdo_pin.campaigns.work`: stopped, refused, not finite, diverged) or saturated more than
+:data:`SATURATION_LIMIT` of its samples.
 
 **Search space** (:func:`search_space`), from the model through the gains it is started from (the
 defaults sized from the robot, then the sidecar's and the config's gains, :mod:`fdo_pin.gains`):
@@ -27,24 +28,30 @@ A positive (or non-negative) gain d is searched log-uniformly in ``[d/10, 10 d]`
 observer's own stability rule bounds it (:data:`STABILITY_CAPS`, with h the control period: the FDO
 refuses hσ ≥ 2 and is stable for every fuzzy state when h²η < 4 − 2hσ, so hσ ≤ 1 and h²η ≤ 2
 keep it stable everywhere; the NDO refuses hL ≥ 2, and hL ≤ 1 is its dead-beat bound). An odd
-exponent d is chosen from ``{d−4, d−2, d, d+2, d+4}`` (positive ones). Every proposal is checked by
-the controller's own rules (:meth:`fdo_pin.controllers.base.Controller.check`: e.g. 1 < p/q < 2 and
+exponent d is an odd integer in ``[d − 4, d + 4]`` (≥ 1). Every proposal is checked by the
+controller's own rules (:meth:`fdo_pin.controllers.base.Controller.check`: e.g. 1 < p/q < 2 and
 g/h > p/q); one they refuse is told to Optuna as failed without being run, and does not count as a trial.
 
-**Procedure**: the starting gains are trial 0 (enqueued), so the best is never worse than them on
-the search seeds; then TPE (seeded) proposes, in lockstep batches of ``batch`` trials: ask
-``batch`` trials, run their ``batch × M`` runs at once on the cluster, tell the results in trial
-order. The result does not depend on the cluster's size or timing: the same command gives the same
-gains. The best gains are then run against the starting gains on **held-out** seeds (from
-:data:`HELD_OUT_FIRST_SEED`, which no search seed reaches). A fixed scenario (not ``random``) is
-the same run for every seed: each trial is then one run, and the comparison is on that scenario.
+**Procedure**: a local search from the starting gains, which is what "better than the defaults"
+needs in 50–70 dimensions (a 7-joint FDO-NTSMC has 67) with a few hundred runs: Optuna's separable
+CMA-ES (``CmaEsSampler(use_separable_cma=True)``, seeded), its mean started at the starting gains
+and its step at :data:`SIGMA0` of each dimension's range (0.1 decade for a gain). TPE, tried first,
+samples the whole box at random for its first trials; on Panda 41 of 50 trials were rejected and
+none beat the defaults. Trial 0 is the starting gains (enqueued) and runs alone, so the best is
+never worse than them on the search seeds; then the sampler proposes in lockstep batches of
+``batch`` trials: ask ``batch``, run their ``batch × M`` runs at once on the cluster, tell the
+results in trial order. The result does not depend on the cluster's size or timing: the same
+command gives the same gains. The best gains are then run against the starting gains on
+**held-out** seeds (from :data:`HELD_OUT_FIRST_SEED`, which no search seed reaches). A fixed
+scenario (not ``random``) is the same run for every seed: each trial is then one run, and the
+comparison is on that scenario.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -58,7 +65,9 @@ CHATTER_WEIGHT_RAD = 1.0
 SATURATION_LIMIT = 0.1  # a run whose commands exceed the limits in more than 10 % of its samples rejects its trial
 HELD_OUT_FIRST_SEED = 1_000_000
 SEARCH_DECADES = 1.0  # log-uniform over [d / 10, 10 d]
-ODD_STEPS = (-4, -2, 0, 2, 4)
+ODD_REACH = 4  # an odd exponent d is searched over the odd integers in [d − 4, d + 4]
+SIGMA0 = 0.05  # CMA-ES's initial step, as a fraction of each dimension's (normalized) range
+REJECTED_OBJECTIVE = 1e6  # rad: what a rejected trial is told to the sampler (worse than any real J)
 FIXED_PARAMETERS = ("control_period", "effort_limit", "friction_viscous", "friction_coulomb", "fuzzy_centres",
                     "fuzzy_widths")
 STABILITY_CAPS = {"sigma": (1.0, 1), "eta": (2.0, 2), "ndo_gain": (1.0, 1)}  # name -> (c, k): value ≤ c / h^k
@@ -67,24 +76,26 @@ MAX_INVALID_PER_TRIAL = 200  # proposals the controller refuses before the searc
 
 @dataclass(frozen=True)
 class Dimension:
-    """One searched number: entry ``index`` of parameter ``parameter``; log-uniform on
-    ``[low, high]``, or one of ``choices`` (odd integers)."""
+    """One searched number: entry ``index`` of parameter ``parameter``, in ``[low, high]``:
+    log-uniform, or for an ``odd`` exponent the odd integers there."""
 
     name: str  # Optuna's name: "k[2]", or "c" for a one-value parameter
     parameter: str
     index: int
     start: float  # where the search starts (trial 0)
-    low: float = math.nan
-    high: float = math.nan
-    choices: tuple[int, ...] = ()
+    low: float
+    high: float
+    odd: bool = False
 
     def suggest(self, trial) -> float:
-        if self.choices:
-            return float(trial.suggest_categorical(self.name, self.choices))
+        """Optuna's value for this dimension in ``trial``."""
+        if self.odd:
+            return float(trial.suggest_int(self.name, int(self.low), int(self.high), step=2))
         return trial.suggest_float(self.name, self.low, self.high, log=True)
 
-    def enqueued(self) -> float | int:
-        return int(self.start) if self.choices else self.start
+    def optuna_value(self) -> float | int:
+        """The starting value as Optuna takes it (an int for an exponent)."""
+        return int(self.start) if self.odd else self.start
 
 
 def search_space(controller, start: Mapping[str, np.ndarray]) -> tuple[Dimension, ...]:
@@ -98,8 +109,8 @@ def search_space(controller, start: Mapping[str, np.ndarray]) -> tuple[Dimension
         for index, value in enumerate(values):
             name = f"{parameter.name}[{index}]" if values.size > 1 else parameter.name
             if parameter.constraint == "odd":
-                choices = tuple(int(value) + step for step in ODD_STEPS if int(value) + step >= 1)
-                dimensions.append(Dimension(name, parameter.name, index, value, choices=choices))
+                dimensions.append(Dimension(name, parameter.name, index, value, max(int(value) - ODD_REACH, 1),
+                                            int(value) + ODD_REACH, odd=True))
                 continue
             if value == 0:  # a structural zero (sgn, the exact power): left as it is
                 continue
@@ -107,7 +118,7 @@ def search_space(controller, start: Mapping[str, np.ndarray]) -> tuple[Dimension
             if parameter.name in STABILITY_CAPS:
                 factor, power = STABILITY_CAPS[parameter.name]
                 high = max(min(high, factor / period**power), value)
-            dimensions.append(Dimension(name, parameter.name, index, value, min(value, high) / 10**SEARCH_DECADES, high))
+            dimensions.append(Dimension(name, parameter.name, index, value, value / 10**SEARCH_DECADES, high))
     return tuple(dimensions)
 
 
@@ -176,20 +187,25 @@ class SearchResult:
 
 
 def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], space: Sequence[Dimension],
-           trials: int, seeds: Sequence[int], weight: float, batch: int, sampler_seed: int,
-           report: Callable[[int, Evaluation], None] | None = None) -> SearchResult:
+           trials: int, seeds: Sequence[int], weight: float, batch: int, sampler_seed: int) -> SearchResult:
     """``trials`` trials in lockstep batches of ``batch`` (module docstring), each run on ``seeds``."""
     import optuna
     from optuna.trial import TrialState
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
-    study.enqueue_trial({dimension.name: dimension.enqueued() for dimension in space})
+    start_point = {dimension.name: dimension.optuna_value() for dimension in space}
+    with warnings.catch_warnings():  # x0 and sigma0: deprecated in Optuna 4.9, there until 6 (pyproject: < 6)
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # use_separable_cma
+        sampler = optuna.samplers.CmaEsSampler(x0=start_point, sigma0=SIGMA0, seed=sampler_seed, n_startup_trials=1,
+                                               use_separable_cma=True, warn_independent_sampling=False)
+    study = optuna.create_study(direction="minimize", sampler=sampler)
+    study.enqueue_trial(start_point)
     result = SearchResult(None, None, None, None)
     asked = 0
     while asked < trials and not result.interrupted:
         proposals = []
-        while len(proposals) < min(batch, trials - asked):
+        while len(proposals) < (1 if asked == 0 else min(batch, trials - asked)):  # the start runs alone
             trial = study.ask()
             values = propose(trial, space, start)
             try:
@@ -214,12 +230,10 @@ def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], s
             break
         for (trial, values, _), trial_rows in zip(proposals, rows):
             evaluation = Evaluation.of(trial_rows, weight)
-            if report is not None:
-                report(trial.number, evaluation)
             if result.start is None:  # the first trial run is the enqueued start
                 result.start = evaluation
             if evaluation.rejected:
-                study.tell(trial, state=TrialState.FAIL)
+                study.tell(trial, REJECTED_OBJECTIVE)
                 result.rejected += 1
                 continue
             study.tell(trial, evaluation.objective)
