@@ -1,7 +1,8 @@
 """Dask for campaigns: a client, and the loop that turns (spec, seed) tasks into rows.
 
 * :func:`dask_client`: an embedded ``distributed.LocalCluster`` (one single-threaded worker
-  *process* per core, so runs do not share an interpreter lock), or the scheduler at
+  *process* per core, so runs do not share an interpreter lock; no dashboard, and so no worker
+  profiler), or the scheduler at
   ``tcp://HOST:PORT`` of a real cluster, whose workers need fdo-pin installed (nothing else: the
   robot travels with the task, :class:`~fdo_pin.campaigns.work.RobotSource`).
 * :func:`run_rows`: one Dask task per run; each spec is scattered to every worker once and tasks
@@ -57,7 +58,11 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         with client:
             yield client
         return
-    with _ignoring_ctrl_c():  # the worker processes inherit it: Ctrl-C stops the client's loop, not them
+    import dask
+
+    # Ctrl-C ignored while the workers start: they inherit it, so Ctrl-C stops the client's loop, not them.
+    # Without a dashboard nobody reads the workers' statistical profiler; off, it stops costing 10–30 % of a run.
+    with _ignoring_ctrl_c(), dask.config.set({"distributed.worker.profile.enabled": False}):
         cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                            processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     with cluster, distributed.Client(cluster) as client:

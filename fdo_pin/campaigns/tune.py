@@ -308,6 +308,9 @@ def format_tune(document: Mapping) -> str:
         f"{trials['invalid']} proposals refused by the controller's rules (not run)",
     ]
     start = document["start"]
+    if start is None:
+        lines.append("  interrupted before the first trial finished: nothing written")
+        return "\n".join(lines)
     lines.append(f"  starting gains (trial 0): J = {start['objective']:.4g}"
                  + (f" — rejected: {start['rejected']}" if start["rejected"] else ""))
     if best is None:
