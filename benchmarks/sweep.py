@@ -7,7 +7,9 @@ per worker first (imports, the controller built, the native library loaded: what
 per worker), then the timed sweep of N runs through :func:`fdo_pin.campaigns.sweep.sweep`, the same
 path as ``fdo-pin sweep``. ``runs/s`` = N / wall time; ``speed-up`` against 1 worker of the same
 plant; ``10,000 runs`` = 10⁴ / (runs/s), the steady cost of a 10,000-run sweep (add the few seconds
-a cluster takes to start). A serial row (no Dask: ``run_row`` in this process) shows what Dask costs.
+a cluster takes to start). ``ms/run`` is a run's own wall time (inside the worker), ``Dask ms/run``
+what Dask adds to each: wall time × workers / runs − ms/run (scheduling, transfers, the client's
+loop). A serial row (no Dask: ``run_row`` in this process) is the baseline.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ BIG_SWEEP = 10_000
 
 
 def main() -> None:
+    """Print the throughput table (module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("robot", nargs="?", default="ur5")
     parser.add_argument("--controller", default="fdo-ntsmc")
@@ -40,8 +43,8 @@ def main() -> None:
         for seed in range(runs):
             run_row(spec, seed)
         serial = runs / (time.perf_counter() - started)
-        rows.append({"plant": plant, "workers": "serial (no Dask)", "runs": runs,
-                     "wall s": runs / serial, "runs/s": serial, "speed-up": "-",
+        rows.append({"plant": plant, "workers": "serial (no Dask)", "runs": runs, "wall s": runs / serial,
+                     "runs/s": serial, "ms/run": 1e3 / serial, "Dask ms/run": "-", "speed-up": "-",
                      "10,000 runs": _duration(BIG_SWEEP / serial)})
         single = None
         for workers in (1, 2):
@@ -50,7 +53,9 @@ def main() -> None:
                 rows_done, _, wall = sweep(client, [spec], list(range(runs)))
             rate = len(rows_done) / wall
             single = single or rate
+            inside = 1e3 * sum(row["wall_time_s"] for row in rows_done) / len(rows_done)
             rows.append({"plant": plant, "workers": str(workers), "runs": runs, "wall s": wall, "runs/s": rate,
+                         "ms/run": inside, "Dask ms/run": 1e3 * wall * workers / len(rows_done) - inside,
                          "speed-up": f"{rate / single:.2f}", "10,000 runs": _duration(BIG_SWEEP / rate)})
     print(f"{args.robot}, {args.controller}, random scenario (5 s at 1 kHz), {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f} at the end")

@@ -203,7 +203,9 @@ def test_paper_says_where_its_logs_went(capfd, tmp_path, monkeypatch):
     ["robots", "--bogus"], ["info", "no_such_robot"], ["sim", "--scenario", "moon"], ["paper", "--backend", "gpu"],
     ["check", "paper_2dof", "--task", "no_such_task"],
     ["codegen", "no_such_robot", "-o", "x"], ["report", "missing.mcap"], ["replay", "missing.mcap", "--json"],
-    ["replay", "missing.mcap"],
+    ["replay", "missing.mcap"], ["sweep", "no_such_robot"], ["sweep", "paper_2dof", "--runs", "0"],
+    ["tune", "paper_2dof", "-o", "tuned.toml", "--controller", "moon"],
+    ["tune", "paper_2dof", "-o", "tuned.toml", "--scenario", "moon"],
 ])
 def test_bad_input_is_status_2_on_every_subcommand(capfd, tmp_path, monkeypatch, args):
     monkeypatch.chdir(tmp_path)
@@ -283,3 +285,16 @@ def test_sim_without_a_c_compiler_falls_back_to_the_pinocchio_plant_with_a_note(
     status, out, err = run_cli(capfd, "sim", "--json", "--duration", "0.2", "--no-log")
     assert status == 0 and strict_loads(out)["plant"] == "pinocchio"
     assert "fdo-pin: no C compiler found; using the pinocchio plant instead" in err.splitlines()
+
+
+def test_codegen_takes_the_gains_of_a_config(capfd, tmp_path):
+    config = tmp_path / "gains.toml"
+    config.write_text("[controller.fdo-ntsmc]\nk = [123.25, 456.75]\n")
+    status, _, err = run_cli(capfd, "codegen", "paper_2dof", "-o", str(tmp_path / "out"), "--config", str(config))
+    assert status == 0, err
+    defaults = next(line for line in (tmp_path / "out" / "paper_2dof_fdo_ntsmc_step.h").read_text().splitlines()
+                    if "DEFAULT_PARAMS" in line and "{" in line)
+    assert "123.25, 456.75" in defaults
+    config.write_text("[scenario]\nduration = 2.0\n")
+    status, _, err = run_cli(capfd, "codegen", "paper_2dof", "-o", str(tmp_path / "other"), "--config", str(config))
+    assert status == 2 and "[scenario] settings do not apply to codegen" in err
