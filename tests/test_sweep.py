@@ -164,9 +164,9 @@ def scheduler_and_workers(tmp_path):
 def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, scheduler_and_workers):
     address, workers = scheduler_and_workers
     slow = tmp_path / "slow.toml"
-    slow.write_text("[scenario]\nduration = 30.0\n")  # ~0.3 s a run: time to kill a worker mid-sweep
+    slow.write_text("[scenario]\nduration = 60.0\n")  # ~0.3 s a run: time to kill a worker mid-sweep
     out = tmp_path / "rows.csv"
-    runs = 24
+    runs = 40
     sweep = subprocess.Popen([sys.executable, "-m", "fdo_pin", "sweep", "paper_2dof", "--runs", str(runs),
                               "--scheduler", address, "--config", str(slow), "--out", str(out), "--json"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -182,7 +182,7 @@ def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, sche
     finally:
         sweep.kill()
     assert sweep.returncode == 0, stderr
-    assert before < runs  # the worker died mid-sweep
+    assert before < runs - 4  # the worker died mid-sweep, with runs left for both
     document = json.loads(stdout)
     assert document["completed"] == runs and document["controllers"][0]["failed"] == 0
     seeds = sorted(int(row["seed"]) for row in rows())

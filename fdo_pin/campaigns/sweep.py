@@ -204,7 +204,8 @@ def write_plots(rows: Sequence[Mapping], controllers: Sequence[str], robot: str,
         figure, axis = pyplot.subplots(figsize=(7, 4))
         samples = {name: np.array([r[column] for r in rows if r["controller"] == name and r["status"] != FAILED])
                    for name in controllers}
-        positive = np.concatenate([values[values > 0] for values in samples.values()] + [np.ones(1)])
+        positive = np.concatenate([values[values > 0] for values in samples.values()])
+        positive = positive if positive.size else np.ones(1)  # all zeros (never saturated): one bin at 1
         bins = np.geomspace(positive.min(), max(positive.max(), positive.min() * 10), 40)
         for name, values in samples.items():
             axis.hist(np.clip(values, bins[0], None), bins=bins, histtype="step", lw=1.5, label=f"{name} ({values.size})")
