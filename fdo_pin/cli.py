@@ -8,18 +8,27 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import __version__
-from .catalog import CATALOG, DEFAULT_TARGET
-from .errors import FdoPinError
-from .output import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, add_json_argument, emit
-from .robot import Robot, load_robot
-from .runlog.commands import add_commands, add_log_arguments, run_log_for
-from .simulate import RunStopped
+# rerun's Rust side logs its own errors (a full disk) to stderr; fdo-pin reports them in its one line.
+# Read when rerun is imported (below, through runlog); RUST_LOG set by the user wins.
+os.environ.setdefault("RUST_LOG", "off")
+
+from . import __version__  # noqa: E402
+from .catalog import CATALOG, DEFAULT_TARGET  # noqa: E402
+from .errors import FdoPinError, FdoPinWarning, OutputError  # noqa: E402
+from .output import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, add_json_argument, emit  # noqa: E402
+from .robot import Robot, load_robot  # noqa: E402
+from .runlog.commands import add_commands, add_log_arguments, run_log_for  # noqa: E402
+from .runlog.log_files import no_run_log  # noqa: E402
+from .simulate import RunStopped  # noqa: E402
+
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a CLI that `head` stopped reading
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
@@ -84,7 +93,9 @@ def command_robots(args: argparse.Namespace) -> int:
     rows = []
     for name, entry in CATALOG.items():
         try:
-            dof, problem = load_robot(name).dof, None
+            with warnings.catch_warnings():  # a listing: notes about a URDF belong to `info`
+                warnings.simplefilter("ignore", FdoPinWarning)
+                dof, problem = load_robot(name).dof, None
         except FdoPinError as error:
             dof, problem = None, error.problem
         rows.append({"name": name, "dof": dof, "urdf": str(entry.urdf_path),
@@ -101,6 +112,7 @@ def command_robots(args: argparse.Namespace) -> int:
 def describe_robot(robot: Robot) -> dict:
     """The ``info --json`` document: the model, each joint's limits and constants (SI units; an
     unbounded limit is ``null``), and the sizes of its CasADi functions."""
+    from .codegen import c_identifier
     from .dynamics import dynamics_functions
 
     dynamics = dynamics_functions(robot)
@@ -113,7 +125,7 @@ def describe_robot(robot: Robot) -> dict:
         "mass_kg": masses[name],
     } for i, name in enumerate(robot.joint_names)]
     return {
-        "robot": robot.name, "urdf": str(robot.urdf_path),
+        "robot": robot.name, "c_identifier": c_identifier(robot.name), "urdf": str(robot.urdf_path),
         "sidecar": None if robot.sidecar_path is None else str(robot.sidecar_path),
         "chain": None if robot.chain is None else ":".join(robot.chain),
         "nq": robot.model.nq, "nv": robot.model.nv, "dof": robot.dof, "locked": dict(robot.locked),
@@ -123,7 +135,8 @@ def describe_robot(robot: Robot) -> dict:
 
 
 def _format_info(info: dict) -> str:
-    lines = [f"robot {info['robot']}: {info['urdf']}", f"sidecar: {info['sidecar'] or 'none'}"]
+    lines = [f"robot {info['robot']}: {info['urdf']}", f"C identifier (codegen, compiled steps): {info['c_identifier']}",
+             f"sidecar: {info['sidecar'] or 'none'}"]
     if info["chain"]:
         lines.append(f"chain: {info['chain']}")
     lines.append(f"nq = {info['nq']} (Pinocchio), nv = {info['nv']}, fdo-pin coordinates n = {info['dof']}")
@@ -158,27 +171,46 @@ def _positive_seconds(name: str, value: float | None) -> None:
         raise FdoPinError(name, f"must be a positive number of seconds, got {value!r}")
 
 
-def _runner(args: argparse.Namespace):
-    """A function (robot, controller, scenario) -> RunOutcome, logging each run as asked."""
-    from .codegen import controller_prefix
-    from .compile import step_for_backend
-    from .controllers import build_controller
-    from .experiment import run
+class _Runner:
+    """Runs (robot, controller, scenario) -> RunOutcome, logging each as the options ask.
 
-    def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
+    A log cut short by a full disk is said in one line (its run's summary is still returned), makes
+    :attr:`failed` true (the command exits 1), and the later runs of the command are not logged.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.failed = False
+
+    def __call__(self, robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
+        """Simulate one run and return its outcome, with ``log`` and ``backend`` in its summary."""
+        from .codegen import controller_prefix
+        from .compile import step_for_backend
+        from .controllers import build_controller
+        from .experiment import run
+
+        args = self.args
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
                                       function_name=controller_prefix(robot, controller_name))
         step, backend, note = step_for_backend(robot, controller, args.backend)
         if note:
             print(f"fdo-pin: {note}", file=sys.stderr)
-        with run_log_for(args, robot.name, controller_name) as log:
+        if self.failed and not args.no_log:
+            print(f"fdo-pin: {args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
+                  "filled the disk)", file=sys.stderr)
+        with (no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)) as log:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
                           step_function=step, backend=backend, controller=controller, where=where)
+        if log.problem:
+            self.failed = True
+            print(f"fdo-pin: {log.mcap_path}: {log.problem}", file=sys.stderr)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
         return outcome
 
-    return run_one
+    def exit_status(self, ok: bool = True) -> int:
+        """:data:`EXIT_OK` if ``ok`` and every log was written whole, else :data:`EXIT_FAILED`."""
+        return EXIT_OK if ok and not self.failed else EXIT_FAILED
 
 
 def _format_summary(summary: dict) -> str:
@@ -204,7 +236,7 @@ def _format_summary(summary: dict) -> str:
 
 def command_sim(args: argparse.Namespace) -> int:
     """Simulate one controller on one scenario and print its summary."""
-    from .config import load_config, override_scenario
+    from .config import check_run_size, load_config, override_scenario
     from .controllers import controller_spec
     from .scenarios import make_scenario, require_scenario
 
@@ -218,17 +250,19 @@ def command_sim(args: argparse.Namespace) -> int:
     if args.duration is not None:
         settings["duration"] = args.duration
     scenario = override_scenario(scenario, settings, config.path or "--duration")
-    outcome = _runner(args)(robot, args.controller, scenario, config.controller, config.path or "config",
-                            config.range_for(robot))
+    check_run_size(robot, scenario, config.path or "--duration")
+    runner = _Runner(args)
+    outcome = runner(robot, args.controller, scenario, config.controller, config.path or "config",
+                     config.range_for(robot))
     emit(args.json, outcome.summary, lambda: _format_summary(outcome.summary))
-    return EXIT_OK
+    return runner.exit_status()
 
 
 def command_paper(args: argparse.Namespace) -> int:
     """Reproduce Sections 6 and 7 and print them beside the paper's numbers."""
     from .paper import format_report, section6, section7
 
-    run_one = _runner(args)
+    run_one = _Runner(args)
     result = {"section6": section6(run_one), "section7": section7(run_one)}
     runs = [row for section in result.values() for row in section["rows"]]
     result["logs"] = [row["log"] for row in runs if row["log"]]
@@ -236,7 +270,7 @@ def command_paper(args: argparse.Namespace) -> int:
     where = (f"logs: {len(result['logs'])} runs, {files} files (.mcap record, .rrd view) in {args.log_dir}/"
              if result["logs"] else "logs: none (--no-log)")
     emit(args.json, result, lambda: f"{format_report(result)}\n{where}")
-    return EXIT_OK
+    return run_one.exit_status()
 
 
 def _format_check(robot: str, controller: str, results) -> str:
@@ -276,7 +310,7 @@ def command_check(args: argparse.Namespace) -> int:
     robot = _load(args, args.target)
     where = config.range_for(robot)
     args.no_log = args.log_dir is None
-    run_one = _runner(args)
+    run_one = _Runner(args)
 
     def run(robot, controller_name, scenario):
         return run_one(robot, controller_name, scenario, config.controller, config.path or "config", where)
@@ -288,7 +322,7 @@ def command_check(args: argparse.Namespace) -> int:
          "tasks": [asdict(r) for r in entry["results"]]} for entry in report]}
     emit(args.json, document,
          lambda: "\n\n".join(_format_check(robot.name, entry["controller"], entry["results"]) for entry in report))
-    return EXIT_FAILED if failed else EXIT_OK
+    return run_one.exit_status(not failed)
 
 
 def command_codegen(args: argparse.Namespace) -> int:
@@ -377,7 +411,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # here, not at exit, so that a closed pipe is seen below
+        return status
+    except BrokenPipeError:  # `fdo-pin report LOG | head -1`: the reader has gone, say nothing
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit-time flush must not fail
+        return EXIT_BROKEN_PIPE
+    except OutputError as error:  # a full disk: nothing half-written left, said in one line
+        print(f"fdo-pin: {error}", file=sys.stderr)
+        return EXIT_FAILED
     except FdoPinError as error:
         print(f"fdo-pin: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -22,6 +22,7 @@ adds ``(void)`` casts to the generated text.
 from __future__ import annotations
 
 import re
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,9 +57,26 @@ def _status_block(P: str) -> list[str]:
 
 
 def c_identifier(text: str) -> str:
-    """A C identifier from a robot or controller name (``fdo-ntsmc`` -> ``fdo_ntsmc``)."""
-    identifier = re.sub(r"\W", "_", text)
-    return identifier if not identifier[:1].isdigit() else "_" + identifier
+    """A C identifier from any robot or controller name, one CasADi accepts as a Function name.
+
+    CasADi takes an ASCII letter followed by letters, digits and *non-consecutive* underscores (and
+    refuses ``null``, ``jac``, ``hess``, which a prefix followed by ``_M`` etc. never is); C reserves
+    names with a leading underscore or ``__``. So: accents are dropped (``ré`` -> ``re``), every run of
+    other characters becomes one ``_``, leading and trailing ``_`` go, and a name that does not start
+    with a letter gets ``robot_`` in front (``1robot`` -> ``robot_1robot``, ``a__b`` -> ``a_b``,
+    ``my robot`` -> ``my_robot``, ``fdo-ntsmc`` -> ``fdo_ntsmc``; nothing left -> ``robot``).
+    ``fdo-pin info`` prints the robot's; the generated headers name it beside the robot's name.
+    """
+    ascii_text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode("ascii")
+    identifier = re.sub(r"[^A-Za-z0-9]+", "_", ascii_text).strip("_")
+    if not identifier[:1].isalpha():
+        identifier = f"robot_{identifier}" if identifier else "robot"
+    return identifier
+
+
+def c_comment(text: str) -> str:
+    """``text`` safe inside a C ``/* ... */`` comment (a URDF name may hold ``*/``)."""
+    return text.replace("*/", "* /")
 
 
 _SIGNATURE = re.compile(r"^((?:static |CASADI_SYMBOL_EXPORT )[\w ]+?\w+\(([^()]*)\)) \{$", re.MULTILINE)
@@ -114,8 +132,9 @@ def c_array_initializer(values: np.ndarray) -> str:
 def _api_header(robot: Robot, controller: Controller, generated: GeneratedController, defaults: np.ndarray) -> str:
     p, P, n = generated.prefix, generated.prefix.upper(), generated.dof
     lines = [
-        f"/* fdo-pin {__version__}: controller {controller.name!r} for robot {robot.name!r} ({n} joints).",
-        f" * Joints, in order: {', '.join(robot.joint_names)}.",
+        f"/* fdo-pin {__version__}: controller {controller.name!r} for robot {c_comment(repr(robot.name))} ({n} joints),",
+        f" * C identifier {c_identifier(robot.name)} (symbols {p}_*).",
+        f" * Joints, in order: {c_comment(', '.join(robot.joint_names))}.",
         " * Units: rad, rad/s, rad/s^2, N·m (m, m/s, N for prismatic joints).",
         " *",
         f" * {p}_step(q, v, q_ref, v_ref, a_ref, state, params, tau, state_next, diagnostics, work)",

@@ -9,6 +9,7 @@ default gains are sized over (:mod:`fdo_pin.design`).
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 from .design import OperatingRange, operating_range
 from .disturbances import Quantization, SensorNoise
 from .errors import FdoPinError
+from .plant import automatic_substeps
 from .robot import Robot
 from .scenarios import Scenario
 from .tomlfile import read_tables
@@ -48,9 +50,15 @@ def load_config(path: Path | None) -> RunConfig:
     return RunConfig(path, *(document.get(section, {}) for section in CONFIG_SECTIONS))
 
 
+MIN_DT_S = 1e-6  # log stamps are integer ns, and no arm's control loop runs faster than 1 MHz
+# A run's record in memory, per sample and joint (float64s): the 11 recorded signals, the 3 reference
+# arrays and the trajectory's temporaries, measured with tracemalloc (paper_2dof, ur5: 20 n floats).
+RECORD_FLOATS_PER_JOINT = 20
+MAX_PLANT_SUBSTEPS = 10**10  # RK4 substeps in one run: at the plant's ~20 µs each here, over two days
+
 SCENARIO_OVERRIDES = {
     "duration": "s, > 0",
-    "dt": "control period s, > 0",
+    "dt": f"control period s, ≥ {MIN_DT_S:g}",
     "seed": "integer",
     "substeps": "RK4 substeps per control period, ≥ 1",
     "position_noise_std": "rad, ≥ 0",
@@ -72,6 +80,9 @@ def override_scenario(scenario: Scenario, values: dict, source: object) -> Scena
     for key in ("duration", "dt"):
         if key in numbers and numbers[key] <= 0:
             raise FdoPinError(source, f"scenario {key} must be positive, got {numbers[key]:g}")
+    if numbers.get("dt", MIN_DT_S) < MIN_DT_S:
+        raise FdoPinError(source, f"scenario dt = {numbers['dt']:g} s is below {MIN_DT_S:g} s (log stamps are integer "
+                                  "ns; no arm's control loop runs faster than 1 MHz)")
     for key in ("position_noise_std", "velocity_noise_std", "encoder_resolution"):
         if numbers.get(key, 0.0) < 0:
             raise FdoPinError(source, f"scenario {key} must be non-negative, got {numbers[key]:g}")
@@ -97,3 +108,41 @@ def override_scenario(scenario: Scenario, values: dict, source: object) -> Scena
     if updated.dt > updated.duration:
         raise FdoPinError(source, f"scenario dt = {updated.dt:g} s exceeds the duration {updated.duration:g} s")
     return updated
+
+
+def available_memory_bytes() -> int | None:
+    """Memory the system can give this process now (Linux ``MemAvailable``), or ``None`` if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def check_run_size(robot: Robot, scenario: Scenario, source: object) -> None:
+    """Refuse, in one line and before anything is allocated, a run that cannot fit in memory (its
+    record: samples × :data:`RECORD_FLOATS_PER_JOINT` × joints float64s, against the memory
+    available now) or in time (samples × RK4 substeps over :data:`MAX_PLANT_SUBSTEPS`)."""
+    samples = scenario.duration / scenario.dt + 1  # a float: no overflow however absurd the duration
+    record_bytes = samples * RECORD_FLOATS_PER_JOINT * robot.dof * 8
+    available = available_memory_bytes()
+    if available is not None and record_bytes > available:
+        raise FdoPinError(source, f"{scenario.duration:g} s at dt = {scenario.dt:g} s is {_count(samples)} samples, whose "
+                                  f"record needs about {record_bytes / 2**30:.3g} GiB of memory; "
+                                  f"{available / 2**30:.3g} GiB are available")
+    substeps = scenario.substeps or automatic_substeps(scenario.mismatch.apply(robot), scenario.friction,
+                                                       scenario.q0, scenario.dt)
+    if samples * substeps > MAX_PLANT_SUBSTEPS:
+        raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} RK4 substeps = {samples * substeps:.3g} plant "
+                                  f"substeps, more than the {MAX_PLANT_SUBSTEPS:.0e} fdo-pin runs (days of wall time)")
+
+
+def _count(number: float) -> str:
+    """A count for a message: ``10,001`` up to 1e12, ``1e+300`` beyond."""
+    return f"{number:,.0f}" if number < 1e12 else f"{number:.3g}"

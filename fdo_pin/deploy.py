@@ -24,13 +24,14 @@ from .catalog import package_data_dir
 from .codegen import (
     GeneratedController,
     c_array_initializer,
+    c_comment,
     c_identifier,
     controller_prefix,
     generate_controller,
     generate_dynamics,
 )
 from .controllers import build_controller
-from .errors import FdoPinError
+from .errors import FdoPinError, OutputError
 from .gains import controller_values
 from .plant import automatic_substeps
 from .robot import Robot
@@ -72,7 +73,7 @@ def closed_loop_config(robot: Robot, scenario: Scenario, substeps: int) -> str:
         "CL_RMS_START": repr(scenario.rms_start), "CL_RMS_SAMPLES": str(scenario.rms_samples),
     }
     body = "\n".join(f"#define {key} {value}" for key, value in values.items())
-    return (f"/* Settings of the example closed loop: fdo-pin's `{scenario.name}` scenario for {robot.name}. */\n"
+    return (f"/* Settings of the example closed loop: fdo-pin's `{scenario.name}` scenario for {c_comment(robot.name)}. */\n"
             f"#ifndef CLOSED_LOOP_CONFIG_H\n#define CLOSED_LOOP_CONFIG_H\n{body}\n#endif\n")
 
 
@@ -100,6 +101,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
         scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=existing))
     except OSError as error:
         raise FdoPinError(folder, f"cannot write here ({error.strerror})") from None
+    written: list[Path] = []
     try:
         dynamics, paths = generate_dynamics(robot, scratch)
         generated: list[tuple[str, GeneratedController]] = []
@@ -125,11 +127,15 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
                                ("CMakeLists.txt.in", "CMakeLists.txt")):
             (scratch / name).write_text(_render(template, mapping))
         folder.mkdir(parents=True, exist_ok=True)
-        written = []
         for path in sorted(scratch.iterdir()):
             target = folder / path.name
             os.replace(path, target)
             written.append(target)
         return written
+    except OSError as error:  # a full disk: the scratch folder goes, and any file already moved in
+        for target in written:
+            target.unlink(missing_ok=True)
+        raise OutputError(folder, f"cannot write the generated code ({error.strerror or error}); "
+                                  "nothing was written") from None
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -9,7 +9,9 @@ symbolically.
 Equation of motion (equations.md eq. 2, nominal part): ``M(q) q̈ + C(q, q̇) q̇ + g(q) = τ`` with
 ``M`` including the armature on its diagonal and ``Ṁ − 2C`` skew-symmetric.
 
-:func:`dynamics_functions` returns named ``casadi.Function`` objects:
+:func:`dynamics_functions` returns named ``casadi.Function`` objects (each a :class:`CheckedFunction`:
+a wrong number of arguments, a wrong size or a non-finite number is refused with
+:class:`~fdo_pin.errors.FdoPinError` naming the input, never CasADi's ``RuntimeError``):
 
 ===========  ==================  ==========  =====================================
 name         inputs              output      meaning
@@ -25,12 +27,14 @@ name         inputs              output      meaning
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from .robot import Robot
+from .errors import FdoPinError
+from .robot import Robot, require_robot
 from .spatial import (
     SX,
     Force,
@@ -374,9 +378,73 @@ class Dynamics:
         return {name: function.n_instructions() for name, function in self.functions().items()}
 
 
-def _function(name: str, inputs: dict[str, SX], output_name: str, output: SX) -> ca.Function:
+class CheckedFunction(ca.Function):
+    """A CasADi Function whose call checks its arguments first, refusing bad ones with
+    :class:`~fdo_pin.errors.FdoPinError` (``M(q): needs 2 value(s), got 3``) instead of CasADi's
+    ``RuntimeError`` or ``NotImplementedError``.
+
+    Positional or keyword arguments, one per input. A numeric one (number, list, numpy array, DM)
+    must hold the input's number of values, as a flat vector or in the input's shape (or its
+    transpose), and with ``finite`` be finite; a symbolic one (SX, MX) must have that many entries.
+    It is still a ``casadi.Function`` (code generation, ``n_instructions``, calls inside other
+    expressions are unchanged).
+    """
+
+    def __init__(self, function: ca.Function, finite: bool = True) -> None:
+        super().__init__(function)
+        self.finite = finite
+        self._names = tuple(function.name_in())  # asked once: each CasADi query costs a Python round trip
+        self._label = f"{function.name()}({', '.join(self._names)})"
+        self._inputs = [(f"{function.name()}({name})", function.numel_in(i), (function.size1_in(i), function.size2_in(i)))
+                        for i, name in enumerate(self._names)]
+
+    def __call__(self, *args, **kwargs):
+        """Check the arguments (see the class docstring), then call the Function."""
+        if kwargs:
+            unknown = sorted(set(kwargs) - set(self._names))
+            if args or unknown:
+                raise FdoPinError(self._label, f"called with {len(args)} positional argument(s) and keyword(s) "
+                                               f"{sorted(kwargs)}")
+            for name, value in kwargs.items():
+                self._check(self._names.index(name), value)
+        elif len(args) != len(self._names):
+            raise FdoPinError(self._label, f"needs {len(self._names)} argument(s), got {len(args)}")
+        for index, value in enumerate(args):
+            self._check(index, value)
+        return super().__call__(*args, **kwargs)
+
+    def _check(self, index: int, value: object) -> None:
+        where, expected, shape = self._inputs[index]
+        if isinstance(value, (ca.SX, ca.MX)):
+            if value.numel() != expected:
+                raise FdoPinError(where, f"needs {expected} entries, got a {value.size1()}x{value.size2()} expression")
+            return
+        try:
+            array = np.asarray(value.full() if isinstance(value, ca.DM) else value, dtype=float)
+        except (TypeError, ValueError):
+            raise FdoPinError(where, f"must be {expected} number(s), got {type(value).__name__}") from None
+        if array.size != expected or (array.ndim > 1 and array.shape not in (shape, shape[::-1])):
+            raise FdoPinError(where, f"needs {expected} value(s), got {array.size} (shape {array.shape})")
+        if self.finite and not np.isfinite(array).all():
+            raise FdoPinError(where, f"is not finite: {array.ravel().tolist()}")
+
+
+_FUNCTION_NAME = re.compile(r"[A-Za-z](?:_?[A-Za-z0-9])*")  # what CasADi accepts as a Function name
+
+
+def check_function_name(name: str, where: str) -> str:
+    """``name`` if CasADi accepts it as a Function name (a letter, then letters, digits and single
+    underscores); else :class:`FdoPinError` naming ``where`` (see :func:`fdo_pin.codegen.c_identifier`)."""
+    if not isinstance(name, str) or not _FUNCTION_NAME.fullmatch(name) or name in ("null", "jac", "hess"):
+        raise FdoPinError(where, f"{name!r} is not a valid function name (a letter, then letters, digits and "
+                                 "single underscores)")
+    return name
+
+
+def _function(name: str, inputs: dict[str, SX], output_name: str, output: SX) -> CheckedFunction:
     """A named Function; ``ca.cse`` merges the subexpressions the recursions build twice."""
-    return ca.Function(name, list(inputs.values()), [ca.cse(ca.densify(output))], list(inputs), [output_name])
+    return CheckedFunction(ca.Function(name, list(inputs.values()), [ca.cse(ca.densify(output))], list(inputs),
+                                       [output_name]))
 
 
 def forward_dynamics_function(tree: TreeModel, method: str, name: str = "ddq") -> ca.Function:
@@ -390,8 +458,16 @@ def dynamics_functions(robot: Robot, forward_dynamics_method: str | None = None,
 
     ``forward_dynamics_method=None`` builds ddq both ways and keeps the one with fewer
     instructions (the solve up to about a dozen joints, ABA beyond; both agree with ``pin.aba``).
-    ``name_prefix`` prefixes each Function's name (the C symbol when generated).
+    ``name_prefix`` prefixes each Function's name (the C symbol when generated). A ``robot`` that is
+    not a :class:`~fdo_pin.robot.Robot`, an unknown method or a prefix CasADi refuses is refused
+    with :class:`~fdo_pin.errors.FdoPinError`.
     """
+    require_robot(robot)
+    if forward_dynamics_method not in (None, *FORWARD_DYNAMICS_METHODS):
+        raise FdoPinError(f"forward_dynamics_method {forward_dynamics_method!r}",
+                          f"unknown; choose from {', '.join(FORWARD_DYNAMICS_METHODS)} (or None for the smaller)")
+    if name_prefix:
+        check_function_name(name_prefix + "M", f"name_prefix {name_prefix!r}")
     tree = TreeModel.from_robot(robot)
     n = tree.dof
     q, v, a = SX.sym("q", n), SX.sym("v", n), SX.sym("a", n)

@@ -39,6 +39,23 @@ def _apply(values: dict, table: Mapping, controller: Controller, source: object)
             raise FdoPinError(source, f"[controller] unknown parameter {key!r}")
 
 
+def _check_sized_for_locked_joints(robot: Robot, controller: Controller, sidecar_values: Mapping) -> None:
+    """Refuse, saying why, a sidecar gain sized for the URDF's joints when joints are locked (the
+    sidecar's per-joint gains, e.g. the paper arm's fuzzy sets, then have the wrong length)."""
+    if not robot.locked:
+        return
+    for parameter in controller.layout.parameters:
+        value = sidecar_values.get(parameter.name)
+        size, needed = np.size(value), parameter.length(controller.dof)
+        if value is not None and size not in (1, needed):
+            raise FdoPinError(
+                robot.sidecar_path,
+                f"[controller] {parameter.name} has {size} values, sized for the URDF's joints; with "
+                f"{', '.join(robot.locked)} locked, {controller.name} on the {controller.dof} joint(s) left needs "
+                f"{needed}: give {parameter.name} for them in a --config [controller] table",
+            )
+
+
 def controller_values(
     robot: Robot, controller: Controller, control_period: float, overrides: Mapping | None = None,
     source: object = "config", where: OperatingRange | None = None,
@@ -50,6 +67,8 @@ def controller_values(
             raise FdoPinError(origin, "set the control period with the scenario's dt, not control_period")
     values: dict = dict(controller.default_values(design_point(robot, control_period, where)))
     _apply(values, robot.controller_defaults, controller, robot.sidecar_path)
+    before_overrides = dict(values)  # defaults and sidecar values, by identity below
     _apply(values, overrides or {}, controller, source)
+    _check_sized_for_locked_joints(robot, controller, {k: v for k, v in values.items() if v is before_overrides.get(k)})
     checked_source = source if overrides else (robot.sidecar_path or robot.urdf_path)
     return controller.check(values, checked_source)

@@ -12,14 +12,24 @@ A *target* is a URDF path or a name from :data:`fdo_pin.catalog.CATALOG`. Loadin
 
 Coordinates: fdo-pin uses one coordinate per joint, ``q ∈ R^n`` (rad or m). A continuous joint is
 an angle here; Pinocchio stores it as (cos θ, sin θ), and :meth:`Robot.pinocchio_q` maps between.
+
+What a URDF may say and what it may not (each refusal one line naming the file; each note one line,
+a :class:`~fdo_pin.errors.FdoPinWarning`) is listed in the README, "What is accepted and what is
+refused". In short: a URDF larger than :data:`MAX_URDF_BYTES` or with more than :data:`MAX_LINKS`
+links, swapped limits, a link heavier than :data:`MAX_LINK_MASS_KG` and a lock outside the joint's
+limits are refused; a 0 velocity or effort limit and equal position limits mean "not given" (as
+urdfdom reads a missing attribute) and a rotational inertia that breaks the triangle inequality or a
+mass below :data:`TINY_MASS_KG` is accepted, each with a note, because real URDFs have them.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 import os
 import tempfile
+import warnings
 import xml.etree.ElementTree as ElementTree
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -29,10 +39,18 @@ import numpy as np
 import pinocchio as pin
 
 from .catalog import CATALOG
-from .errors import FdoPinError
+from .errors import FdoPinError, FdoPinWarning
+from .files import read_regular_file
 from .sidecar import Sidecar, load_sidecar, sidecar_path_for
 
 SUPPORTED_URDF_JOINTS = {"revolute", "continuous", "prismatic", "fixed"}
+# Pinocchio's URDF builder takes time quadratic in the number of links (README, measured: 5,000
+# links 0.27 s, 10,000 1.7 s, 40,000 48 s); example-robot-data's largest URDF has 130 links, 211 kB.
+MAX_LINKS = 5000
+MAX_URDF_BYTES = 16 * 2**20
+MAX_LINK_MASS_KG = 1e5  # 100 t: no arm link weighs more; a 1e30 kg link is a unit error
+TINY_MASS_KG = 1e-9  # real URDFs use placeholder masses down to 1e-9 kg (so101), never below
+COORDINATE_BOUND = 1e8  # rad or m: a lock beyond it is refused (the controller step's INPUT_BOUND)
 
 # Pinocchio joint model -> fdo-pin joint kind. Anything else is refused.
 _JOINT_KINDS = {
@@ -108,9 +126,31 @@ class Robot:
         return np.triu(upper) + np.triu(upper, 1).T
 
 
+def require_robot(robot: object) -> Robot:
+    """``robot`` if it is a :class:`Robot`; else :class:`FdoPinError` saying how to get one."""
+    if not isinstance(robot, Robot):
+        raise FdoPinError(f"robot {robot!r:.60}", f"is a {type(robot).__name__}, not a Robot: load one with "
+                                                   "fdo_pin.robot.load_robot(path or name)")
+    return robot
+
+
 def resolve_target(target: str | os.PathLike) -> tuple[str, Path, dict[str, float], tuple[str, str] | None]:
-    """``(name, urdf_path, default_locks, chain)`` for a catalog name or a URDF path."""
+    """``(name, urdf_path, default_locks, chain)`` for a catalog name or a URDF path.
+
+    Anything else (``None``, a number, bytes, URDF text instead of a path, an empty name) is refused
+    with :class:`FdoPinError`.
+    """
+    if not isinstance(target, (str, os.PathLike)):
+        raise FdoPinError(f"target {target!r:.60}", "not a URDF path or robot name "
+                                                     f"(expected str or os.PathLike, got {type(target).__name__})")
     text = os.fspath(target)
+    if not isinstance(text, str):
+        raise FdoPinError(f"target {target!r:.60}", "a path given as bytes; give it as str")
+    if not text.strip():
+        raise FdoPinError("target ''", "empty: give a URDF path or a robot name")
+    if text.lstrip().startswith("<"):
+        raise FdoPinError(f"target {text.strip()[:40]!r}...", "is URDF text, not a path: write it to a .urdf file and "
+                                                               "give its path (logs attach the file; its sidecar sits beside it)")
     if text in CATALOG:
         entry = CATALOG[text]
         return entry.name, entry.urdf_path, dict(entry.default_locks), entry.chain
@@ -133,7 +173,8 @@ def load_robot(
     (see :func:`chain_locks`).
     """
     name, urdf_path, catalog_locks, catalog_chain = resolve_target(target)
-    chain = chain or catalog_chain
+    lock = _checked_locks(lock)
+    chain = _checked_chain(chain) or catalog_chain
     root = _parse_urdf_xml(urdf_path)
     mimics = _check_urdf_xml(urdf_path, root)
     sidecar_path = sidecar_path_for(urdf_path)
@@ -144,13 +185,10 @@ def load_robot(
     locks = chain_locks(urdf_path, root, full_model, chain) if chain else {}
     locks.update(catalog_locks)
     locks.update(sidecar.lock)
-    locks.update(lock or {})
-    for joint_name in locks:
-        if joint_name not in joint_names:
-            source = sidecar_path if joint_name in sidecar.lock else urdf_path
-            raise FdoPinError(
-                source, f"cannot lock joint {joint_name!r}: no such movable joint (movable: {', '.join(joint_names)})"
-            )
+    locks.update(lock)
+    for joint_name, value in locks.items():
+        source = sidecar_path if joint_name in sidecar.lock and joint_name not in lock else urdf_path
+        _check_lock(full_model, joint_names, joint_name, value, source)
     for follower, leader in mimics.items():
         if follower not in locks:
             raise FdoPinError(
@@ -160,6 +198,47 @@ def load_robot(
             )
     model = _lock_joints(full_model, locks)
     return _finish_robot(name, urdf_path, sidecar, model, locks, joint_names, chain)
+
+
+def _checked_locks(lock: Mapping[str, float] | None) -> dict[str, float]:
+    """``lock`` as ``{joint name: float}``: a mapping of names to finite real numbers, or refused."""
+    if lock is None:
+        return {}
+    if not isinstance(lock, Mapping):
+        raise FdoPinError(f"lock {lock!r:.60}", f"must be a mapping joint name -> value, got {type(lock).__name__}")
+    checked = {}
+    for joint_name, value in lock.items():
+        if not isinstance(joint_name, str):
+            raise FdoPinError(f"lock {joint_name!r}", "a joint name must be a str")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+            raise FdoPinError(f"lock {joint_name!r}", f"the value must be a finite number (rad or m), got {value!r}")
+        checked[joint_name] = float(value)
+    return checked
+
+
+def _checked_chain(chain: tuple[str, str] | None) -> tuple[str, str] | None:
+    """``chain`` as ``(base_link, tip_link)``, or refused."""
+    if chain is None:
+        return None
+    pair = tuple(chain) if isinstance(chain, (tuple, list)) else ()
+    if len(pair) != 2 or not all(isinstance(link, str) for link in pair):
+        raise FdoPinError(f"chain {chain!r:.60}", "must be a pair (base_link, tip_link) of link names")
+    return pair
+
+
+def _check_lock(model: pin.Model, joint_names: list[str], joint_name: str, value: float, source: Path) -> None:
+    """Refuse locking an unknown joint, or a joint outside its position limits (or beyond ±1e8)."""
+    if joint_name not in joint_names:
+        raise FdoPinError(
+            source, f"cannot lock joint {joint_name!r}: no such movable joint (movable: {', '.join(joint_names)})"
+        )
+    joint = model.joints[model.getJointId(joint_name)]
+    low, high = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+    bounded = joint.nq == 1 and math.isfinite(low) and math.isfinite(high) and low < high
+    if bounded and not low <= value <= high:
+        raise FdoPinError(source, f"cannot lock joint {joint_name!r} at {value:g}: outside its limits [{low:g}, {high:g}]")
+    if abs(value) > COORDINATE_BOUND:
+        raise FdoPinError(source, f"cannot lock joint {joint_name!r} at {value:g}: beyond ±{COORDINATE_BOUND:g}")
 
 
 def chain_locks(urdf_path: Path, root: ElementTree.Element, model: pin.Model, chain: tuple[str, str]) -> dict[str, float]:
@@ -195,14 +274,11 @@ def chain_locks(urdf_path: Path, root: ElementTree.Element, model: pin.Model, ch
 
 
 def _parse_urdf_xml(path: Path) -> ElementTree.Element:
-    if not path.exists():
-        raise FdoPinError(path, "no such file")
-    if path.is_dir():
-        raise FdoPinError(path, "is a directory, not a URDF file")
+    data = read_regular_file(path, MAX_URDF_BYTES, "a URDF")
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        raise FdoPinError(path, f"cannot read ({error.__class__.__name__}: {error})") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise FdoPinError(path, f"not UTF-8 text ({error})") from None
     if not text.strip():
         raise FdoPinError(path, "empty file")
     try:
@@ -211,8 +287,12 @@ def _parse_urdf_xml(path: Path) -> ElementTree.Element:
         raise FdoPinError(path, f"malformed XML ({error})") from None
     if root.tag != "robot":
         raise FdoPinError(path, f"not a URDF: root element is <{root.tag}>, expected <robot>")
-    if not root.findall("link"):
+    links = len(root.findall("link"))
+    if not links:
         raise FdoPinError(path, "URDF has no <link> elements")
+    if links > MAX_LINKS:
+        raise FdoPinError(path, f"{links} links, more than the {MAX_LINKS} fdo-pin builds (Pinocchio's URDF builder "
+                                "takes time quadratic in the links: 40,000 take 48 s)")
     return root
 
 
@@ -229,8 +309,10 @@ def _floats(path: Path, where: str, text: str | None, count: int) -> np.ndarray:
 
 
 def _check_urdf_xml(path: Path, root: ElementTree.Element) -> dict[str, str]:
-    """Refuse what Pinocchio would accept silently; return the mimic joints (follower -> leader)."""
+    """Refuse what Pinocchio would accept silently, note what is odd but found in real URDFs (one
+    :class:`FdoPinWarning` line per kind); return the mimic joints (follower -> leader)."""
     mimics: dict[str, str] = {}
+    unset: dict[str, list[str]] = {"position": [], "velocity": [], "effort": []}
     for joint in root.findall("joint"):
         joint_name = joint.get("name", "?")
         kind = joint.get("type", "")
@@ -250,6 +332,11 @@ def _check_urdf_xml(path: Path, root: ElementTree.Element) -> dict[str, str]:
         mimic = joint.find("mimic")
         if mimic is not None and kind != "fixed":
             mimics[joint_name] = mimic.get("joint", "?")
+        limit = joint.find("limit")
+        if kind != "fixed" and limit is not None:
+            _check_limits(path, joint_name, kind, limit, unset)
+    masses: dict[str, float] = {}
+    triangle: dict[str, float] = {}
     for link in root.findall("link"):
         inertial = link.find("inertial")
         if inertial is None:
@@ -259,6 +346,11 @@ def _check_urdf_xml(path: Path, root: ElementTree.Element) -> dict[str, str]:
         mass = _floats(path, f"link {link_name!r} <mass>", None if mass_element is None else mass_element.get("value"), 1)[0]
         if mass < 0:
             raise FdoPinError(path, f"link {link_name!r} has negative mass {mass:g} kg")
+        if mass > MAX_LINK_MASS_KG:
+            raise FdoPinError(path, f"link {link_name!r} has mass {mass:g} kg, more than {MAX_LINK_MASS_KG:g} kg "
+                                    "(no arm link weighs that: check the units)")
+        if 0 < mass < TINY_MASS_KG:
+            masses[link_name] = mass
         inertia_element = inertial.find("inertia")
         if inertia_element is None:
             continue
@@ -278,7 +370,49 @@ def _check_urdf_xml(path: Path, root: ElementTree.Element) -> dict[str, str]:
         point_mass = not inertia.any()
         if mass == 0 and not point_mass:
             raise FdoPinError(path, f"link {link_name!r} has zero mass but a non-zero inertia")
+        excess = eigenvalues[2] - eigenvalues[0] - eigenvalues[1]
+        if excess > 1e-9 * eigenvalues[2]:
+            triangle[link_name] = excess / eigenvalues[2]
+    _note_oddities(path, unset, masses, triangle)
     return mimics
+
+
+def _check_limits(path: Path, joint_name: str, kind: str, limit: ElementTree.Element,
+                  unset: dict[str, list[str]]) -> None:
+    """Refuse swapped position limits; collect in ``unset`` the limits a URDF leaves out by writing 0
+    (velocity, effort) or lower = upper (position), as urdfdom reads a missing attribute."""
+    values = {key: _floats(path, f"joint {joint_name!r} <limit> {key}", limit.get(key), 1)[0]
+              for key in ("lower", "upper", "velocity", "effort") if limit.get(key) is not None}
+    if kind != "continuous" and "lower" in values and "upper" in values:
+        if values["lower"] > values["upper"]:
+            raise FdoPinError(path, f"joint {joint_name!r} has lower limit {values['lower']:g} above its upper "
+                                    f"limit {values['upper']:g} (swapped?)")
+        if values["lower"] == values["upper"]:
+            unset["position"].append(joint_name)
+    for key in ("velocity", "effort"):
+        if values.get(key) == 0:
+            unset[key].append(joint_name)
+
+
+def _note_oddities(path: Path, unset: dict[str, list[str]], masses: dict[str, float],
+                   triangle: dict[str, float]) -> None:
+    """One note per kind of odd-but-real URDF content (see the module docstring)."""
+    forms = {"position": "lower = upper", "velocity": 'velocity="0"', "effort": 'effort="0"'}
+    parts = [f"{forms[key]} on {', '.join(joints)}" for key, joints in unset.items() if joints]
+    if parts:
+        _note(path, f"{'; '.join(parts)}: read as no limit (a missing attribute reads as 0 in urdfdom too)")
+    if masses:
+        _note(path, f"link(s) {', '.join(f'{name!r} ({mass:g} kg)' for name, mass in masses.items())} lighter than "
+                    f"{TINY_MASS_KG:g} kg: accepted as a placeholder mass; check the units (0 means massless)")
+    if triangle:
+        worst = max(triangle, key=triangle.get)
+        _note(path, f"rotational inertia of link(s) {', '.join(map(repr, triangle))} breaks the triangle inequality "
+                    f"(largest principal moment > sum of the others, by {100 * triangle[worst]:.0f} % of it on "
+                    f"{worst!r}): physically impossible, accepted as real URDFs have it (PR2, Romeo)")
+
+
+def _note(path: Path, text: str) -> None:
+    warnings.warn(f"{path}: {text}", FdoPinWarning, stacklevel=5)  # at load_robot's caller
 
 
 @contextlib.contextmanager
@@ -405,7 +539,17 @@ def _check_mass_matrix(robot: Robot) -> None:
             raise FdoPinError(robot.urdf_path, "the mass matrix is not finite (check masses and inertias)")
         eigenvalues, vectors = np.linalg.eigh(mass_matrix)
         if eigenvalues[0] <= 1e-12 * max(1.0, eigenvalues[-1]):
-            joint = robot.joint_names[int(np.argmax(np.abs(vectors[:, 0])))]
+            weakest = int(np.argmax(np.abs(vectors[:, 0])))
+            joint, diagonal = robot.joint_names[weakest], np.diag(mass_matrix)
+            if diagonal[weakest] > 1e-12 * max(1.0, float(np.max(diagonal))):
+                involved = [robot.joint_names[i] for i in np.flatnonzero(np.abs(vectors[:, 0]) > 0.1)]
+                raise FdoPinError(
+                    robot.urdf_path,
+                    f"the mass matrix is singular or ill-conditioned (eigenvalues {eigenvalues[0]:.3g} to "
+                    f"{eigenvalues[-1]:.3g} kg·m², beyond a 1e12 ratio): moving {', '.join(map(repr, involved))} "
+                    "together moves next to no inertia; check for repeated joint axes, and the masses, inertias "
+                    "and their units",
+                )
             raise FdoPinError(
                 robot.urdf_path,
                 f"the mass matrix is not positive definite (joint {joint!r} moves no mass or inertia; "

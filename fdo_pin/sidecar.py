@@ -6,8 +6,8 @@
     armature = [5.0, 5.0]       # rotor inertia reflected to the joint, kg·m² (kg for prismatic)
     viscous_friction = 2.0      # N·m·s/rad (N·s/m)
     coulomb_friction = 1.0      # N·m (N)
-    effort_limit = 100.0        # N·m (N), overrides the URDF's effort limit
-    velocity_limit = 3.0        # rad/s (m/s), overrides the URDF's velocity limit
+    effort_limit = 100.0        # N·m (N), overrides the URDF's effort limit; inf = no limit
+    velocity_limit = 3.0        # rad/s (m/s), overrides the URDF's velocity limit; inf = no limit
 
     [world]
     gravity = [0.0, 0.0, -9.8]  # m/s² in the base frame (default: Pinocchio's (0, 0, -9.81))
@@ -18,7 +18,10 @@
     [controller]                # default gains: a key applies to every controller that has it,
     kp = 400.0                  # [controller.<name>] to one (see fdo_pin.controllers)
 
-Every field is validated here, once; the values inside fdo-pin are trusted.
+Every field is validated here, once; the values inside fdo-pin are trusted. A limit is positive or
+``inf`` ("no limit"), never 0: a URDF's ``velocity="0"`` / ``effort="0"`` is read as "not given"
+(urdfdom reads a missing attribute as 0, so the two cannot be told apart, and example-robot-data's
+double pendulum writes them), with a note; this file is fdo-pin's own, so it says ``inf``.
 """
 
 from __future__ import annotations
@@ -33,13 +36,13 @@ import numpy as np
 from .errors import FdoPinError
 from .tomlfile import read_tables
 
-# key -> (smallest allowed value, whether the bound is strict)
+# key -> (smallest allowed value, whether the bound is strict, whether +inf means "no limit")
 _JOINT_FIELDS = {
-    "armature": (0.0, False),
-    "viscous_friction": (0.0, False),
-    "coulomb_friction": (0.0, False),
-    "effort_limit": (0.0, True),
-    "velocity_limit": (0.0, True),
+    "armature": (0.0, False, False),
+    "viscous_friction": (0.0, False, False),
+    "coulomb_friction": (0.0, False, False),
+    "effort_limit": (0.0, True, True),
+    "velocity_limit": (0.0, True, True),
 }
 _SECTIONS = {"joints", "world", "lock", "controller"}
 
@@ -88,12 +91,13 @@ def _number(path: Path, where: str, value: Any) -> float:
 
 
 def _joint_field(path: Path, key: str, value: Any) -> float | list[float]:
-    low, strict = _JOINT_FIELDS[key]
+    low, strict, unlimited = _JOINT_FIELDS[key]
     values = value if isinstance(value, list) else [value]
-    numbers = [_number(path, f"[joints] {key}", v) for v in values]
+    numbers = [math.inf if unlimited and v == math.inf else _number(path, f"[joints] {key}", v) for v in values]
     for number in numbers:
         if number < low or (strict and number == low):
             relation = "positive" if strict else "non-negative"
+            relation += " (inf for no limit)" if unlimited else ""
             raise FdoPinError(path, f"[joints] {key} must be {relation}, got {number!r}")
     return numbers if isinstance(value, list) else numbers[0]
 

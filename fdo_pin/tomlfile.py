@@ -7,6 +7,7 @@ from collections.abc import Collection
 from pathlib import Path
 
 from .errors import FdoPinError
+from .files import read_regular_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -20,15 +21,7 @@ def read_tables(path: Path, sections: Collection[str]) -> dict[str, dict]:
     """``section -> table`` of the TOML file ``path``; every top-level key must be one of ``sections``
     and hold a table. A path that is not a readable regular file, or not UTF-8 TOML, is refused in
     one line naming it."""
-    if path.is_dir() or (path.exists() and not path.is_file()):
-        raise FdoPinError(path, "is not a regular file")
-    try:
-        with path.open("rb") as handle:
-            data = handle.read(MAX_BYTES + 1)
-    except OSError as error:
-        raise FdoPinError(path, f"cannot be read ({error.strerror or error})") from None
-    if len(data) > MAX_BYTES:
-        raise FdoPinError(path, f"is larger than {MAX_BYTES} bytes; not a fdo-pin TOML file")
+    data = read_regular_file(path, MAX_BYTES, "a sidecar or config")
     try:
         document = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:

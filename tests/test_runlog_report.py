@@ -133,15 +133,23 @@ def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsy
     assert "truncated" in captured.err and captured.err.count("\n") == 1
 
 
-def test_a_damaged_chunk_ends_what_is_read(runs, tmp_path):
-    _, path = runs["fdo-ntsmc"]
+def test_a_damaged_chunk_is_skipped_naming_the_lost_span_and_the_rest_is_kept(runs, tmp_path, capsys):
+    outcome, path = runs["fdo-ntsmc"]
     offsets = chunk_offsets(path)
     data = bytearray(path.read_bytes())
     data[offsets[3] + 120] ^= 0xFF  # inside chunk 3's compressed records (samples 500-749)
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(bytes(data))
     record = read_run_log(damaged)
-    assert record.truncated and record.t.size == 500
+    assert record.notes == (f"{damaged}: 1 damaged chunk(s) or record(s) skipped; samples lost: t = 0.500 to "
+                            "0.749 s; the rest is kept",)
+    kept = np.r_[0:500, 750:2001]
+    assert not record.truncated and record.status == "complete" and record.lost_spans_s == ((0.5, 0.749),)
+    assert np.array_equal(record.signals["q"], outcome.record.signals["q"][kept])
+    assert cli(["report", str(damaged), "--json"]) == 1  # the log no longer holds the whole run
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)[0]["lost_spans_s"] == [[0.5, 0.749]]
+    assert captured.err.count("\n") == 1 and "t = 0.500 to 0.749 s" in captured.err
 
 
 def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, capsys):
@@ -256,7 +264,7 @@ def test_log_options_of_a_run_command(tmp_path):
     quiet = run_log_for(parser.parse_args(["--no-log", "--log-dir", str(tmp_path)]), "paper_2dof", "pd")
     assert quiet.sinks == [] and quiet.paths() is None and list(tmp_path.iterdir()) == []
     logged = run_log_for(parser.parse_args(["--log-dir", str(tmp_path / "runs")]), "paper_2dof", "pd")
-    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.sinks[0].writers) == 2
+    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.guard.writers) == 2
 
 
 SPECIAL = np.array([np.nan, -np.nan, np.inf, -np.inf, -0.0, 5e-324, -1.7976931348623157e308, np.pi])

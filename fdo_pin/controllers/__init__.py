@@ -6,13 +6,13 @@ Adding a controller means one law file and one registry line below (an observer 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from ..dynamics import TreeModel
+from ..dynamics import CheckedFunction, TreeModel, check_function_name
 from ..errors import FdoPinError
 from ..observers import OBSERVERS
 from ..parameters import Parameter
-from ..robot import Robot
+from ..robot import Robot, require_robot
 from .adaptive_ntsmc import AdaptiveNTSMC
 from .base import Controller, DesignPoint, Law, LawInputs, LawTorque, build_step
 from .computed_torque import ComputedTorque
@@ -51,10 +51,20 @@ def controller_spec(name: str) -> ControllerSpec:
 def build_controller(
     robot: Robot, name: str, rule_base: str | None = None, function_name: str | None = None
 ) -> Controller:
-    """Build controller ``name`` over ``robot``'s nominal model (see :data:`REGISTRY`)."""
+    """Build controller ``name`` over ``robot``'s nominal model (see :data:`REGISTRY`).
+
+    Its ``step`` is a :class:`~fdo_pin.dynamics.CheckedFunction`: arguments of the wrong size are
+    refused with :class:`~fdo_pin.errors.FdoPinError`; non-finite values are the step's own business
+    (status 1, zero torque). A ``robot`` that is not a Robot, an unknown name or rule base, or a
+    ``function_name`` CasADi refuses is refused the same way.
+    """
+    require_robot(robot)
     spec = controller_spec(name)
+    if function_name is not None:
+        check_function_name(function_name, f"function_name {function_name!r}")
     observer = OBSERVERS[spec.observer].for_robot(robot.dof, rule_base) if spec.observer else None
-    return build_step(name, TreeModel.from_robot(robot), spec.law, observer, function_name)
+    controller = build_step(name, TreeModel.from_robot(robot), spec.law, observer, function_name)
+    return replace(controller, step=CheckedFunction(controller.step, finite=False))
 
 
 def parameter_catalog(dof: int) -> dict[str, Parameter]:

@@ -18,7 +18,7 @@ from ..errors import FdoPinError
 from ..output import EXIT_FAILED, EXIT_OK, add_json_argument, emit
 from .log_files import RunLog, no_run_log, open_run_log
 from .reader import COMPLETE, read_run_log
-from .replay import mcap_to_rrd, open_viewer
+from .replay import mcap_to_rrd, open_viewer, print_notes
 from .report import comparison_table, log_summary
 
 DEFAULT_LOG_DIR = Path("logs")
@@ -47,15 +47,14 @@ def _label(path: Path, paths: list[Path]) -> str:
 def command_report(args: argparse.Namespace) -> int:
     """Recompute each log's summary from the log alone; compare several in one table.
 
-    Exit status 1 when a log records a run that did not complete (stopped, incomplete, truncated).
+    Exit status 1 when a log records a run that did not complete (stopped, incomplete, truncated)
+    or lost samples to damage.
     """
     paths = [Path(p) for p in args.logs]
     records = [read_run_log(path) for path in paths]
     summaries = [log_summary(record) for record in records]
-    for record in records:
-        if record.truncated:
-            print(f"fdo-pin: {record.path}: truncated log (no end record); the report covers the "
-                  f"recovered {record.recovered_until_s:.3f} s", file=sys.stderr)
+    for record in records:  # after every refusal: a refused command prints one line only
+        print_notes(record)
     if args.png is not None:
         from .figures import write_figures
 
@@ -65,7 +64,8 @@ def command_report(args: argparse.Namespace) -> int:
         for written in write_figures(records, labels, args.png):
             print(f"wrote {written}", file=sys.stderr)
     emit(args.json, summaries, lambda: comparison_table(summaries, [_label(path, paths) for path in paths]))
-    return EXIT_OK if all(summary["status"] == COMPLETE for summary in summaries) else EXIT_FAILED
+    whole = all(summary["status"] == COMPLETE and not summary["lost_spans_s"] for summary in summaries)
+    return EXIT_OK if whole else EXIT_FAILED
 
 
 def command_replay(args: argparse.Namespace) -> int:
@@ -80,7 +80,7 @@ def command_replay(args: argparse.Namespace) -> int:
         raise FdoPinError(log, "--save converts an .mcap run log (this is not one)")
     if args.save.suffix != ".rrd":
         raise FdoPinError(args.save, "--save needs a .rrd file name")
-    mcap_to_rrd(log, args.save)
+    print_notes(mcap_to_rrd(log, args.save))
     emit(args.json, {"mcap": str(log), "rrd": str(args.save)}, f"wrote {args.save}")
     return EXIT_OK
 

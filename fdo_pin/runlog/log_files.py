@@ -9,6 +9,14 @@ an existing log is never overwritten; when the name is taken a suffix ``-2``, ``
 Use the returned :class:`RunLog` as a context manager around the run: a log whose sink never began
 (the run failed validation first) is removed; one that began but was not ended is ended
 ``incomplete``.
+
+A full disk never costs the run (:class:`_DiskGuard`): before each batch the free space is checked,
+and below :data:`LOW_SPACE_BYTES` both files are closed there, whole, with the status
+``incomplete: logging stopped at t = ... s: ...``, while the simulation goes on to its end. If a
+write fails all the same (another process filled the disk), the MCAP record is cut back to its last
+complete chunk and ended there, marked incomplete when that still fits (:meth:`McapWriter.salvage`),
+and a ``.rrd`` view that cannot be finished is removed (``fdo-pin replay LOG.mcap --save`` rebuilds
+it). Either way :attr:`RunLog.problem` says what happened, in one line.
 """
 
 from __future__ import annotations
@@ -20,14 +28,88 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
 
 from ..errors import FdoPinError
-from .batching import BatchingSink
+from .batching import BatchingSink, BatchWriter, SampleBatch
 from .mcap_log import McapWriter
 from .rerun_log import RerunWriter
 
+if TYPE_CHECKING:
+    from ..simulate import RunInfo
+
 MIN_FREE_BYTES = 64 * 2**20
+LOW_SPACE_BYTES = 8 * 2**20  # a log stops below this much free space: room to close both files whole
 _UNSAFE_IN_NAMES = re.compile(r"[^A-Za-z0-9._-]+")
+# what a log writer raises when the disk fails it: McapWriter's one-line error, an OSError from a
+# buffered close, rerun's "File-writer thread shut down prematurely" (a RuntimeError from its flush)
+_WRITE_FAILURES = (OSError, FdoPinError, RuntimeError)
+
+
+class _DiskGuard:
+    """The run's log writers behind one :class:`~fdo_pin.runlog.batching.BatchWriter` that a full disk
+    never turns into a lost run (see the module docstring); :attr:`problem` says what happened."""
+
+    def __init__(self, folder: Path, writers: list[BatchWriter]) -> None:
+        self.folder = folder
+        self.writers = writers
+        self.problem: str | None = None
+        self._until_s = 0.0  # simulation time of the last sample written
+
+    def open(self, info: RunInfo) -> None:
+        """Open every writer (a failure here refuses the run, before it starts)."""
+        for writer in self.writers:
+            writer.open(info)
+
+    def write_batch(self, batch: SampleBatch) -> None:
+        """Write ``batch`` through every writer unless the log has stopped; stop it on low space or a failure."""
+        if self.problem is not None:
+            return
+        free = shutil.disk_usage(self.folder).free
+        if free < LOW_SPACE_BYTES:
+            self._close(f"incomplete: logging stopped at t = {self._until_s:.3f} s: only {free / 2**20:.1f} MiB "
+                        f"free on {self.folder}", f"only {free / 2**20:.1f} MiB free")
+            return
+        try:
+            for writer in self.writers:
+                writer.write_batch(batch)
+        except _WRITE_FAILURES as error:
+            self._close(f"incomplete: a write failed at t = {self._until_s:.3f} s", _reason(error))
+            return
+        self._until_s = float(batch.stamps_ns[-1]) / 1e9
+
+    def close(self, status: str) -> None:
+        """Close every writer with the run's ``status`` (unless the log already stopped)."""
+        if self.problem is None:
+            self._close(status, None)
+
+    def _close(self, status: str, reason: str | None) -> None:
+        """Close each writer with ``status``; salvage one that fails; set :attr:`problem` if anything went wrong."""
+        lost = []
+        for writer in self.writers:
+            try:
+                writer.close(status)
+            except _WRITE_FAILURES as error:
+                reason = reason or _reason(error)
+                lost.append(_salvage(writer, status))
+        if reason is None:
+            return
+        kept = f"the record is kept up to t = {self._until_s:.3f} s, marked incomplete"
+        self.problem = "; ".join([f"logging stopped: {reason}", *(lost or [kept])])
+
+
+def _reason(error: BaseException) -> str:
+    return getattr(error, "problem", None) or getattr(error, "strerror", None) or str(error)
+
+
+def _salvage(writer: BatchWriter, status: str) -> str:
+    """Make what can be made of a writer whose close failed; say what is left."""
+    if isinstance(writer, McapWriter):
+        if writer.salvage(status):
+            return "the record is cut back to its last complete chunk and marked incomplete"
+        return "the record is cut back to its last complete chunk (no room to mark it: it reads as truncated)"
+    writer.path.unlink(missing_ok=True)
+    return f"the view {writer.path.name} could not be finished and was removed (replay --save rebuilds it)"
 
 
 @dataclass
@@ -37,12 +119,20 @@ class RunLog:
     mcap_path: Path | None
     rrd_path: Path | None
     sinks: list[BatchingSink] = field(default_factory=list)
+    guard: _DiskGuard | None = None
+
+    @property
+    def problem(self) -> str | None:
+        """What went wrong with the log files during the run (a full disk), in one line, or ``None``."""
+        return None if self.guard is None else self.guard.problem
 
     def paths(self) -> dict[str, str | None] | None:
-        """``{"mcap": path, "rrd": path or None}`` for a run's JSON summary; ``None`` when not logging."""
+        """``{"mcap": path, "rrd": path or None}`` for a run's JSON summary (a removed ``.rrd`` is
+        ``None``); ``None`` when not logging."""
         if self.mcap_path is None:
             return None
-        return {"mcap": str(self.mcap_path), "rrd": None if self.rrd_path is None else str(self.rrd_path)}
+        rrd = self.rrd_path if self.rrd_path is not None and self.rrd_path.exists() else None
+        return {"mcap": str(self.mcap_path), "rrd": None if rrd is None else str(rrd)}
 
     def __enter__(self) -> RunLog:
         return self
@@ -51,7 +141,7 @@ class RunLog:
                  traceback: TracebackType | None) -> None:
         for sink in self.sinks:
             if not sink.started:
-                for writer in sink.writers:
+                for writer in self.guard.writers:
                     writer.path.unlink(missing_ok=True)
             elif not sink.ended:
                 sink.end(f"incomplete: {type(error).__name__ if error else 'not ended'}")
@@ -125,4 +215,5 @@ def open_run_log(folder: Path, robot_name: str, controller: str, rrd: bool = Tru
     writers = [McapWriter(paths[0])]
     if rrd:
         writers.append(RerunWriter(paths[1]))
-    return RunLog(paths[0], paths[1] if rrd else None, [BatchingSink(*writers)])  # one copy of each sample
+    guard = _DiskGuard(folder, writers)
+    return RunLog(paths[0], paths[1] if rrd else None, [BatchingSink(guard)], guard)  # one copy of each sample

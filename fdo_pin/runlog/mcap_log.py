@@ -13,20 +13,25 @@ Layout (see :mod:`fdo_pin.runlog.schema` for the topics and metadata):
 3. at the end (also after Ctrl-C or an error) the :data:`~fdo_pin.runlog.schema.STATUS_METADATA`
    record, then the summary section (schemas, channels, statistics, chunk/attachment/metadata
    indexes) and the footer.
+
+Both metadata records carry a checksum (:mod:`fdo_pin.runlog.integrity`). When a write fails (a full
+disk), :meth:`McapWriter.salvage` cuts the file back to its last complete chunk and ends it there.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import struct
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Statistics
-from mcap.writer import CompressionType, Writer
+from mcap.records import DataEnd, Footer, Metadata, Statistics
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 try:  # private module of the mcap package: used only if it looks as expected (see _bulk_internals)
     from mcap._chunk_builder import ChunkBuilder
@@ -36,6 +41,7 @@ except ImportError:  # pragma: no cover - another mcap version: messages go one 
 from .. import __version__
 from ..errors import FdoPinError
 from .batching import SampleBatch
+from .integrity import seal
 from .cdr import (
     JOINT_STATE_SCHEMA,
     JOINT_STATE_SCHEMA_NAME,
@@ -89,6 +95,7 @@ class McapWriter:
         self._samples = 0
         self._end_time_s = 0.0
         self._bulk_chunks: tuple[Any, Statistics] | None = None
+        self._complete_size = 0  # bytes up to the end of the last complete chunk (and its indexes)
 
     bulk = True  # lay each batch's chunk out at once with numpy (False: Writer.add_message per message)
 
@@ -107,7 +114,7 @@ class McapWriter:
         self._file = open(self.path, "wb")
         writer = self._writer = Writer(self._file, chunk_size=_NO_AUTOMATIC_CHUNKS, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library=f"fdo-pin {__version__}")
-        writer.add_metadata(RUN_METADATA, encode_metadata(run_metadata(info)))
+        writer.add_metadata(RUN_METADATA, seal(encode_metadata(run_metadata(info))))
         for path in [robot.urdf_path] + ([robot.sidecar_path] if robot.sidecar_path else []):
             media_type = _MEDIA_TYPES.get(path.suffix, "text/plain")
             writer.add_attachment(path.stat().st_mtime_ns, 0, path.name, media_type, path.read_bytes())
@@ -135,6 +142,7 @@ class McapWriter:
         for sequence, (topic, message) in enumerate(latched):
             writer.add_message(self._channels[topic], 0, message, 0, sequence)
         writer.flush()
+        self._complete_size = self._file.tell()
         self._bulk_chunks = _bulk_internals(writer) if self.bulk else None
 
     def write_batch(self, batch: SampleBatch) -> None:
@@ -159,6 +167,7 @@ class McapWriter:
                     for channel, messages in encoded:
                         writer.add_message(channel, stamp, messages[row], stamp, sequence)
             writer.flush()  # the chunk (compressed, CRC, chunk index) and its message indexes
+        self._complete_size = self._file.tell()
         self._samples += batch.size
         self._end_time_s = float(stamps[-1]) / 1e9
 
@@ -168,13 +177,35 @@ class McapWriter:
             return
         try:
             with os_errors_as_fdo_pin_errors(self.path):
-                self._writer.add_metadata(STATUS_METADATA, encode_metadata({
-                    "status": status, "samples": self._samples, "end_time_s": self._end_time_s,
-                }))
+                self._writer.add_metadata(STATUS_METADATA, self._status_record(status))
                 self._writer.finish()
         finally:
             self._file.close()
             self._file = None
+
+    def _status_record(self, status: str) -> dict[str, str]:
+        return seal(encode_metadata({"status": status, "samples": self._samples, "end_time_s": self._end_time_s}))
+
+    def salvage(self, status: str) -> bool:
+        """After a failed write: close the file, cut it back to its last complete chunk and end it there
+        with the status record and a footer (no summary section; a valid MCAP). ``False`` when even
+        that does not fit: the file then ends at its last complete chunk (read as truncated)."""
+        if self._file is not None:
+            with contextlib.suppress(OSError):  # what is still buffered cannot be written either
+                self._file.close()
+            self._file = None
+        os.truncate(self.path, self._complete_size)
+        ending = RecordBuilder()
+        Metadata(STATUS_METADATA, self._status_record(status)).write(ending)
+        DataEnd(0).write(ending)
+        Footer(0, 0, 0).write(ending)
+        try:
+            with open(self.path, "ab") as tail:
+                tail.write(ending.end() + MCAP0_MAGIC)
+        except OSError:
+            os.truncate(self.path, self._complete_size)
+            return False
+        return True
 
     def _discard(self) -> None:
         if self._file is not None:

@@ -2,24 +2,36 @@
 
 The file is read front to back (no need for its summary section or footer): the metadata and
 attachment records, then each chunk, decompressed and CRC-checked. A file that ends early (the
-process was killed) or whose last chunk is damaged yields every complete chunk before that point,
-with ``truncated`` set. The signals are exactly the float64 values the simulator produced.
+process was killed) yields every complete chunk before that point, with ``truncated`` set. A damaged
+chunk (CRC, compression) is skipped and reading goes on after it; damaged framing (a length field)
+is skipped to the next chunk record. Either way the samples lost are named as time spans
+(:attr:`RunRecord.lost_spans_s`), and :attr:`RunRecord.notes` says in one line each what was lost, as
+for a truncated file, so that every command that reads logs can say so. The metadata records'
+checksums are verified (:mod:`fdo_pin.runlog.integrity`). The signals are exactly the float64
+values the simulator produced.
 """
 
 from __future__ import annotations
 
+import contextlib
+import mmap
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import zstandard
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ..errors import FdoPinError
+from ..files import open_regular_file
 from .cdr_decode import decode_joint_states
+from .integrity import verified_metadata
 from .schema import (
     CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
@@ -27,7 +39,6 @@ from .schema import (
     RUN_METADATA,
     STATUS_METADATA,
     TRACKING_ERROR,
-    decode_metadata,
 )
 
 TRUNCATED = "truncated"  # the status of a log that has no end record
@@ -43,8 +54,10 @@ class RunRecord:
     signals: dict[str, np.ndarray]  # fdo_pin.simulate.SIGNALS -> (N, n)
     run: dict[str, object]  # the RUN_METADATA record, decoded (see schema.run_metadata)
     status: str  # "complete", "stopped: ...", "incomplete: ..." or TRUNCATED
-    truncated: bool  # the file ends before its footer (or in a damaged chunk)
+    truncated: bool  # the file ends before its footer
     attachments: dict[str, bytes]  # name -> content (the URDF, the sidecar)
+    lost_spans_s: tuple[tuple[float, float], ...] = ()  # (first, last) time (s) of samples lost to damage
+    notes: tuple[str, ...] = ()  # one line each, naming the file: damage skipped, truncation, no checksums
 
     @property
     def t(self) -> np.ndarray:
@@ -64,30 +77,66 @@ class _Contents:
     topics: dict[int, str]
     messages: dict[int, list[bytes]]
     complete: bool = False
+    damaged: int = 0  # damaged chunks or records skipped
+
+
+# A zstd chunk record (MCAP spec): opcode, record length, message start and end times, uncompressed
+# size, uncompressed CRC, then the compression string: reading resumes at the next one of these.
+_CHUNK_MARK = struct.pack("<I", 4) + b"zstd"
+_CHUNK_MARK_AT = 1 + 8 + 8 + 8 + 8 + 4
+_READ_ERRORS = (McapError, ValueError, struct.error, zstandard.ZstdError)
 
 
 def _scan(path: Path) -> _Contents:
-    """Every record up to the footer, or up to where the file stops making sense."""
+    """Every record up to the footer, skipping damaged chunks and records (see the module docstring)."""
     contents = _Contents({}, {}, {}, {})
-    try:
-        stream = open(path, "rb")
-    except OSError as error:
-        raise FdoPinError(path, f"cannot read ({error.strerror or error})") from None
-    with stream:
-        try:
-            for record in StreamReader(stream, emit_chunks=True).records:
-                if isinstance(record, Chunk):
-                    for inner in breakup_chunk(record, validate_crc=True):
-                        _keep(contents, inner)
-                elif isinstance(record, Footer):
-                    contents.complete = True
-                else:
-                    _keep(contents, record)
-        except (McapError, ValueError, struct.error, zstandard.ZstdError) as error:
-            # a short read, a chunk cut in the middle (zstd error) or damaged (CRC): the log ends here
-            if not contents.metadata:
-                raise FdoPinError(path, f"not a readable MCAP file ({error})") from None
+    with open_regular_file(path) as stream:
+        size = stream.seek(0, 2)
+        with (mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) if size else contextlib.nullcontext(b"")) as data:
+            position = 0
+            while position is not None:
+                stopped, error = _read_records(stream, position, contents)
+                if stopped is None:
+                    break
+                if not contents.metadata:
+                    raise FdoPinError(path, f"not a readable MCAP file ({error})")
+                position = _next_chunk(data, stopped + 1)
+                contents.damaged += position is not None  # damaged framing: resume at the next chunk
     return contents
+
+
+def _next_chunk(data: bytes | mmap.mmap, after: int) -> int | None:
+    """Offset of the first chunk record that starts at or after ``after``, or ``None``."""
+    mark = data.find(_CHUNK_MARK, after + _CHUNK_MARK_AT)
+    while mark >= 0 and data[mark - _CHUNK_MARK_AT] != Opcode.CHUNK:
+        mark = data.find(_CHUNK_MARK, mark + 1)
+    return mark - _CHUNK_MARK_AT if mark >= 0 else None
+
+
+def _read_records(stream: BinaryIO, start: int, contents: _Contents) -> tuple[int | None, Exception | None]:
+    """Keep the records from byte ``start`` on; ``(None, None)`` at the footer or the end of the file,
+    else ``(offset, error)``: the end of the last record read and why the next one could not be."""
+    stream.seek(start)
+    reader = StreamReader(stream, skip_magic=start > 0, emit_chunks=True)
+    good = start
+    try:
+        for record in reader.records:
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except _READ_ERRORS:
+                    contents.damaged += 1
+                    inner = []
+                for item in inner:
+                    _keep(contents, item)
+            elif isinstance(record, Footer):
+                contents.complete = True
+            else:
+                _keep(contents, record)
+            good = stream.tell()
+    except _READ_ERRORS as error:
+        return (None, None) if good == stream.seek(0, 2) else (good, error)
+    return None, None
 
 
 def _keep(contents: _Contents, record: object) -> None:
@@ -114,12 +163,13 @@ def read_run_log(path: Path) -> RunRecord:
     Raises :class:`~fdo_pin.errors.FdoPinError` for a missing file, a file that is not an fdo-pin
     MCAP run log, or one cut short before its first complete chunk.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise FdoPinError(f"path {path!r:.60}", "is not a run log path")
     path = Path(path)
-    if not path.is_file():
-        raise FdoPinError(path, "no such file" if not path.exists() else "is not a file")
     contents = _scan(path)
     if RUN_METADATA not in contents.metadata:
         raise FdoPinError(path, f"no {RUN_METADATA} metadata: not an fdo-pin run log")
+    run, sealed = verified_metadata(contents.metadata[RUN_METADATA], RUN_METADATA, path)
     if not any(contents.messages.get(channel) for channel, topic in contents.topics.items()
                if topic == JOINT_STATES_TOPIC):
         raise FdoPinError(path, "the log ends before its first complete chunk: no samples to read")
@@ -138,14 +188,34 @@ def read_run_log(path: Path) -> RunRecord:
     counts = {values.shape[0] for values in signals.values()} | {s.size for s in stamps}
     if len(counts) != 1 or not all(np.array_equal(stamps[0], other) for other in stamps[1:]):
         raise FdoPinError(path, "the topics do not hold the same samples")
-    status_record = contents.metadata.get(STATUS_METADATA)
-    status = str(decode_metadata(status_record)["status"]) if status_record else TRUNCATED
+    status = TRUNCATED
+    if STATUS_METADATA in contents.metadata:
+        values, status_sealed = verified_metadata(contents.metadata[STATUS_METADATA], STATUS_METADATA, path)
+        status, sealed = str(values["status"]), sealed and status_sealed
+    notes = [] if sealed else [f"{path}: its metadata has no checksums (a log written before fdo-pin sealed "
+                               "them): the settings its figures use are not verified"]
+    lost_spans = _lost_spans(stamps[0], float(run["dt"]))
+    if contents.damaged:
+        lost = ", ".join(f"t = {first:.3f} to {last:.3f} s" for first, last in lost_spans)
+        notes.append(f"{path}: {contents.damaged} damaged chunk(s) or record(s) skipped; "
+                     f"{'samples lost: ' + lost if lost else 'no sample lost'}; the rest is kept")
+    if not contents.complete:
+        notes.append(f"{path}: truncated log (no end record); what is read ends at t = {float(stamps[0][-1]) / 1e9:.3f} s")
     return RunRecord(
         path=path,
         stamps_ns=stamps[0],
         signals=signals,
-        run=decode_metadata(contents.metadata[RUN_METADATA]),
+        run=run,
         status=status,
         truncated=not contents.complete,
         attachments=contents.attachments,
+        lost_spans_s=lost_spans,
+        notes=tuple(notes),
     )
+
+
+def _lost_spans(stamps_ns: np.ndarray, dt: float) -> tuple[tuple[float, float], ...]:
+    """``(first, last)`` times (s) of the samples missing between those read (sample k is at k·dt)."""
+    index = np.rint(stamps_ns / (dt * 1e9)).astype(np.int64)
+    gaps = np.flatnonzero(np.diff(np.concatenate([[-1], index])) > 1)
+    return tuple((float((index[g - 1] + 1 if g else 0) * dt), float((index[g] - 1) * dt)) for g in gaps)

@@ -3,27 +3,39 @@
 An MCAP is converted to the same ``.rrd`` a live run writes (:mod:`fdo_pin.runlog.rerun_log`): the
 robot and its reference ghost from the attached URDF (written to a temporary folder; ``package://``
 meshes found through :func:`fdo_pin.catalog.package_dirs`), posed by the logged q and q_ref, and
-every logged quantity as a time series.
+every logged quantity as a time series. The MCAP is read as ``report`` reads it (a truncated or
+damaged log is noted in one line); a ``.rrd`` that cannot be written whole (a full disk) is removed
+and said so in one line (:class:`~fdo_pin.errors.OutputError`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from ..errors import FdoPinError
+from ..errors import FdoPinError, OutputError
+from ..files import open_regular_file
 from ..robot import load_robot
 from .batching import batch_capacity, split_into_batches
-from .reader import read_run_log
+from .reader import RunRecord, read_run_log
 from .rerun_log import RerunWriter, RobotView
 
 
-def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> None:
-    """Convert the run log ``mcap_path`` into a new ``.rrd`` at ``rrd_path`` (never overwritten)."""
+def print_notes(record: RunRecord) -> None:
+    """Print what reading the log found (truncated, damaged, no checksums) on stderr, one line each."""
+    for note in record.notes:
+        print(f"fdo-pin: {note}", file=sys.stderr)
+
+
+def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> RunRecord:
+    """Convert the run log ``mcap_path`` into a new ``.rrd`` at ``rrd_path`` (never overwritten);
+    return the record converted (its :attr:`~fdo_pin.runlog.reader.RunRecord.notes` say what was lost)."""
     record = read_run_log(mcap_path)
     run = record.run
     urdf = record.attachments.get(str(run["urdf_attachment"]))
@@ -47,10 +59,16 @@ def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> None:
         for batch in split_into_batches(record.stamps_ns, record.signals, batch_capacity(float(run["dt"]))):
             writer.write_batch(batch)
         writer.close(record.status)
-    except BaseException:  # nothing half-written
-        writer.close("incomplete: conversion failed")
+    except BaseException as error:  # nothing half-written
+        with contextlib.suppress(Exception):  # rerun fails its flush again if its file writer failed
+            writer.close("incomplete: conversion failed")
         rrd_path.unlink(missing_ok=True)
+        if isinstance(error, (OSError, RuntimeError)):  # rerun's file writer reports a full disk as RuntimeError
+            free = shutil.disk_usage(rrd_path.parent).free / 2**20
+            raise OutputError(rrd_path, f"cannot write the view ({getattr(error, 'strerror', None) or error}; "
+                                        f"{free:.1f} MiB free); the partial file was removed") from None
         raise
+    return record
 
 
 def viewer_command(rrd_path: Path) -> list[str]:
@@ -61,13 +79,12 @@ def viewer_command(rrd_path: Path) -> list[str]:
 def open_viewer(log_path: Path) -> int:
     """Open the viewer on a ``.rrd``, or on an ``.mcap`` converted to a temporary ``.rrd``; its exit status."""
     log_path = Path(log_path)
-    if not log_path.is_file():
-        raise FdoPinError(log_path, "no such file" if not log_path.exists() else "is not a file")
+    open_regular_file(log_path).close()  # refuses a missing file, a directory, a FIFO, ...
     if log_path.suffix == ".rrd":
         return subprocess.run(viewer_command(log_path), check=False).returncode
     if log_path.suffix != ".mcap":
         raise FdoPinError(log_path, "expected a .mcap or .rrd run log")
     with tempfile.TemporaryDirectory(prefix="fdo-pin-replay-") as folder:
         rrd_path = Path(folder) / f"{log_path.stem}.rrd"
-        mcap_to_rrd(log_path, rrd_path)
+        print_notes(mcap_to_rrd(log_path, rrd_path))
         return subprocess.run(viewer_command(rrd_path), check=False).returncode

@@ -2,8 +2,9 @@
 
 :func:`log_summary` gives the same object as ``sim --json`` (the fields of
 :func:`fdo_pin.experiment.run_summary`, figures from :func:`fdo_pin.metrics.summarize` on the logged
-samples with the logged scenario inputs), plus ``status``, ``truncated`` and ``recovered_until_s``.
-For a truncated log the figures cover the recovered span.
+samples with the logged scenario inputs), plus ``status``, ``truncated``, ``recovered_until_s`` and
+``lost_spans_s`` (samples lost to a damaged chunk). For a truncated or damaged log the figures cover
+the samples recovered.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def log_summary(record: RunRecord) -> dict:
         "status": record.status,
         "truncated": record.truncated,
         "recovered_until_s": record.recovered_until_s,
+        "lost_spans_s": [list(span) for span in record.lost_spans_s],
     }
 
 
