@@ -21,6 +21,7 @@ adds ``(void)`` casts to the generated text.
 
 from __future__ import annotations
 
+import errno
 import re
 import unicodedata
 from dataclasses import dataclass
@@ -92,14 +93,22 @@ def _mark_unused(code: str) -> str:
     return _SIGNATURE.sub(cast, code)
 
 
+_CASADI_FILE_END = '} /* extern "C" */\n#endif\n'  # how CasADi ends every .c and .h it writes
+
+
 def _write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> list[Path]:
+    """Generate ``basename.{c,h}``; an :class:`OSError` if CasADi wrote either short (it does not
+    check its writes: on a full disk it leaves a cut file and says nothing)."""
     generator = ca.CodeGenerator(f"{basename}.c", {"with_header": True})
     for function in functions:
         generator.add(function)
     generator.generate(str(out_dir) + "/")
-    source = out_dir / f"{basename}.c"
+    source, header = out_dir / f"{basename}.c", out_dir / f"{basename}.h"
+    for path in (source, header):
+        if not path.read_text().endswith(_CASADI_FILE_END):
+            raise OSError(errno.EIO, f"CasADi wrote {path.name} short (a full disk?)")
     source.write_text(_mark_unused(source.read_text()))
-    return [source, out_dir / f"{basename}.h"]
+    return [source, header]
 
 
 def generate_dynamics(robot: Robot, out_dir: Path) -> tuple[Dynamics, list[Path]]:

@@ -16,7 +16,9 @@ and below :data:`LOW_SPACE_BYTES` both files are closed there, whole, with the s
 write fails all the same (another process filled the disk), the MCAP record is cut back to its last
 complete chunk and ended there, marked incomplete when that still fits (:meth:`McapWriter.salvage`),
 and a ``.rrd`` view that cannot be finished is removed (``fdo-pin replay LOG.mcap --save`` rebuilds
-it). Either way :attr:`RunLog.problem` says what happened, in one line.
+it). Either way :attr:`RunLog.problem` says what happened, in one line. (The reserve matters for the
+view: rerun 0.41's file writer, when the disk fills under it, can leave its flush or its clean-up
+waiting forever.)
 """
 
 from __future__ import annotations
@@ -65,10 +67,9 @@ class _DiskGuard:
         """Write ``batch`` through every writer unless the log has stopped; stop it on low space or a failure."""
         if self.problem is not None:
             return
-        free = shutil.disk_usage(self.folder).free
-        if free < LOW_SPACE_BYTES:
-            self._close(f"incomplete: logging stopped at t = {self._until_s:.3f} s: only {free / 2**20:.1f} MiB "
-                        f"free on {self.folder}", f"only {free / 2**20:.1f} MiB free")
+        low = low_space(self.folder)
+        if low:
+            self._close(f"incomplete: logging stopped at t = {self._until_s:.3f} s: {low} on {self.folder}", low)
             return
         try:
             for writer in self.writers:
@@ -84,18 +85,27 @@ class _DiskGuard:
             self._close(status, None)
 
     def _close(self, status: str, reason: str | None) -> None:
-        """Close each writer with ``status``; salvage one that fails; set :attr:`problem` if anything went wrong."""
-        lost = []
+        """Close each writer with ``status``; salvage those that fail (the view first: removing it makes
+        room to mark the record); set :attr:`problem` if anything went wrong."""
+        failed = []
         for writer in self.writers:
             try:
                 writer.close(status)
             except _WRITE_FAILURES as error:
                 reason = reason or _reason(error)
-                lost.append(_salvage(writer, status))
+                failed.append(writer)
+        lost = [_salvage(writer, status) for writer in sorted(failed, key=lambda w: isinstance(w, McapWriter))]
         if reason is None:
             return
         kept = f"the record is kept up to t = {self._until_s:.3f} s, marked incomplete"
         self.problem = "; ".join([f"logging stopped: {reason}", *(lost or [kept])])
+
+
+def low_space(folder: Path) -> str | None:
+    """``"only N MiB free"`` when ``folder``'s disk has less than :data:`LOW_SPACE_BYTES` free, else
+    ``None``. Writers stop before that: rerun's file writer can hang when the disk fills under it."""
+    free = shutil.disk_usage(folder).free
+    return f"only {free / 2**20:.1f} MiB free" if free < LOW_SPACE_BYTES else None
 
 
 def _reason(error: BaseException) -> str:

@@ -23,6 +23,7 @@ from ..errors import FdoPinError, OutputError
 from ..files import open_regular_file
 from ..robot import load_robot
 from .batching import batch_capacity, split_into_batches
+from .log_files import LOW_SPACE_BYTES, low_space
 from .reader import RunRecord, read_run_log
 from .rerun_log import RerunWriter, RobotView
 
@@ -47,21 +48,25 @@ def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> RunRecord:
         robot = load_robot(copy, lock=dict(run["locked"]))
         view = RobotView.of_robot(robot, urdf_dir=Path(str(run["urdf_path"])).parent)
     view = dataclasses.replace(view, name=str(run["robot"]))
+    _check_room(rrd_path)
     try:
         os.close(os.open(rrd_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
     except FileExistsError:
         raise FdoPinError(rrd_path, "already exists; replay never overwrites a file") from None
     except OSError as error:
         raise FdoPinError(rrd_path, f"cannot create ({error.strerror or error})") from None
-    writer = RerunWriter(rrd_path)
+    writer, closing = RerunWriter(rrd_path), False
     try:
         writer.start(view, run)
         for batch in split_into_batches(record.stamps_ns, record.signals, batch_capacity(float(run["dt"]))):
+            _check_room(rrd_path)
             writer.write_batch(batch)
+        closing = True
         writer.close(record.status)
     except BaseException as error:  # nothing half-written
-        with contextlib.suppress(Exception):  # rerun fails its flush again if its file writer failed
-            writer.close("incomplete: conversion failed")
+        if not closing:  # a close that failed (its flush) is not tried again
+            with contextlib.suppress(Exception):
+                writer.close("incomplete: conversion failed")
         rrd_path.unlink(missing_ok=True)
         if isinstance(error, (OSError, RuntimeError)):  # rerun's file writer reports a full disk as RuntimeError
             free = shutil.disk_usage(rrd_path.parent).free / 2**20
@@ -69,6 +74,14 @@ def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> RunRecord:
                                         f"{free:.1f} MiB free); the partial file was removed") from None
         raise
     return record
+
+
+def _check_room(rrd_path: Path) -> None:
+    """Refuse to go on writing a view on a nearly full disk (:func:`~fdo_pin.runlog.log_files.low_space`)."""
+    low = rrd_path.parent.is_dir() and low_space(rrd_path.parent)
+    if low:
+        raise OutputError(rrd_path, f"{low}; a view is not written into the last {LOW_SPACE_BYTES // 2**20} MiB of "
+                                    "a disk, nothing was left")
 
 
 def viewer_command(rrd_path: Path) -> list[str]:

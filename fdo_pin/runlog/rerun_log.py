@@ -134,6 +134,8 @@ class _Model:
 
 
 SEND_SPAN_S = 2.0  # simulation time gathered per send (memory stays bounded by it)
+# rerun's flush can wait forever when its file writer died (a full disk); bounded, it raises instead
+FLUSH_TIMEOUT_S = 60.0
 
 
 class RerunWriter:
@@ -206,6 +208,6 @@ class RerunWriter:
             return
         self._send_pending()
         self._stream.send_property(STATUS_PROPERTY, rr.AnyValues(status=status))
-        self._stream.flush()
+        self._stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self._stream.disconnect()
         self._stream = None
