@@ -45,7 +45,7 @@ from .sidecar import Sidecar, load_sidecar, sidecar_path_for
 
 SUPPORTED_URDF_JOINTS = {"revolute", "continuous", "prismatic", "fixed"}
 # Pinocchio's URDF builder takes time quadratic in the number of links (README, measured: 5,000
-# links 0.27 s, 10,000 1.7 s, 40,000 48 s); example-robot-data's largest URDF has 130 links, 211 kB.
+# links 0.14 s, 10,000 1.2 s, 40,000 34 s); example-robot-data's largest URDF has 130 links, 211 kB.
 MAX_LINKS = 5000
 MAX_URDF_BYTES = 16 * 2**20
 MAX_LINK_MASS_KG = 1e5  # 100 t: no arm link weighs more; a 1e30 kg link is a unit error
@@ -292,7 +292,7 @@ def _parse_urdf_xml(path: Path) -> ElementTree.Element:
         raise FdoPinError(path, "URDF has no <link> elements")
     if links > MAX_LINKS:
         raise FdoPinError(path, f"{links} links, more than the {MAX_LINKS} fdo-pin builds (Pinocchio's URDF builder "
-                                "takes time quadratic in the links: 40,000 take 48 s)")
+                                "takes time quadratic in the links: 40,000 take 34 s)")
     return root
 
 
