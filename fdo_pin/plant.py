@@ -377,16 +377,20 @@ def explicit_substeps(robot: Robot, friction: Friction | None, configurations: n
 def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float) -> int:
     """Substeps per period with implicit friction, from the friction modes that stay stiff.
 
-    Per joint, ``λ_i = (η_v + μ_c/v_s)(M⁻¹)_ii`` (the friction mode at q̇ = 0). A mode with
-    ``λ_i dt ≥ 30`` is slaved at the control period (it settles within a substep; the L-stable
-    implicit stage puts it on its slow manifold), so it sets no step. The others are resolved:
+    Per joint, two friction modes: sticking, ``λ_i = (η_v + μ_c/v_s)(M⁻¹)_ii`` (the slope at q̇ = 0),
+    and slipping, ``λ_i = η_v (M⁻¹)_ii`` (the tanh is flat). A mode with ``λ_i dt ≥ 30`` is slaved
+    at the control period (it settles within a substep; the L-stable implicit stage puts it on its
+    slow manifold), so it sets no step. The others are resolved (the slipping mode too: counting
+    only the sticking one gave the Allegro hand one substep, and a velocity that alternated sign
+    between stages so that the recorded q̇ = 5.1 rad/s while q moved at 0.018 rad/s):
     ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
     by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
     this moves no reported figure by more than 0.2 % on the Section 7 arm, UR5, Panda, z1 and xarm7.
     """
     if friction is None:
         return 1
-    rates = friction.stiffness() * _inverse_mass_diagonal(robot, configurations) * dt
+    inverse_mass = _inverse_mass_diagonal(robot, configurations) * dt
+    rates = np.concatenate([np.ravel(friction.stiffness() * inverse_mass), np.ravel(friction.viscous * inverse_mass)])
     resolved = rates[rates < IMEX_SLAVED_RATE]
     return max(1, math.ceil(float(resolved.max()) / IMEX_RATE_TARGET)) if resolved.size else 1
 

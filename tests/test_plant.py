@@ -84,5 +84,10 @@ def test_substep_rules_follow_the_friction_stiffness():
     resolved = rates[rates < 30.0]  # the others are slaved at the control period
     assert 0 < resolved.size < rates.size
     assert imex_substeps(robot, light, q, 1e-3) == math.ceil(resolved.max())
+    # a slipping joint's viscous mode is resolved too, even where its sticking mode is slaved
+    sticky = Friction(np.full(7, 100.0), np.full(7, 1000.0))
+    slipping = sticky.viscous * inverse * 1e-3
+    assert np.all(sticky.stiffness() * inverse * 1e-3 >= 30.0) and slipping.max() < 30.0
+    assert imex_substeps(robot, sticky, q, 1e-3) == math.ceil(slipping.max()) > 1  # sticking alone: 1
     assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
     assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)
