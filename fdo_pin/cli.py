@@ -7,6 +7,7 @@ that stops exits with 1; ``--json`` prints one strict JSON document (:mod:`fdo_p
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
@@ -174,38 +175,52 @@ def _positive_seconds(name: str, value: float | None) -> None:
 class _Runner:
     """Runs (robot, controller, scenario) -> RunOutcome, logging each as the options ask.
 
-    A log cut short by a full disk is said in one line (its run's summary is still returned), makes
-    :attr:`failed` true (the command exits 1), and the later runs of the command are not logged.
+    The backend and plant are checked (and a fallback noted) once, at construction. A log cut short
+    by a full disk is said in one line (its run's summary is still returned), makes :attr:`failed`
+    true (the command exits 1), and the later runs of the command are not logged.
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
+        from .compile import BACKENDS
+        from .simulate import choose_plant
+
+        if args.backend not in BACKENDS:
+            raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
+        self.plant, plant_note = choose_plant(args.plant)
+        if plant_note:
+            print(f"fdo-pin: {plant_note}", file=sys.stderr)
         self.args = args
         self.failed = False
 
     def __call__(self, robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
-        """Simulate one run and return its outcome, with ``log`` and ``backend`` in its summary."""
+        """Simulate one run and return its outcome, with ``log``, ``backend`` and ``plant`` in its summary."""
         from .codegen import controller_prefix
         from .compile import step_for_backend
         from .controllers import build_controller
         from .experiment import run
 
-        args = self.args
+        args, plant = self.args, self.plant
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
                                       function_name=controller_prefix(robot, controller_name))
-        step, backend, note = step_for_backend(robot, controller, args.backend)
-        if note:
-            print(f"fdo-pin: {note}", file=sys.stderr)
+        step, backend = None, "compiled"
+        if plant != "native":  # the native loop runs the compiled step itself
+            step, backend, note = step_for_backend(robot, controller, args.backend)
+            if note:
+                print(f"fdo-pin: {note}", file=sys.stderr)
         if self.failed and not args.no_log:
             print(f"fdo-pin: {args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
                   "filled the disk)", file=sys.stderr)
-        with (no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)) as log:
+        log = no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)
+        with log, _progress(f"{robot.name} {controller_name}") as progress:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
-                          step_function=step, backend=backend, controller=controller, where=where)
+                          step_function=step, backend=backend, controller=controller, where=where, plant=plant,
+                          progress=progress)
         if log.problem:
             self.failed = True
             print(f"fdo-pin: {log.mcap_path}: {log.problem}", file=sys.stderr)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
+        outcome.summary["plant"] = plant
         return outcome
 
     def exit_status(self, ok: bool = True) -> int:
@@ -213,11 +228,32 @@ class _Runner:
         return EXIT_OK if ok and not self.failed else EXIT_FAILED
 
 
+PROGRESS_DELAY_S = 2.0  # a run shorter than this shows no progress bar
+
+
+@contextlib.contextmanager
+def _progress(label: str):
+    """A progress callback for :func:`fdo_pin.simulate.simulate`: a bar on stderr (tqdm) that appears
+    after :data:`PROGRESS_DELAY_S` of wall time, only when stderr is a terminal; else ``None``."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=1, desc=label, unit="sample", delay=PROGRESS_DELAY_S, file=sys.stderr, leave=False) as bar:
+        def update(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        yield update
+
+
 def _format_summary(summary: dict) -> str:
     """The readable form of one run's summary: a per-joint table."""
     lines = [
         f"robot {summary['robot']}, controller {summary['controller']}, scenario {summary['scenario']}, "
-        f"dt = {summary['dt'] * 1e3:g} ms, duration = {summary['duration']:g} s, backend {summary.get('backend')}",
+        f"dt = {summary['dt'] * 1e3:g} ms, duration = {summary['duration']:g} s, plant {summary.get('plant')}, "
+        f"backend {summary.get('backend')}",
         f"{'joint':<24}{'rms rad':>12}{'max|e| >1s':>12}{'max|e| steady':>14}{'torque HF':>11}{'torque TV':>11}"
         f"{'T_d - Ω rms':>13}",
     ]
@@ -338,11 +374,19 @@ def command_codegen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _add_run_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
+def _add_plant_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plant", default="native", help="native (the whole loop compiled; the default where a C "
+                        "compiler is found, else pinocchio), pinocchio (the Python reference), mujoco (needs the "
+                        "[mujoco] extra)")
+    parser.add_argument("--backend", default="auto", help="controller step of the pinocchio and mujoco plants: auto "
+                        "(compiled if a C compiler is found), compiled, casadi")
     parser.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint "
                         "(default: full-state up to 2 joints)")
     add_json_argument(parser)
+
+
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    _add_plant_options(parser)
     add_log_arguments(parser)
 
 
@@ -381,9 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--task", action="append", default=[], metavar="NAME", help="run only these tasks (repeatable)")
     check.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
                        help="[controller] gains and [operating_range] (the same file sim and codegen take)")
-    check.add_argument("--backend", default="auto", help="auto (compiled if a C compiler is found), compiled, casadi")
-    check.add_argument("--rule-base", default=None, help="FDO rule base: full-state or per-joint")
-    add_json_argument(check)
+    _add_plant_options(check)
     check.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
                        help="keep each task's .mcap/.rrd log here (default: no logs)")
     check.set_defaults(run=command_check)

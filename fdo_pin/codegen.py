@@ -96,7 +96,7 @@ def _mark_unused(code: str) -> str:
 _CASADI_FILE_END = '} /* extern "C" */\n#endif\n'  # how CasADi ends every .c and .h it writes
 
 
-def _write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> list[Path]:
+def write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> list[Path]:
     """Generate ``basename.{c,h}``; an :class:`OSError` if CasADi wrote either short (it does not
     check its writes: on a full disk it leaves a cut file and says nothing)."""
     generator = ca.CodeGenerator(f"{basename}.c", {"with_header": True})
@@ -117,7 +117,7 @@ def generate_dynamics(robot: Robot, out_dir: Path) -> tuple[Dynamics, list[Path]
     prefix = c_identifier(robot.name) + "_"
     dynamics = dynamics_functions(robot, name_prefix=prefix)
     functions = [dynamics.M, dynamics.C, dynamics.g, dynamics.nle, dynamics.ddq]
-    return dynamics, _write_casadi(functions, f"{prefix}dynamics", out_dir)
+    return dynamics, write_casadi(functions, f"{prefix}dynamics", out_dir)
 
 
 @dataclass(frozen=True)
@@ -299,7 +299,7 @@ def generate_controller(robot: Robot, controller: Controller, defaults: np.ndarr
     """
     generated = describe_generated(controller)
     prefix = generated.prefix
-    paths = _write_casadi([controller.step, controller.initial], prefix, out_dir)
+    paths = write_casadi([controller.step, controller.initial], prefix, out_dir)
     header, source = out_dir / f"{prefix}_step.h", out_dir / f"{prefix}_step.c"
     header.write_text(_api_header(robot, controller, generated, defaults))
     source.write_text(_api_source(generated))

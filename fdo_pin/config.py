@@ -17,7 +17,7 @@ from pathlib import Path
 from .design import OperatingRange, operating_range
 from .disturbances import Quantization, SensorNoise
 from .errors import FdoPinError
-from .plant import automatic_substeps
+from .plant import integration
 from .robot import Robot
 from .scenarios import Scenario
 from .tomlfile import read_tables
@@ -51,10 +51,13 @@ def load_config(path: Path | None) -> RunConfig:
 
 
 MIN_DT_S = 1e-6  # log stamps are integer ns, and no arm's control loop runs faster than 1 MHz
-# A run's record in memory, per sample and joint (float64s): the 11 recorded signals, the 3 reference
-# arrays and the trajectory's temporaries, measured with tracemalloc (paper_2dof, ur5: 20 n floats).
-RECORD_FLOATS_PER_JOINT = 20
-MAX_PLANT_SUBSTEPS = 10**10  # RK4 substeps in one run: at the plant's ~20 µs each here, over two days
+# A run's arrays in memory, per sample and joint (float64s): the recorded signals, the reference, the
+# plant's trace and the temporaries, measured with tracemalloc (paper_2dof and ur5, native and
+# pinocchio plants, fdo-ntsmc and pd: 21 to 27).
+RECORD_FLOATS_PER_JOINT = 27
+# RK4 substeps in one run; measured here per substep: native plant 0.7 µs (paper arm) to 5 µs (z1), so
+# 2 to 14 h; the Python plant 36 to 230 µs, days
+MAX_PLANT_SUBSTEPS = 10**10
 
 SCENARIO_OVERRIDES = {
     "duration": "s, > 0",
@@ -136,11 +139,12 @@ def check_run_size(robot: Robot, scenario: Scenario, source: object) -> None:
         raise FdoPinError(source, f"{scenario.duration:g} s at dt = {scenario.dt:g} s is {_count(samples)} samples, whose "
                                   f"record needs about {record_bytes / 2**30:.3g} GiB of memory; "
                                   f"{available / 2**30:.3g} GiB are available")
-    substeps = scenario.substeps or automatic_substeps(scenario.mismatch.apply(robot), scenario.friction,
-                                                       scenario.q0, scenario.dt)
+    # at q0 only (the reference is not evaluated: that would allocate the run): a lower bound
+    substeps = integration(scenario.mismatch.apply(robot), scenario.friction, scenario.q0[None, :], scenario.dt,
+                           substeps=scenario.substeps)[1]
     if samples * substeps > MAX_PLANT_SUBSTEPS:
         raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} RK4 substeps = {samples * substeps:.3g} plant "
-                                  f"substeps, more than the {MAX_PLANT_SUBSTEPS:.0e} fdo-pin runs (days of wall time)")
+                                  f"substeps, more than the {MAX_PLANT_SUBSTEPS:.0e} fdo-pin runs (hours to days of wall time)")
 
 
 def _count(number: float) -> str:

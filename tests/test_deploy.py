@@ -11,17 +11,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PAPER_URDF
 
 from fdo_pin.cli import main
 from fdo_pin.codegen import controller_prefix
 from fdo_pin.controllers import build_controller
 from fdo_pin.controllers.base import STATUS_BAD_INPUT
 from fdo_pin.deploy import cxx_class_name
-from fdo_pin.experiment import controller_values, run
+from fdo_pin.experiment import run
+from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
-
-from conftest import PAPER_URDF
 
 
 def test_codegen_make_and_closed_loop_rms_matches_python(tmp_path, capfd):

@@ -8,12 +8,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import PAPER_URDF, tree_urdf
+from test_robot import EXPECTED_DOF
 
 from fdo_pin.dynamics import TreeModel, dynamics_functions, forward_dynamics_function
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF, tree_urdf
-from test_robot import EXPECTED_DOF
 
 STATES = 50
 

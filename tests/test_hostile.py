@@ -34,7 +34,7 @@ from conftest import PAPER_URDF, joint, link, robot_xml
 from test_runlog_report import chunk_offsets, cut
 
 TWO_LINK = robot_xml(joint("j1", "base", "l1"), link("l1"), joint("j2", "l1", "l2", axis="0 1 0"), link("l2"))
-QUICK_RUN = ["--controller", "pd", "--backend", "casadi", "--duration", "0.05"]
+QUICK_RUN = ["--controller", "pd", "--duration", "0.05"]  # the native plant: the C symbols are the robot's
 
 
 def cli(capfd, *args: str) -> tuple[int, str, str]:
@@ -330,8 +330,8 @@ def test_locking_a_paper_arm_joint_says_the_sidecar_gains_are_sized_for_both(cap
                    "fdo-ntsmc on the 1 joint(s) left needs 6: give fuzzy_centres for them in a --config")
     config = tmp_path / "one_joint.toml"  # what the message asks for is enough
     config.write_text("[controller]\nfuzzy_centres = [-1.0, 0.0, 1.0, -0.6, 0.0, 0.6]\nfuzzy_widths = [0.8, 0.5]\n")
-    status, _, err = cli(capfd, "sim", "paper_2dof", "--lock", "joint2=0.5", "--config", config, "--backend", "casadi",
-                         "--duration", "0.05", "--no-log")
+    status, _, err = cli(capfd, "sim", "paper_2dof", "--lock", "joint2=0.5", "--config", config, "--plant", "pinocchio",
+                         "--backend", "casadi", "--duration", "0.05", "--no-log")
     assert status == 0, err
 
 
@@ -342,7 +342,7 @@ def test_locking_a_paper_arm_joint_says_the_sidecar_gains_are_sized_for_both(cap
 def test_low_space_mid_run_closes_the_log_whole_and_keeps_the_summary(capfd, tmpfs, monkeypatch):
     folder = tmpfs("9m")  # 1 MiB of logs above the 8 MiB at which logging stops
     monkeypatch.setattr(log_files, "MIN_FREE_BYTES", 0)
-    status, out, err = cli(capfd, "sim", "--controller", "pd", "--backend", "casadi", "--duration", "3",
+    status, out, err = cli(capfd, "sim", "--controller", "pd", "--duration", "3",
                            "--log-dir", folder)
     assert status == 1
     assert "saturated fraction" in out  # the run's summary

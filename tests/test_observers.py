@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from conftest import PAPER_URDF
 
 from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF
 
 
 def _setup(name):

@@ -182,7 +182,7 @@ robot = load_robot("paper_2dof")
 scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=120.0)
 log = open_run_log(Path(sys.argv[1]), robot.name, "fdo-ntsmc")
 print(log.mcap_path, flush=True)
-run(robot, "fdo-ntsmc", scenario, sinks=log.sinks)
+run(robot, "fdo-ntsmc", scenario, sinks=log.sinks, plant="pinocchio")  # slow enough to be killed mid-run
 """
 
 

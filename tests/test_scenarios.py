@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import PAPER_URDF
 
+from fdo_pin.config import override_scenario
 from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
-from fdo_pin.config import override_scenario
 from fdo_pin.scenarios import make_scenario
-
-from conftest import PAPER_URDF
 
 
 def test_paper_scenario_is_section_6():
