@@ -324,6 +324,19 @@ def test_a_lock_far_outside_the_limits_is_refused(capfd, tmp_path):
                    "cannot lock joint 'j2' at -1e+06: outside its limits [-1.5, 1.5]")
 
 
+def test_a_lock_beyond_the_coordinate_bound_on_an_unbounded_joint_is_refused(capfd, tmp_path):
+    urdf = tmp_path / "wheel.urdf"
+    urdf.write_text(TWO_LINK.replace('type="revolute"', 'type="continuous"', 1))
+    assert_refused(capfd, ["info", urdf, "--lock", "j1=1e9"], "cannot lock joint 'j1' at 1e+09: beyond ±1e+08")
+
+
+def test_a_sidecar_that_is_a_directory_is_refused_not_ignored(capfd, tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(TWO_LINK)
+    (tmp_path / "arm.toml").mkdir()
+    assert_refused(capfd, ["info", urdf], f"{tmp_path / 'arm.toml'}: is a directory, not a regular file")
+
+
 def test_locking_a_paper_arm_joint_says_the_sidecar_gains_are_sized_for_both(capfd, tmp_path):
     assert_refused(capfd, ["sim", "paper_2dof", "--lock", "joint2=0.5", "--no-log"],
                    "[controller] fuzzy_centres has 12 values, sized for the URDF's joints; with joint2 locked, "
