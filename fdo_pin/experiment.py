@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -66,7 +67,6 @@ def run_summary(robot: Robot, controller: Controller, values, scenario: Scenario
     figures = summarize(
         record.t, record.signals, dt=scenario.dt, duration=scenario.duration, edges=scenario.edges(),
         rms_start=scenario.rms_start, rms_samples=scenario.rms_samples, effort_limit=robot.effort_limit,
-        has_observer=controller.observer is not None,
     )
     return {
         "robot": robot.name,
@@ -77,6 +77,7 @@ def run_summary(robot: Robot, controller: Controller, values, scenario: Scenario
         "joints": list(robot.joint_names),
         **figures,
         "parameters": controller.layout.unpack(controller.layout.pack(values)),
+        "diagnostics": [dataclasses.asdict(signal) for signal in controller.diagnostics],
         "fdo_pin_version": __version__,
         "log": None,
     }

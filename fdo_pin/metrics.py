@@ -10,7 +10,8 @@ Per joint, errors ``e = q − q_ref`` (rad):
 * ``torque_hf_rms`` (N·m): RMS for t ≥ 1 s of τ minus its centred 20 ms moving average (chatter);
 * ``torque_total_variation`` (N·m): ``Σ |τ_{k+1} − τ_k|`` for t ≥ 1 s;
 * ``disturbance_estimation_rms`` (rad/s²): RMS of ``T_d − Ω`` for t ≥ 1 s outside the 0.2 s after
-  each edge (null without an observer); ``disturbance_rms`` is RMS of ``T_d`` on the same samples;
+  each edge (null when ``signals`` has no ``omega``: no observer); ``disturbance_rms`` is RMS of
+  ``T_d`` on the same samples;
 * ``saturated_fraction``: fraction of samples where any joint's command exceeded its limit.
 
 A figure with no samples in its window (a run shorter than 1 s) is ``None``.
@@ -71,7 +72,6 @@ def summarize(
     rms_start: float,
     rms_samples: int | None,
     effort_limit: np.ndarray,
-    has_observer: bool,
 ) -> dict:
     """The per-joint figures of a run (see the module docstring)."""
     error = signals["q"] - signals["q_ref"]
@@ -90,7 +90,7 @@ def summarize(
         "disturbance_rms": None,
         "saturated_fraction": float(np.mean(np.any(np.abs(signals["tau_command"]) > effort_limit, axis=1))),
     }
-    if has_observer:
+    if "omega" in signals:  # the run had an observer: how well it estimated T_d
         window = _outside_edges(t, edges, ESTIMATION_EDGE_EXCLUSION_S)
         summary["disturbance_estimation_rms"] = _rms((signals["td"] - signals["omega"])[window])
         summary["disturbance_rms"] = _rms(signals["td"][window])

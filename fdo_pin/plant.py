@@ -151,7 +151,7 @@ class RunInputs:
 
 
 class Trace:
-    """What a run records, row k for sample k (units of fdo_pin.simulate.SIGNALS), filled in place by
+    """What a run records, row k for sample k (units of fdo_pin.simulate.RunInfo.signals), filled in place by
     the loop (Python or C): q, q̇, τ, T_d (N+1, n) and the controller's diagnostics block."""
 
     def __init__(self, steps: int, dof: int, diagnostics_size: int) -> None:

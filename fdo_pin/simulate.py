@@ -41,11 +41,12 @@ from .errors import FdoPinError
 from .plant import FrictionSolveFailed, PinocchioPlant, Plant, RunInputs, Trace, prepare_run
 from .robot import Robot
 from .scenarios import Scenario
+from .signals import Signal
 
 SLOW_SUBSTEPS = 100  # substeps per period above which a Python plant warns that it will be slow
 SEGMENT_S = 0.25  # simulated seconds between sink chunks and progress reports
 PLANTS = ("native", "pinocchio", "mujoco")
-SIGNALS = ("q", "v", "q_ref", "v_ref", "a_ref", "tau", "tau_command", "s", "omega", "td", "weight_norm")
+PLANT_SIGNALS = ("q", "v", "q_ref", "v_ref", "a_ref", "tau", "td")  # then the controller's diagnostics
 
 
 class RunStopped(Exception):
@@ -64,6 +65,12 @@ class RunInfo:
     backend: str
     plant: str = "pinocchio"
     friction_scheme: str = "auto"
+    diagnostics: tuple[Signal, ...] = ()  # what the controller publishes (Controller.diagnostics)
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        """Every recorded signal: the plant's, then the controller's diagnostics."""
+        return PLANT_SIGNALS + tuple(signal.name for signal in self.diagnostics)
 
 
 class Sink(Protocol):
@@ -78,21 +85,22 @@ class Sink(Protocol):
 
 @dataclass
 class MemorySink:
-    """Keeps every sample in preallocated arrays (the in-process record of a run)."""
+    """Keeps every sample in preallocated arrays (the in-process record of a run): ``signals`` holds
+    :attr:`RunInfo.signals`, allocated when the run begins."""
 
     steps: int
     dof: int
     t: np.ndarray = field(init=False)
-    signals: dict[str, np.ndarray] = field(init=False)
+    signals: dict[str, np.ndarray] = field(init=False, default_factory=dict)
     count: int = 0
     status: str = "running"
 
     def __post_init__(self) -> None:
         self.t = np.full(self.steps, np.nan)
-        self.signals = {name: np.full((self.steps, self.dof), np.nan) for name in SIGNALS}
 
     def begin(self, info: RunInfo) -> None:
         self.info = info
+        self.signals = {name: np.full((self.steps, self.dof), np.nan) for name in info.signals}
 
     def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
         stop = self.count + t.size
@@ -124,19 +132,11 @@ def casadi_step(controller: Controller) -> StepFunction:
     return call
 
 
-# What the record holds for a signal the controller does not publish: s is NaN without a sliding
-# surface, Ω and the weight norms are zero without an observer.
-ABSENT_DIAGNOSTICS = {"s": np.nan, "omega": 0.0, "weight_norm": 0.0}
-
-
 def split_diagnostics(controller: Controller, diagnostics: np.ndarray) -> dict[str, np.ndarray]:
     """``name -> n values`` (or ``(B, n)`` for a block of rows) for the blocks of a step's diagnostics
-    output (:attr:`Controller.diagnostics`), with :data:`ABSENT_DIAGNOSTICS` for the recorded
-    signals the controller does not publish."""
+    output (:attr:`Controller.diagnostics`)."""
     n = controller.dof
-    out = {name: np.full(diagnostics.shape[:-1] + (n,), value) for name, value in ABSENT_DIAGNOSTICS.items()}
-    out.update({signal.name: diagnostics[..., i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)})
-    return out
+    return {signal.name: diagnostics[..., i * n : (i + 1) * n] for i, signal in enumerate(controller.diagnostics)}
 
 
 def _measurement_fault(t: float, joint: str) -> RunStopped:
@@ -290,7 +290,7 @@ def simulate(
                            inputs, params, q0, v0, state0, len(controller.diagnostics) * controller.dof)
 
     info = RunInfo(nominal, controller.name, scenario, controller.layout.unpack(params), inputs.substeps, backend,
-                   plant, inputs.scheme)
+                   plant, inputs.scheme, controller.diagnostics)
     for sink in sinks:
         sink.begin(info)
     steps = inputs.times.size

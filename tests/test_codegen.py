@@ -206,3 +206,29 @@ def test_every_generated_step_returns_the_fault_status_and_zero_torque_for_non_f
             continue  # no observer: the state vector is empty, nothing to corrupt
         else:
             assert (status, zero, finite, kept) == ("1", "1", "1", "1"), (prefix, slot, bad)
+
+
+def test_every_header_states_each_parameter_state_block_and_signal_with_its_unit(tmp_path):
+    """The generated API header is the C user's documentation: every parameter, state block and
+    diagnostic appears at its offset with its unit (the FDO's η is 1/s², eq. 12)."""
+    from fdo_pin.controllers import REGISTRY
+    from fdo_pin.deploy import write_deployment
+
+    robot = load_robot("paper_2dof")
+    write_deployment(robot, list(REGISTRY), tmp_path / "out")
+    for name in REGISTRY:
+        controller = build_controller(robot, name, function_name=controller_prefix(robot, name))
+        prefix = controller.step.name().upper()
+        header = (tmp_path / "out" / f"{controller.step.name()}_step.h").read_text()
+        for parameter in controller.layout.parameters:
+            part = controller.layout.offsets()[parameter.name]
+            line = (f"#define {prefix}_PARAM_{parameter.name.upper()} {part.start}  "
+                    f"/* [{part.stop - part.start}] {parameter.unit}: {parameter.doc} */")
+            assert line in header, line
+        for index, signal in enumerate(controller.diagnostics):
+            line = f"#define {prefix}_DIAGNOSTICS_{signal.name.upper()} {index * 2}  /* [2] {signal.unit}: {signal.doc} */"
+            assert line in header, line
+        for block in controller.observer.state_blocks() if controller.observer else ():
+            assert f"{prefix}_STATE_{block.name.upper()} " in header and block.unit in header
+    fdo = (tmp_path / "out" / "paper_2dof_fdo_ntsmc_step.h").read_text()
+    assert "PARAM_ETA 27  /* [2] 1/s²: adaptation gain η of eq. 12 */" in fdo  # after 27 values

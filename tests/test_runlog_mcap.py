@@ -24,7 +24,7 @@ from fdo_pin.robot import load_robot
 from fdo_pin.runlog import log_files, open_run_log
 from fdo_pin.runlog.batching import BATCH_SPAN_S
 from fdo_pin.runlog.reader import read_run_log
-from fdo_pin.runlog.schema import CONTROLLER_TOPICS, sha256_hex
+from fdo_pin.runlog.schema import sha256_hex, signal_topics
 from fdo_pin.runlog.tf_tree import TfTree
 from fdo_pin.scenarios import make_scenario
 
@@ -74,7 +74,10 @@ def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
     signals, t = outcome.record.signals, outcome.record.t
     messages = decoded(log.mcap_path)
     assert sorted(messages) == sorted(["/robot_description", "/tf_static", "/tf", "/joint_states", "/reference",
-                                       *(signal.topic for signal in CONTROLLER_TOPICS)])
+                                       "/controller/desired_acceleration", "/controller/tracking_error",
+                                       "/controller/true_disturbance", "/controller/sliding_surface",
+                                       "/controller/disturbance_estimate", "/controller/weight_norm",
+                                       "/controller/torque_command"])  # fdo-ntsmc's declared signals
     stamps = np.rint(t * 1e9).astype(np.int64)
     joint_states = messages["/joint_states"]
     assert len(joint_states) == t.size
@@ -304,7 +307,7 @@ def test_bulk_chunks_match_add_message_one_by_one(robot, tmp_path):
     assert bulk.path.read_bytes() == one_by_one.path.read_bytes()
 
     stamps = np.rint(outcome.record.t * 1e9).astype(np.int64).tolist()
-    topics = ["/joint_states", "/reference", *(signal.topic for signal in CONTROLLER_TOPICS), "/tf"]
+    topics = ["/joint_states", "/reference", *(s.topic for s in signal_topics(outcome.summary["diagnostics"])), "/tf"]
     with open(bulk.path, "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
         summary = reader.get_summary()

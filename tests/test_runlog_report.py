@@ -27,7 +27,6 @@ from fdo_pin.runlog.commands import add_log_arguments, run_log_for
 from fdo_pin.runlog.figures import LOG_SCALE_SPAN, spans_decades
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
 from fdo_pin.scenarios import make_scenario
-from fdo_pin.simulate import SIGNALS
 
 SUMMARY_KEYS = ("robot", "controller", "scenario", "dt", "duration", "joints", "rms", "max_abs_error_after_1s",
                 "max_abs_error_steady", "torque_hf_rms", "torque_total_variation", "disturbance_estimation_rms",
@@ -85,12 +84,12 @@ def test_report_recomputes_the_printed_summary(runs, controller, capsys):
 def test_reader_returns_the_simulated_signals_exactly(runs, controller):
     outcome, path = runs[controller]
     record = read_run_log(path)
-    assert sorted(record.signals) == sorted(SIGNALS)
-    for name in SIGNALS:
+    assert sorted(record.signals) == sorted(outcome.record.signals)
+    for name in outcome.record.signals:
         assert np.array_equal(record.signals[name], outcome.record.signals[name], equal_nan=True), name
     assert np.allclose(record.t, outcome.record.t, rtol=0, atol=1e-12)
-    if controller == "pd":
-        assert np.all(np.isnan(record.signals["s"]))  # no sliding surface: NaN, logged as such
+    declared = {"fdo-ntsmc": ["s", "omega", "weight_norm", "tau_command"], "pd": ["tau_command"]}[controller]
+    assert sorted(record.signals) == sorted(["q", "v", "q_ref", "v_ref", "a_ref", "tau", "td", *declared])
 
 
 def test_several_logs_compare_in_one_table(runs, capsys):
@@ -124,7 +123,7 @@ def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsy
     record = read_run_log(truncated)
     assert record.truncated and record.status == TRUNCATED
     assert record.t.size == 1250 and record.recovered_until_s == pytest.approx(1.249)
-    for name in SIGNALS:
+    for name in outcome.record.signals:
         assert np.array_equal(record.signals[name], outcome.record.signals[name][:1250], equal_nan=True)
     assert cli(["report", str(truncated), "--json"]) == 1  # the log records a run that did not complete
     captured = capsys.readouterr()

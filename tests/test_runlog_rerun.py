@@ -20,7 +20,7 @@ from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
 from fdo_pin.runlog.rerun_log import camera, link_bounds
-from fdo_pin.runlog.schema import SCALAR_ENTITIES
+from fdo_pin.runlog.schema import scalar_entities, signal_topics
 from fdo_pin.runlog.view_urdf import (
     GHOST_RGBA,
     GHOST_SCALE,
@@ -88,7 +88,7 @@ def check_view(rrd: Path, outcome, robot_name: str, link_component: tuple[str, s
     verify(rrd)
     chunks = chunks_by_entity(rrd)
     signals = outcome.record.signals
-    for entity in SCALAR_ENTITIES:
+    for entity in scalar_entities(signal_topics(outcome.summary["diagnostics"])):
         assert "Scalars:scalars" in components(chunks[entity]), entity
     error = np.array(temporal_column(chunks["/controller/tracking_error/position"], "Scalars:scalars"))
     assert np.array_equal(error, signals["q"] - signals["q_ref"])

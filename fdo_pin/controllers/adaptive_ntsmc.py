@@ -38,7 +38,7 @@ LINEAR_TORQUE_FRACTION = 0.5  # ... half of the joint's effort limit
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
 ERROR_NORM_LIMIT_RAD = 1.0
-SURFACE = Signal("s", "rad", "sliding surface s (eq. 16)")
+SURFACE = Signal("s", "rad", "sliding surface s (eq. 16, D17)", "s", "sliding_surface")
 
 
 def switching(s: ca.SX, phi: ca.SX) -> ca.SX:

@@ -57,7 +57,7 @@ STATUS_TEXT = {
 INPUT_BOUND = 1e8  # rad, rad/s, rad/s²: beyond this an input is a fault; within it no term overflows
 BASELINE_NATURAL_FREQUENCY_RAD_S = 20.0  # PD and computed torque: ω = 20 rad/s, critically damped
 
-TAU_COMMAND = Signal("tau_command", "N·m", "torque command before saturation")
+TAU_COMMAND = Signal("tau_command", "N·m", "torque command before saturation", "τ_cmd", "torque_command")
 
 COMMON_PARAMETERS = (
     Parameter("control_period", "s", "sample time h of the discrete step (observers integrate over it)"),

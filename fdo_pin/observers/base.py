@@ -19,7 +19,7 @@ import numpy as np
 from ..parameters import Parameter
 from ..signals import Signal
 
-OMEGA = Signal("omega", "rad/s²", "disturbance estimate Ω")
+OMEGA = Signal("omega", "rad/s²", "disturbance estimate Ω", "Ω", "disturbance_estimate")
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,8 @@ from .base import OMEGA, Observer, ObserverInputs, StateBlock
 
 SIGMA_TIMES_PERIOD = 0.5  # default σh
 ETA_TIMES_PERIOD_SQUARED = 1.0  # default h²η: with σh = 0.5 the loop's poles have |λ| ≤ 0.71 for every ξ
-WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)")
+WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)", "‖ŵ‖",
+                     "weight_norm")
 
 
 class FuzzyDisturbanceObserver(Observer):

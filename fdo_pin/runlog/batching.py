@@ -26,7 +26,7 @@ class SampleBatch:
     """Consecutive control samples: times and every signal, row k for sample k."""
 
     stamps_ns: np.ndarray  # (B,) int64 simulation time, ns
-    signals: dict[str, np.ndarray]  # name -> (B, n), units of fdo_pin.simulate.SIGNALS
+    signals: dict[str, np.ndarray]  # name -> (B, n), fdo_pin.simulate.RunInfo.signals
     first_index: int  # index of row 0 in the whole run
 
     @property

@@ -23,7 +23,6 @@ import numpy as np
 from ..errors import FdoPinError
 from ..metrics import SETTLED_AFTER_S
 from .reader import RunRecord
-from .schema import has_observer
 
 FIGURE_NAMES = ("tracking", "error", "torque", "disturbance")
 LOG_SCALE_SPAN = 100.0  # ratio of the largest to the smallest curve RMS above which |e| is drawn on a log scale
@@ -68,7 +67,7 @@ def _curves(figure_name: str, record: RunRecord) -> list[tuple[str, np.ndarray, 
         return [("e", signals["q"] - signals["q_ref"], "-")]
     if figure_name == "torque":
         return [("τ", signals["tau"], "-")]
-    if not has_observer(signals["omega"]):
+    if "omega" not in signals:  # a controller without an observer
         return []
     return [("T_d", signals["td"], "--"), ("Ω", signals["omega"], "-")]
 

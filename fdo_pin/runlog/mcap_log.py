@@ -50,7 +50,6 @@ from .cdr import (
     encode_tf_messages,
 )
 from .schema import (
-    CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
     LATCHED,
     ROBOT_DESCRIPTION_TOPIC,
@@ -62,6 +61,7 @@ from .schema import (
     encode_metadata,
     offered_qos_profiles,
     run_metadata,
+    signal_topics,
     topic_values,
 )
 from .tf_tree import TfTree
@@ -107,7 +107,8 @@ class McapWriter:
         self._file = open(self.path, "wb")
         writer = self._writer = Writer(self._file, chunk_size=_NO_AUTOMATIC_CHUNKS, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library=f"fdo-pin {__version__}")
-        writer.add_metadata(RUN_METADATA, encode_metadata(run_metadata(info)))
+        metadata = run_metadata(info)
+        writer.add_metadata(RUN_METADATA, encode_metadata(metadata))
         for path in [robot.urdf_path] + ([robot.sidecar_path] if robot.sidecar_path else []):
             media_type = _MEDIA_TYPES.get(path.suffix, "text/plain")
             writer.add_attachment(path.stat().st_mtime_ns, 0, path.name, media_type, path.read_bytes())
@@ -125,7 +126,8 @@ class McapWriter:
         channel(TF_TOPIC, TF_MESSAGE_SCHEMA_NAME, VOLATILE, 100)
         for topic in JOINT_STATE_TOPICS:
             channel(topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10)
-        for signal in CONTROLLER_TOPICS:
+        self._topics = signal_topics(metadata["diagnostics"])
+        for signal in self._topics:
             channel(signal.topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10, signal=signal.signal, unit=signal.unit)
         tf = self._tf = TfTree.of_robot(robot)
         latched = [(ROBOT_DESCRIPTION_TOPIC, encode_string(robot.urdf_path.read_text(encoding="utf-8"))),
@@ -145,7 +147,7 @@ class McapWriter:
             messages = encode_joint_states(stamps, self._joint_names, signals[position], signals[velocity],
                                            None if effort is None else signals[effort])
             encoded.append((self._channels[topic], messages))
-        for signal in CONTROLLER_TOPICS:
+        for signal in self._topics:
             messages = encode_joint_states(stamps, self._joint_names, topic_values(signals, signal.signal), None, None)
             encoded.append((self._channels[signal.topic], messages))
         translations, rotations = self._tf.moving(signals["q"])

@@ -21,13 +21,13 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ..errors import FdoPinError
 from .cdr_decode import decode_joint_states
 from .schema import (
-    CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
     JOINT_STATES_TOPIC,
     RUN_METADATA,
     STATUS_METADATA,
     TRACKING_ERROR,
     decode_metadata,
+    signal_topics,
 )
 
 TRUNCATED = "truncated"  # the status of a log that has no end record
@@ -40,7 +40,7 @@ class RunRecord:
 
     path: Path
     stamps_ns: np.ndarray  # (N,) int64 simulation time, ns
-    signals: dict[str, np.ndarray]  # fdo_pin.simulate.SIGNALS -> (N, n)
+    signals: dict[str, np.ndarray]  # the run's recorded signals (RunInfo.signals) -> (N, n)
     run: dict[str, object]  # the RUN_METADATA record, decoded (see schema.run_metadata)
     status: str  # "complete", "stopped: ...", "incomplete: ..." or TRUNCATED
     truncated: bool  # the file ends before its footer (or in a damaged chunk)
@@ -123,6 +123,7 @@ def read_run_log(path: Path) -> RunRecord:
     if not any(contents.messages.get(channel) for channel, topic in contents.topics.items()
                if topic == JOINT_STATES_TOPIC):
         raise FdoPinError(path, "the log ends before its first complete chunk: no samples to read")
+    run = decode_metadata(contents.metadata[RUN_METADATA])
     signals: dict[str, np.ndarray] = {}
     stamps: list[np.ndarray] = []
     for topic, names in JOINT_STATE_TOPICS.items():
@@ -131,7 +132,7 @@ def read_run_log(path: Path) -> RunRecord:
         for name, values in zip(names, (states.position, states.velocity, states.effort)):
             if name is not None:
                 signals[name] = values
-    for signal in CONTROLLER_TOPICS:
+    for signal in signal_topics(run["diagnostics"]):
         if signal.signal != TRACKING_ERROR:  # derived: q − q_ref
             signals[signal.signal] = decode_joint_states(
                 _messages(contents, signal.topic, path), f"{path} {signal.topic}").position
@@ -144,7 +145,7 @@ def read_run_log(path: Path) -> RunRecord:
         path=path,
         stamps_ns=stamps[0],
         signals=signals,
-        run=decode_metadata(contents.metadata[RUN_METADATA]),
+        run=run,
         status=status,
         truncated=not contents.complete,
         attachments=contents.attachments,

@@ -15,7 +15,6 @@ import numpy as np
 from ..errors import FdoPinError
 from ..metrics import SETTLED_AFTER_S, summarize
 from .reader import RunRecord
-from .schema import has_observer
 
 # summary field -> unit, in table order
 FIGURE_UNITS = {
@@ -43,7 +42,7 @@ def log_summary(record: RunRecord) -> dict:
     figures = summarize(
         record.t, record.signals, dt=run["dt"], duration=run["duration"], edges=run["edges"],
         rms_start=run["rms_start"], rms_samples=run["rms_samples"],
-        effort_limit=np.asarray(run["effort_limit"], dtype=float), has_observer=has_observer(record.signals["omega"]),
+        effort_limit=np.asarray(run["effort_limit"], dtype=float),
     )
     rrd = record.path.with_suffix(".rrd")
     return {
@@ -55,6 +54,7 @@ def log_summary(record: RunRecord) -> dict:
         "joints": run["joints"],
         **figures,
         "parameters": run["parameters"],
+        "diagnostics": run["diagnostics"],
         "fdo_pin_version": run["fdo_pin_version"],
         "log": {"mcap": str(record.path), "rrd": str(rrd) if rrd.is_file() else None},
         "status": record.status,

@@ -9,7 +9,7 @@ What it holds (timeline ``sim_time``, a duration, = simulation time):
 * ``/reference_pose``: the same robot as a translucent ghost (frames prefixed ``reference/``, its
   base attached to the robot's base) posed by q_ref;
 * one ``Scalars`` entity per logged quantity, named like the MCAP topics
-  (:data:`fdo_pin.runlog.schema.SCALAR_ENTITIES`), each with one series per joint;
+  (:func:`fdo_pin.runlog.schema.scalar_entities`), each with one series per joint;
 * recording properties ``fdo_pin`` (the run's metadata, JSON texts) and, at the end,
   ``fdo_pin_status`` (``complete`` / ``stopped: ...`` / ``incomplete: ...``);
 * a default blueprint: the 3D view, its camera framing the robot (:func:`camera`), beside plots of
@@ -33,7 +33,7 @@ import rerun.blueprint as rrb
 from rerun.urdf import UrdfTree
 
 from .batching import SampleBatch
-from .schema import SCALAR_ENTITIES, encode_metadata, run_metadata, topic_values
+from .schema import SignalTopic, encode_metadata, run_metadata, scalar_entities, signal_topics, topic_values
 from .view_urdf import write_view_urdfs
 
 if TYPE_CHECKING:
@@ -92,20 +92,27 @@ class RobotView:
                    tuple(robot.joint_names), link_bounds(robot), dict(robot.locked))
 
 
-def default_blueprint(view: RobotView) -> rrb.Blueprint:
-    """The 3D view, framing the robot, beside plots of tracking error, torque, disturbance vs estimate, and s."""
+PAIRED_SIGNALS = {"tau_command", "omega"}  # drawn with τ and T_d; every other declared signal gets its own plot
+
+
+def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...]) -> rrb.Blueprint:
+    """The 3D view, framing the robot, beside plots of tracking error, torque (applied and commanded),
+    disturbance vs estimate, and one plot per other signal the controller declares (``topics``)."""
+    by_signal = {topic.signal: topic for topic in topics}
+    own = [rrb.TimeSeriesView(name=f"{topic.label} ({topic.unit})", origin=topic.topic)
+           for topic in topics[3:] if topic.signal not in PAIRED_SIGNALS]  # after the plant's three
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"{view.name}: robot, reference ghost", origin="/",
                               contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"], eye_controls=camera(view.bounds)),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin="/controller/tracking_error"),
-                rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/",
-                                   contents=["/joint_states/effort", "/controller/torque_command/position"]),
-                rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/",
-                                   contents=["/controller/true_disturbance/position",
-                                             "/controller/disturbance_estimate/position"]),
-                rrb.TimeSeriesView(name="sliding surface s (rad)", origin="/controller/sliding_surface"),
+                rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/", contents=[
+                    "/joint_states/effort", *(f"{by_signal[s].topic}/position" for s in ("tau_command",) if s in by_signal)]),
+                rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/", contents=[
+                    f"{by_signal['td'].topic}/position", *(f"{by_signal[s].topic}/position" for s in ("omega",)
+                                                            if s in by_signal)]),
+                *own,
             ),
         ),
         collapse_panels=True,
@@ -151,8 +158,10 @@ class RerunWriter:
 
     def start(self, view: RobotView, metadata: dict[str, object]) -> None:
         """Open the file, send the blueprint, the run's metadata and both robot models."""
+        topics = signal_topics(metadata["diagnostics"])
+        self._entities = scalar_entities(topics)
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        stream.save(self.path, default_blueprint=default_blueprint(view))
+        stream.save(self.path, default_blueprint=default_blueprint(view, topics))
         self._stream = stream
         stream.send_property(RUN_PROPERTY, rr.AnyValues(**encode_metadata(metadata)))
         with tempfile.TemporaryDirectory(prefix="fdo-pin-view-") as folder:
@@ -169,7 +178,7 @@ class RerunWriter:
         self._models = [_Model(robot, ROBOT_ENTITY, view), _Model(ghost, GHOST_ENTITY, view)]
         for model in self._models:
             model.log_static(stream)
-        for entity, (_, symbol) in SCALAR_ENTITIES.items():
+        for entity, (_, symbol) in self._entities.items():
             stream.log(entity, rr.SeriesLines(names=[f"{symbol} {joint}" for joint in view.joint_names]), static=True)
 
     def write_batch(self, batch: SampleBatch) -> None:
@@ -196,7 +205,7 @@ class RerunWriter:
         robot, ghost = self._models
         robot.send(stream, time, signals["q"])
         ghost.send(stream, time, signals["q_ref"])
-        for entity, (signal, _) in SCALAR_ENTITIES.items():
+        for entity, (signal, _) in self._entities.items():
             values = topic_values(signals, signal)
             stream.send_columns(entity, indexes=[time], columns=rr.Scalars.columns(scalars=values))
 

@@ -12,7 +12,9 @@ of the ROS 2 MCAP profile, written as rosbag2 writes them, :func:`offered_qos_pr
   q̇, effort = the applied (saturated) torque τ (N·m or N);
 * ``/reference`` (``JointState``): position q_ref, velocity q̇_ref, no effort;
 * ``/controller/<name>`` (``JointState``, every sample): one value per *named* joint in ``position``,
-  in the topic's unit (channel metadata ``signal`` and ``unit``): see :data:`CONTROLLER_TOPICS`.
+  in the topic's unit (channel metadata ``signal`` and ``unit``): the plant's :data:`PLANT_TOPICS`,
+  then one per signal the controller declares (:func:`signal_topics`, from the run metadata's
+  ``diagnostics``, so a new law's signals reach the log, the reader and the rrd with no edit here).
   JointState, not a bare array, because its ``name`` field is what tools show: ``rerun mcap convert``
   names each series after it, and Foxglove lists it beside the values.
 
@@ -25,6 +27,7 @@ end; missing when the process was killed). Every value is a JSON text; see :func
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -58,15 +61,23 @@ class SignalTopic:
     unit: str
 
 
-CONTROLLER_TOPICS = (
+PLANT_TOPICS = (
     SignalTopic("/controller/desired_acceleration", "a_ref", "q̈_ref", "rad/s²"),
     SignalTopic("/controller/tracking_error", TRACKING_ERROR, "e", "rad"),
-    SignalTopic("/controller/sliding_surface", "s", "s", "rad (NaN without a sliding surface)"),
-    SignalTopic("/controller/disturbance_estimate", "omega", "Ω", "rad/s²"),
     SignalTopic("/controller/true_disturbance", "td", "T_d", "rad/s²"),
-    SignalTopic("/controller/torque_command", "tau_command", "τ_cmd", "N·m (before saturation)"),
-    SignalTopic("/controller/weight_norm", "weight_norm", "‖W‖", "rad/s² (observer weight norm)"),
 )
+
+
+def signal_topics(diagnostics: list[dict]) -> tuple[SignalTopic, ...]:
+    """:data:`PLANT_TOPICS`, then ``/controller/<topic>`` for each declared diagnostic (the
+    ``diagnostics`` list of :func:`run_metadata`: name, unit, doc, label, topic)."""
+    return PLANT_TOPICS + tuple(SignalTopic(f"/controller/{d['topic']}", d["name"], d["label"], d["unit"])
+                                for d in diagnostics)
+
+
+def scalar_entities(topics: tuple[SignalTopic, ...]) -> dict[str, tuple[str, str]]:
+    """rerun entity -> (signal, legend symbol): each JointState field as ``<topic>/<field>``."""
+    return {**JOINT_STATE_ENTITIES, **{f"{topic.topic}/position": (topic.signal, topic.label) for topic in topics}}
 
 # JointState topics: topic -> (position, velocity, effort) signal names (None: field left empty).
 JOINT_STATE_TOPICS: dict[str, tuple[str, str, str | None]] = {
@@ -74,14 +85,12 @@ JOINT_STATE_TOPICS: dict[str, tuple[str, str, str | None]] = {
     REFERENCE_TOPIC: ("q_ref", "v_ref", None),
 }
 
-# rerun entity -> (signal, legend symbol): each JointState field as ``<topic>/<field>``.
-SCALAR_ENTITIES: dict[str, tuple[str, str]] = {
+JOINT_STATE_ENTITIES: dict[str, tuple[str, str]] = {
     f"{JOINT_STATES_TOPIC}/position": ("q", "q"),
     f"{JOINT_STATES_TOPIC}/velocity": ("v", "q̇"),
     f"{JOINT_STATES_TOPIC}/effort": ("tau", "τ"),
     f"{REFERENCE_TOPIC}/position": ("q_ref", "q_ref"),
     f"{REFERENCE_TOPIC}/velocity": ("v_ref", "q̇_ref"),
-    **{f"{topic.topic}/position": (topic.signal, topic.label) for topic in CONTROLLER_TOPICS},
 }
 
 # MCAP channel -> (durability, history depth) it is offered with: latched topics keep their one
@@ -110,11 +119,6 @@ def topic_values(signals: dict[str, np.ndarray], signal: str) -> np.ndarray:
     return signals[signal]
 
 
-def has_observer(omega: np.ndarray) -> bool:
-    """Whether a run had a disturbance observer: laws without one log Ω ≡ 0 exactly."""
-    return bool(np.any(omega != 0))
-
-
 def sha256_hex(data: bytes) -> str:
     """SHA-256 of ``data`` as 64 hex digits."""
     return hashlib.sha256(data).hexdigest()
@@ -141,8 +145,9 @@ def decode_metadata(strings: dict[str, str]) -> dict[str, object]:
 def run_metadata(info: RunInfo) -> dict[str, object]:
     """Everything a log needs to be understood and summarized without the simulator.
 
-    The robot (name, URDF path and SHA-256, sidecar, joints, locked joints), the controller and all
-    its parameters, the scenario's description (seed included), and the inputs of
+    The robot (name, URDF path and SHA-256, sidecar, joints, locked joints), the controller, all
+    its parameters and the signals it declares (``diagnostics``: name, unit, doc, label, topic —
+    the log's ``/controller/*`` topics follow from them), the scenario's description (seed included), and the inputs of
     :func:`fdo_pin.metrics.summarize`: dt (s), duration (s), edges (s), rms_start (s), rms_samples,
     effort_limit (N·m or N per joint). The URDF and sidecar themselves are attachments.
     """
@@ -161,6 +166,7 @@ def run_metadata(info: RunInfo) -> dict[str, object]:
         "locked": dict(robot.locked),
         "controller": info.controller,
         "parameters": info.parameters,
+        "diagnostics": [dataclasses.asdict(signal) for signal in info.diagnostics],
         "scenario": scenario.name,
         "scenario_description": scenario.describe(),
         "seed": scenario.seed,
