@@ -33,12 +33,12 @@ from ..files import open_regular_file
 from .cdr_decode import decode_joint_states
 from .integrity import verified_metadata
 from .schema import (
-    CONTROLLER_TOPICS,
     JOINT_STATE_TOPICS,
     JOINT_STATES_TOPIC,
     RUN_METADATA,
     STATUS_METADATA,
     TRACKING_ERROR,
+    signal_topics,
 )
 
 TRUNCATED = "truncated"  # the status of a log that has no end record
@@ -51,7 +51,7 @@ class RunRecord:
 
     path: Path
     stamps_ns: np.ndarray  # (N,) int64 simulation time, ns
-    signals: dict[str, np.ndarray]  # fdo_pin.simulate.SIGNALS -> (N, n)
+    signals: dict[str, np.ndarray]  # the run's recorded signals (RunInfo.signals) -> (N, n)
     run: dict[str, object]  # the RUN_METADATA record, decoded (see schema.run_metadata)
     status: str  # "complete", "stopped: ...", "incomplete: ..." or TRUNCATED
     truncated: bool  # the file ends before its footer
@@ -181,7 +181,7 @@ def read_run_log(path: Path) -> RunRecord:
         for name, values in zip(names, (states.position, states.velocity, states.effort)):
             if name is not None:
                 signals[name] = values
-    for signal in CONTROLLER_TOPICS:
+    for signal in signal_topics(run["diagnostics"]):
         if signal.signal != TRACKING_ERROR:  # derived: q − q_ref
             signals[signal.signal] = decode_joint_states(
                 _messages(contents, signal.topic, path), f"{path} {signal.topic}").position
