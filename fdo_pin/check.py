@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 
 from .design import UNLIMITED_EFFORT_NM, full_range
-from .disturbances import Quantization, SensorNoise
+from .sensors import Quantization, SensorNoise
 from .plant import Mismatch
 from .robot import Robot
 from .scenarios import (REFERENCE_LOAD_FRACTION, Scenario, centre, hold_scenario, make_scenario,

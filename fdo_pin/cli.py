@@ -170,8 +170,8 @@ def _runner(args: argparse.Namespace):
     if args.backend not in BACKENDS:
         raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
     plant, plant_note = choose_plant(args.plant)
-    if plant_note:
-        print(f"fdo-pin: {plant_note}", file=sys.stderr)
+    notes = [plant_note] if plant_note else []  # each said once, after a run: a refusal stays one line
+    said: set[str] = set()
 
     def run_one(robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
@@ -179,12 +179,15 @@ def _runner(args: argparse.Namespace):
         step, backend = None, "compiled"
         if plant != "native":  # the native loop runs the compiled step itself
             step, backend, note = step_for_backend(robot, controller, args.backend)
-            if note:
-                print(f"fdo-pin: {note}", file=sys.stderr)
+            if note and note not in said:
+                notes.append(note)
         with run_log_for(args, robot.name, controller_name) as log, _progress(f"{robot.name} {controller_name}") as progress:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
                           step_function=step, backend=backend, controller=controller, where=where, plant=plant,
                           progress=progress)
+        while notes:
+            said.add(notes[0])
+            print(f"fdo-pin: {notes.pop(0)}", file=sys.stderr)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
         outcome.summary["plant"] = plant

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .design import OperatingRange, operating_range
-from .disturbances import Quantization, SensorNoise
+from .sensors import Quantization, SensorNoise
 from .errors import FdoPinError
 from .robot import Robot
 from .scenarios import Scenario

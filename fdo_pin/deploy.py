@@ -1,5 +1,7 @@
 """``fdo-pin codegen``: a folder a controls engineer can build and drop into a real-time loop.
 
+:mod:`fdo_pin.codegen` generates the C functions; this module assembles the deliverable around them.
+
 Writes the generated sources (:mod:`fdo_pin.codegen`), ``closed_loop_config.h`` (the robot's
 ``paper`` scenario: sin reference, friction, square wave, RK4 substeps, RMS window) and, from the
 templates in ``codegen/``, ``closed_loop.c``, ``Makefile``, ``CMakeLists.txt`` (PIC static and shared

@@ -6,8 +6,7 @@ Torques enter on the left of eq. 2, ``M q̈ + C q̇ + G + D = u``, in N·m per j
 * :class:`SquareWave`: unipolar 0 / A (D6), ``on`` while ``(t − start) mod period < duty · period``;
 * :class:`Step`: A during ``[start, start + duration)`` (the paper's 5 N·m for 0.5 s).
 
-Measurement effects: :class:`SensorNoise` (seeded Gaussian on q and q̇) and
-:class:`Quantization` (encoder resolution on q).
+What the controller measures is :mod:`fdo_pin.sensors`' business.
 """
 
 from __future__ import annotations
@@ -63,15 +62,3 @@ class Step:
 
     def edges(self, duration: float) -> list[float]:
         return [e for e in (self.start, self.start + self.duration) if e <= duration]
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    position_std: float  # rad
-    velocity_std: float  # rad/s
-    seed: int
-
-
-@dataclass(frozen=True)
-class Quantization:
-    position_resolution: float  # rad per encoder count

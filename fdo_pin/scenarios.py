@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .disturbances import Friction, Quantization, SensorNoise, SquareWave, Step
+from .disturbances import Friction, SquareWave, Step
+from .sensors import Quantization, SensorNoise
 from .errors import FdoPinError
 from .plant import Mismatch
 from .robot import Robot

@@ -7,8 +7,23 @@ from pathlib import Path
 import pytest
 
 from fdo_pin.catalog import SHIPPED_URDF_DIR
+from fdo_pin.compile import CompilerMissing, find_compiler
 
 PAPER_URDF = SHIPPED_URDF_DIR / "paper_2dof.urdf"
+
+
+def _compiler_problem() -> str | None:
+    try:
+        find_compiler()
+    except CompilerMissing as missing:
+        return missing.problem
+    return None
+
+
+# The compiled tier (generated C, the native plant, the wheel's `make`): skipped, with the reason,
+# on a machine without a C compiler instead of failing. fdo-pin itself falls back there (tested).
+needs_c_compiler = pytest.mark.skipif(_compiler_problem() is not None,
+                                      reason=f"needs a C compiler ({_compiler_problem()})")
 
 
 def link(name: str, mass: str = "1.0", inertia: str = 'ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"',

@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ElementTree
 
 import numpy as np
 import pytest
-from conftest import PAPER_URDF, joint, link, robot_xml
+from conftest import PAPER_URDF, joint, link, needs_c_compiler, robot_xml
 from test_output import strict_loads
 
 from fdo_pin import __version__, paper
@@ -267,6 +267,7 @@ def test_baxter_left_arm_runs_the_stress_scenario(capfd):
     assert summary["robot"] == "baxter_left_arm" and len(summary["joints"]) == 7
 
 
+@needs_c_compiler
 def test_sim_plants_native_and_pinocchio_report_the_same_figures(capfd):
     summaries = {}
     for plant in ("native", "pinocchio"):

@@ -21,6 +21,10 @@ from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 
+from conftest import needs_c_compiler
+
+pytestmark = needs_c_compiler
+
 ROBOTS = ["paper_2dof", "ur5", "panda"]
 
 

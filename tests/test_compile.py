@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import PAPER_URDF, joint, link, robot_xml
+from conftest import PAPER_URDF, joint, link, needs_c_compiler, robot_xml
 
 from fdo_pin.compile import (
     CompilerMissing,
@@ -16,6 +16,7 @@ from fdo_pin.controllers import build_controller
 from fdo_pin.robot import load_robot
 
 
+@needs_c_compiler
 def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     robot = load_robot(PAPER_URDF)
@@ -29,6 +30,7 @@ def test_second_load_comes_from_the_cache(tmp_path, monkeypatch):
     assert np.allclose(tau, [100.0, 100.0])  # −k_P e = +400 N·m, saturated at the 100 N·m limit
 
 
+@needs_c_compiler
 def test_cache_key_changes_with_the_sidecar_and_the_controller(write_urdf):
     path = write_urdf(robot_xml(joint("a", "base", "l1"), link("l1")), sidecar="[joints]\narmature = 0.1\n")
     compiler = find_compiler()

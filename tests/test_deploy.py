@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PAPER_URDF
+from conftest import PAPER_URDF, needs_c_compiler
 
 from fdo_pin.cli import main
 from fdo_pin.codegen import controller_prefix
@@ -22,6 +22,8 @@ from fdo_pin.experiment import run
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
+
+pytestmark = needs_c_compiler
 
 
 def test_codegen_make_and_closed_loop_rms_matches_python(tmp_path, capfd):

@@ -10,6 +10,10 @@ from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 
+from conftest import needs_c_compiler
+
+pytestmark = needs_c_compiler
+
 
 def _stress(name, controller):
     robot = load_robot(name)

@@ -9,12 +9,14 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the mujoco plant needs the optional mujoco package ([mujoco] extra)")
 
-from conftest import PAPER_URDF  # noqa: E402
+from conftest import PAPER_URDF, needs_c_compiler  # noqa: E402
 
 from fdo_pin.compile import compiled_controller  # noqa: E402
 from fdo_pin.experiment import run  # noqa: E402
 from fdo_pin.robot import load_robot  # noqa: E402
 from fdo_pin.scenarios import make_scenario  # noqa: E402
+
+pytestmark = needs_c_compiler
 
 
 @pytest.mark.parametrize("target, scenario_name, duration", [(PAPER_URDF, "paper", 1.3), ("ur5", "stress", 1.2)])

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import PAPER_URDF, tree_urdf
+from conftest import PAPER_URDF, needs_c_compiler, tree_urdf
 
 from fdo_pin.codegen import controller_prefix
 from fdo_pin.compile import compiled_controller
@@ -19,6 +19,8 @@ from fdo_pin.plant import Mismatch
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 from fdo_pin.simulate import MemorySink, RunStopped, simulate
+
+pytestmark = needs_c_compiler
 
 FIGURES = ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "torque_total_variation",
            "disturbance_estimation_rms", "saturated_fraction")

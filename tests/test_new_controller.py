@@ -18,6 +18,10 @@ from fdo_pin.signals import Signal
 from test_runlog_mcap import decoded
 from test_runlog_rerun import chunks_by_entity, temporal_column
 
+from conftest import needs_c_compiler
+
+pytestmark = needs_c_compiler
+
 SQUARED_ERROR = Signal("squared_error", "rad²", "the squared tracking error e²", "e²", "squared_error")
 
 

@@ -25,6 +25,10 @@ import pytest
 
 import fdo_pin
 
+from conftest import needs_c_compiler
+
+pytestmark = needs_c_compiler
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -9,6 +9,10 @@ from fdo_pin.compile import compiled_controller
 from fdo_pin.experiment import run
 from fdo_pin.paper import SECTION6_CONTROLLERS, format_report, section6
 
+from conftest import needs_c_compiler
+
+pytestmark = needs_c_compiler
+
 
 def _compiled_runner(robot, controller, scenario):
     outcome = run(robot, controller, scenario, step_function=compiled_controller(robot, controller).step)

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import PAPER_URDF
+from conftest import PAPER_URDF, needs_c_compiler
 
 from fdo_pin.compile import compiled_controller
 from fdo_pin.controllers import build_controller
@@ -75,6 +75,7 @@ def test_nan_measured_state_stops_the_run():
     assert sink.count == 0 and sink.status.startswith("stopped")
 
 
+@needs_c_compiler
 def test_compiled_backend_equals_the_casadi_backend():
     robot = load_robot(PAPER_URDF)
     scenario = _short(robot, 1.5)

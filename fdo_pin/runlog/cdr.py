@@ -15,15 +15,8 @@ writes them (a line of 80 ``=`` then ``MSG: pkg/Type`` before each dependency).
 CDR alignment is relative to the payload start, i.e. to the byte after the 4-byte
 encapsulation header; a float64 sequence is padded to 8 only when it is non-empty.
 
-Timing, N = 10,000 JointState messages, n = 7 joints, position + velocity + effort
-(``/work/venv/bin/python -m fdo_pin.runlog.cdr``; best of 5 runs for ours, of 2 for
-mcap-ros2-support; 2-core machine, Python 3.11, numpy 2.4):
-
-* :func:`encode_joint_states`:            0.12-0.21 µs/message (typically 0.15)
-* mcap-ros2-support ``serialize_dynamic``: 21-31 µs/message (typically 21.5)
-  (encoder calls only; the dict messages were built beforehand)
-
-About 140x faster. Of the 0.15 µs, ~0.05 µs is creating the N ``bytes`` objects.
+Its cost against mcap-ros2-support's per-message encoder is measured by ``python benchmarks/cdr.py``
+(the README's *Logging cost* section has the table).
 """
 
 from __future__ import annotations
@@ -408,53 +401,3 @@ def encode_string(text: str) -> bytes:
     builder = _TemplateBuilder()
     builder.string(text, "string data")
     return builder.template().tobytes()
-
-
-def _benchmark_joint_states(
-    step_count: int = 10_000, joint_count: int = 7, repeats: int = 5
-) -> tuple[float, float]:
-    """Return (this encoder, mcap-ros2-support's encoder) cost in µs/message, best of runs."""
-    import time
-
-    from mcap_ros2._dynamic import serialize_dynamic
-
-    rng = np.random.default_rng(0)
-    stamps_ns = np.arange(step_count, dtype=np.int64) * 1_000_000
-    names = [f"joint_{index + 1}" for index in range(joint_count)]
-    position, velocity, effort = rng.standard_normal((3, step_count, joint_count))
-
-    ours_s = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        encode_joint_states(stamps_ns, names, position, velocity, effort)
-        ours_s.append(time.perf_counter() - start)
-
-    encode = serialize_dynamic(JOINT_STATE_SCHEMA_NAME, JOINT_STATE_SCHEMA)[
-        JOINT_STATE_SCHEMA_NAME
-    ]
-    dict_messages = [
-        {
-            "header": {
-                "stamp": {"sec": int(ns // _NS_PER_S), "nanosec": int(ns % _NS_PER_S)},
-                "frame_id": "",
-            },
-            "name": names,
-            "position": p.tolist(),
-            "velocity": v.tolist(),
-            "effort": e.tolist(),
-        }
-        for ns, p, v, e in zip(stamps_ns, position, velocity, effort)
-    ]
-    mcap_s = []
-    for _ in range(min(repeats, 2)):
-        start = time.perf_counter()
-        for message in dict_messages:
-            encode(message)
-        mcap_s.append(time.perf_counter() - start)
-    return 1e6 * min(ours_s) / step_count, 1e6 * min(mcap_s) / step_count
-
-
-if __name__ == "__main__":
-    ours_us, mcap_us = _benchmark_joint_states()
-    print(f"encode_joint_states: {ours_us:.3f} µs/message")
-    print(f"mcap_ros2 serialize_dynamic: {mcap_us:.2f} µs/message")
