@@ -175,9 +175,10 @@ def _positive_seconds(name: str, value: float | None) -> None:
 class _Runner:
     """Runs (robot, controller, scenario) -> RunOutcome, logging each as the options ask.
 
-    The backend and plant are checked (and a fallback noted) once, at construction. A log cut short
-    by a full disk is said in one line (its run's summary is still returned), makes :attr:`failed`
-    true (the command exits 1), and the later runs of the command are not logged.
+    The backend and plant are checked once, at construction; a fallback note is said once, after a
+    run (so that a refusal stays one line). A log cut short by a full disk is said in one line (its
+    run's summary is still returned), makes :attr:`failed` true (the command exits 1), and the later
+    runs of the command are not logged.
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
@@ -187,8 +188,8 @@ class _Runner:
         if args.backend not in BACKENDS:
             raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
         self.plant, plant_note = choose_plant(args.plant)
-        if plant_note:
-            print(f"fdo-pin: {plant_note}", file=sys.stderr)
+        self._notes = [plant_note] if plant_note else []
+        self._said: set[str] = set()
         self.args = args
         self.failed = False
 
@@ -205,11 +206,11 @@ class _Runner:
         step, backend = None, "compiled"
         if plant != "native":  # the native loop runs the compiled step itself
             step, backend, note = step_for_backend(robot, controller, args.backend)
-            if note:
-                print(f"fdo-pin: {note}", file=sys.stderr)
+            if note and note not in self._said:
+                self._notes.append(note)
         if self.failed and not args.no_log:
-            print(f"fdo-pin: {args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
-                  "filled the disk)", file=sys.stderr)
+            self._notes.append(f"{args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
+                               "filled the disk)")
         log = no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)
         with log, _progress(f"{robot.name} {controller_name}") as progress:
             outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
@@ -217,7 +218,10 @@ class _Runner:
                           progress=progress)
         if log.problem:
             self.failed = True
-            print(f"fdo-pin: {log.mcap_path}: {log.problem}", file=sys.stderr)
+            self._notes.append(f"{log.mcap_path}: {log.problem}")
+        while self._notes:
+            self._said.add(self._notes[0])
+            print(f"fdo-pin: {self._notes.pop(0)}", file=sys.stderr)
         outcome.summary["log"] = log.paths()
         outcome.summary["backend"] = backend
         outcome.summary["plant"] = plant
