@@ -256,7 +256,8 @@ int fdo_native_run(fdo_run *r, int end) {
   plant_work pw;
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
-  double applied[N], friction[N], J[N * N], M_start[N * N], M_next[N * N], q_start[N], v_start[N];
+  double applied[N], friction[N], J[N * N], q_start[N], v_start[N];
+  double M_start[N * N] = {0}, M_next[N * N] = {0}; /* zeroed: gcc cannot see that have_M guards M_start */
   double start_acceleration[N], nominal_acceleration[N], scratch[N];
   double *vm = qm + N;
   double h = r->dt / r->substeps;

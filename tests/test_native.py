@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import PAPER_URDF, needs_c_compiler, tree_urdf
+from conftest import PAPER_URDF, joint, link, needs_c_compiler, robot_xml, tree_urdf
 
 from fdo_pin.codegen import controller_prefix
 from fdo_pin.compile import compiled_controller
@@ -44,9 +44,12 @@ def _native_and_pinocchio(robot, scenario, controller="fdo-ntsmc", scheme="auto"
     return native, reference
 
 
-@pytest.mark.parametrize("case", ["paper_2dof", "ur5", "tree"])
+@pytest.mark.parametrize("case", ["paper_2dof", "ur5", "tree", "one_joint"])
 def test_native_and_pinocchio_agree_to_1e_9_on_every_reported_figure(case, write_urdf):
-    if case == "tree":  # branched, with prismatic and continuous joints; noise and an encoder; a payload
+    if case == "one_joint":  # n = 1: the loop's C must compile (-Werror) for the smallest arm too
+        robot = load_robot(write_urdf(robot_xml(joint("j", "base", "l1", axis="0 1 0"), link("l1")), "one_joint"))
+        scenario = replace(make_scenario(robot, "stress"), duration=1.3)
+    elif case == "tree":  # branched, with prismatic and continuous joints; noise and an encoder; a payload
         robot = load_robot(write_urdf(tree_urdf(), "tree"))
         scenario = override_scenario(make_scenario(robot, "stress"), {"duration": 1.3, "position_noise_std": 1e-5,
                                                                        "velocity_noise_std": 1e-4,
