@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fdo_pin.compile import compiled_controller
 from fdo_pin.experiment import run
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
@@ -17,8 +16,7 @@ pytestmark = needs_c_compiler
 
 def _stress(name, controller):
     robot = load_robot(name)
-    outcome = run(robot, controller, make_scenario(robot, "stress"),
-                  step_function=compiled_controller(robot, controller).step, backend="compiled")
+    outcome = run(robot, controller, make_scenario(robot, "stress"), plant="native")
     return robot, outcome
 
 
