@@ -92,3 +92,27 @@ def test_memory_sink_records_every_sample_including_the_last():
     assert isinstance(outcome.record, MemorySink)
     assert outcome.record.t.size == 201 and np.isclose(outcome.record.t[-1], 0.2)
     assert outcome.record.status == "complete"
+
+
+def _pd_first_torque(robot, scenario, plant):
+    outcome = run(robot, "pd", scenario, plant=plant)
+    return outcome.record.signals["tau"][0], outcome
+
+
+@pytest.mark.parametrize("plant", ["pinocchio", pytest.param("native", marks=needs_c_compiler)])
+def test_the_controller_sees_the_quantized_and_noisy_measurement(plant):
+    """PD's first torque is −k_P (q_meas − q_ref) − k_D q̇_meas: the encoder's rounding and the
+    sensor noise must reach it (the record keeps the true q)."""
+    from fdo_pin.sensors import Quantization, SensorNoise
+
+    robot = load_robot(PAPER_URDF)
+    base = replace(make_scenario(robot, "paper"), duration=0.01)
+    clean, outcome = _pd_first_torque(robot, base, plant)
+    kp, kd = (np.asarray(outcome.summary["parameters"][key]) for key in ("kp", "kd"))
+    resolution = 0.03  # coarse, so that rounding q0 = 0.1 rad to 0.09 is visible
+    quantized, _ = _pd_first_torque(robot, replace(base, quantization=Quantization(resolution)), plant)
+    assert np.allclose(quantized - clean, -kp * (np.round(base.q0 / resolution) * resolution - base.q0), rtol=1e-12)
+    noisy, _ = _pd_first_torque(robot, replace(base, noise=SensorNoise(1e-3, 1e-2, seed=4)), plant)
+    again, _ = _pd_first_torque(robot, replace(base, noise=SensorNoise(1e-3, 1e-2, seed=4)), plant)
+    assert np.array_equal(noisy, again) and not np.allclose(noisy, clean)
+    assert np.all(np.abs(noisy - clean) <= 6 * (kp * 1e-3 + kd * 1e-2))  # within 6 σ of the noise's effect
