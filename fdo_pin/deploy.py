@@ -1,5 +1,7 @@
 """``fdo-pin codegen``: a folder a controls engineer can build and drop into a real-time loop.
 
+:mod:`fdo_pin.codegen` generates the C functions; this module assembles the deliverable around them.
+
 Writes the generated sources (:mod:`fdo_pin.codegen`), ``closed_loop_config.h`` (the robot's
 ``paper`` scenario: sin reference, friction, square wave, RK4 substeps, RMS window) and, from the
 templates in ``codegen/``, ``closed_loop.c``, ``Makefile``, ``CMakeLists.txt`` (PIC static and shared
@@ -25,6 +27,7 @@ from .catalog import package_data_dir
 from .codegen import (
     GeneratedController,
     c_array_initializer,
+    c_comment,
     c_identifier,
     controller_prefix,
     generate_controller,
@@ -32,7 +35,7 @@ from .codegen import (
 )
 from .controllers import build_controller
 from .design import OperatingRange
-from .errors import FdoPinError
+from .errors import FdoPinError, OutputError
 from .gains import controller_values
 from .plant import explicit_substeps
 from .robot import Robot
@@ -74,7 +77,7 @@ def closed_loop_config(robot: Robot, scenario: Scenario, substeps: int) -> str:
         "CL_RMS_START": repr(scenario.rms_start), "CL_RMS_SAMPLES": str(scenario.rms_samples),
     }
     body = "\n".join(f"#define {key} {value}" for key, value in values.items())
-    return (f"/* Settings of the example closed loop: fdo-pin's `{scenario.name}` scenario for {robot.name}. */\n"
+    return (f"/* Settings of the example closed loop: fdo-pin's `{scenario.name}` scenario for {c_comment(robot.name)}. */\n"
             f"#ifndef CLOSED_LOOP_CONFIG_H\n#define CLOSED_LOOP_CONFIG_H\n{body}\n#endif\n")
 
 
@@ -104,6 +107,7 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
         scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=existing))
     except OSError as error:
         raise FdoPinError(folder, f"cannot write here ({error.strerror})") from None
+    written: list[Path] = []
     try:
         dynamics, paths = generate_dynamics(robot, scratch)
         generated: list[tuple[str, GeneratedController]] = []
@@ -129,11 +133,15 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
                                ("CMakeLists.txt.in", "CMakeLists.txt")):
             (scratch / name).write_text(_render(template, mapping))
         folder.mkdir(parents=True, exist_ok=True)
-        written = []
         for path in sorted(scratch.iterdir()):
             target = folder / path.name
             os.replace(path, target)
             written.append(target)
         return written
+    except OSError as error:  # a full disk: the scratch folder goes, and any file already moved in
+        for target in written:
+            target.unlink(missing_ok=True)
+        raise OutputError(folder, f"cannot write the generated code ({error.strerror or error}); "
+                                  "nothing was written") from None
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -27,7 +27,6 @@ from fdo_pin.runlog.commands import add_log_arguments, run_log_for
 from fdo_pin.runlog.figures import LOG_SCALE_SPAN, spans_decades
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
 from fdo_pin.scenarios import make_scenario
-from fdo_pin.simulate import SIGNALS
 
 SUMMARY_KEYS = ("robot", "controller", "scenario", "dt", "duration", "joints", "rms", "max_abs_error_after_1s",
                 "max_abs_error_steady", "torque_hf_rms", "torque_total_variation", "disturbance_estimation_rms",
@@ -85,12 +84,12 @@ def test_report_recomputes_the_printed_summary(runs, controller, capsys):
 def test_reader_returns_the_simulated_signals_exactly(runs, controller):
     outcome, path = runs[controller]
     record = read_run_log(path)
-    assert sorted(record.signals) == sorted(SIGNALS)
-    for name in SIGNALS:
+    assert sorted(record.signals) == sorted(outcome.record.signals)
+    for name in outcome.record.signals:
         assert np.array_equal(record.signals[name], outcome.record.signals[name], equal_nan=True), name
     assert np.allclose(record.t, outcome.record.t, rtol=0, atol=1e-12)
-    if controller == "pd":
-        assert np.all(np.isnan(record.signals["s"]))  # no sliding surface: NaN, logged as such
+    declared = {"fdo-ntsmc": ["s", "omega", "weight_norm", "tau_command"], "pd": ["tau_command"]}[controller]
+    assert sorted(record.signals) == sorted(["q", "v", "q_ref", "v_ref", "a_ref", "tau", "td", *declared])
 
 
 def test_several_logs_compare_in_one_table(runs, capsys):
@@ -124,7 +123,7 @@ def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsy
     record = read_run_log(truncated)
     assert record.truncated and record.status == TRUNCATED
     assert record.t.size == 1250 and record.recovered_until_s == pytest.approx(1.249)
-    for name in SIGNALS:
+    for name in outcome.record.signals:
         assert np.array_equal(record.signals[name], outcome.record.signals[name][:1250], equal_nan=True)
     assert cli(["report", str(truncated), "--json"]) == 1  # the log records a run that did not complete
     captured = capsys.readouterr()
@@ -133,15 +132,23 @@ def test_a_log_cut_inside_a_chunk_yields_the_chunks_before(runs, tmp_path, capsy
     assert "truncated" in captured.err and captured.err.count("\n") == 1
 
 
-def test_a_damaged_chunk_ends_what_is_read(runs, tmp_path):
-    _, path = runs["fdo-ntsmc"]
+def test_a_damaged_chunk_is_skipped_naming_the_lost_span_and_the_rest_is_kept(runs, tmp_path, capsys):
+    outcome, path = runs["fdo-ntsmc"]
     offsets = chunk_offsets(path)
     data = bytearray(path.read_bytes())
     data[offsets[3] + 120] ^= 0xFF  # inside chunk 3's compressed records (samples 500-749)
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(bytes(data))
     record = read_run_log(damaged)
-    assert record.truncated and record.t.size == 500
+    assert record.notes == (f"{damaged}: 1 damaged chunk(s) or record(s) skipped; samples lost: t = 0.500 to "
+                            "0.749 s; the rest is kept",)
+    kept = np.r_[0:500, 750:2001]
+    assert not record.truncated and record.status == "complete" and record.lost_spans_s == ((0.5, 0.749),)
+    assert np.array_equal(record.signals["q"], outcome.record.signals["q"][kept])
+    assert cli(["report", str(damaged), "--json"]) == 1  # the log no longer holds the whole run
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)[0]["lost_spans_s"] == [[0.5, 0.749]]
+    assert captured.err.count("\n") == 1 and "t = 0.500 to 0.749 s" in captured.err
 
 
 def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, capsys):
@@ -256,7 +263,7 @@ def test_log_options_of_a_run_command(tmp_path):
     quiet = run_log_for(parser.parse_args(["--no-log", "--log-dir", str(tmp_path)]), "paper_2dof", "pd")
     assert quiet.sinks == [] and quiet.paths() is None and list(tmp_path.iterdir()) == []
     logged = run_log_for(parser.parse_args(["--log-dir", str(tmp_path / "runs")]), "paper_2dof", "pd")
-    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.sinks[0].writers) == 2
+    assert logged.mcap_path.parent == tmp_path / "runs" and logged.rrd_path.exists() and len(logged.guard.writers) == 2
 
 
 SPECIAL = np.array([np.nan, -np.nan, np.inf, -np.inf, -0.0, 5e-324, -1.7976931348623157e308, np.pi])

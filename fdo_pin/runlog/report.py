@@ -2,8 +2,9 @@
 
 :func:`log_summary` gives the same object as ``sim --json`` (the fields of
 :func:`fdo_pin.experiment.run_summary`, figures from :func:`fdo_pin.metrics.summarize` on the logged
-samples with the logged scenario inputs), plus ``status``, ``truncated`` and ``recovered_until_s``.
-For a truncated log the figures cover the recovered span.
+samples with the logged scenario inputs), plus ``status``, ``truncated``, ``recovered_until_s`` and
+``lost_spans_s`` (samples lost to a damaged chunk). For a truncated or damaged log the figures cover
+the samples recovered.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import numpy as np
 from ..errors import FdoPinError
 from ..metrics import SETTLED_AFTER_S, summarize
 from .reader import RunRecord
-from .schema import has_observer
 
 # summary field -> unit, in table order
 FIGURE_UNITS = {
@@ -43,7 +43,7 @@ def log_summary(record: RunRecord) -> dict:
     figures = summarize(
         record.t, record.signals, dt=run["dt"], duration=run["duration"], edges=run["edges"],
         rms_start=run["rms_start"], rms_samples=run["rms_samples"],
-        effort_limit=np.asarray(run["effort_limit"], dtype=float), has_observer=has_observer(record.signals["omega"]),
+        effort_limit=np.asarray(run["effort_limit"], dtype=float),
     )
     rrd = record.path.with_suffix(".rrd")
     return {
@@ -55,11 +55,13 @@ def log_summary(record: RunRecord) -> dict:
         "joints": run["joints"],
         **figures,
         "parameters": run["parameters"],
+        "diagnostics": run["diagnostics"],
         "fdo_pin_version": run["fdo_pin_version"],
         "log": {"mcap": str(record.path), "rrd": str(rrd) if rrd.is_file() else None},
         "status": record.status,
         "truncated": record.truncated,
         "recovered_until_s": record.recovered_until_s,
+        "lost_spans_s": [list(span) for span in record.lost_spans_s],
     }
 
 
