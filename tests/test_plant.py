@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 from conftest import PAPER_URDF
 
-from fdo_pin.disturbances import Friction, SensorNoise, SquareWave, Step
+from fdo_pin.disturbances import Friction, SquareWave, Step
 from fdo_pin.plant import (
     ExternalTable,
     Mismatch,
@@ -23,6 +23,7 @@ from fdo_pin.plant import (
 )
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
+from fdo_pin.sensors import SensorNoise
 
 
 def _energy(robot, q, v):

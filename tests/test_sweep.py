@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -197,3 +198,23 @@ def test_sim_with_the_seed_reproduces_a_sweep_row_exactly(capfd):
     summary = strict_loads(capfd.readouterr().out)
     assert max(summary["max_abs_error_after_1s"]) == row["max_abs_error_after_1s"]
     assert max(summary["torque_hf_rms"]) == row["torque_hf_rms"] and max(summary["rms"]) == row["rms_worst"]
+
+
+def test_ctrl_c_stops_the_sweep_and_keeps_the_rows_done(tmp_path):
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[scenario]\nduration = 20.0\n")
+    out = tmp_path / "rows.csv"
+    sweep = subprocess.Popen([sys.executable, "-m", "fdo_pin", "sweep", "paper_2dof", "--runs", "200", "--workers", "2",
+                              "--config", str(slow), "--out", str(out), "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_for(lambda: out.exists() and len(out.read_text().splitlines()) > 3, 60, "three rows")
+        os.killpg(sweep.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        stdout, stderr = sweep.communicate(timeout=60)
+    finally:
+        sweep.kill()
+    assert sweep.returncode == 130
+    assert "Traceback" not in stderr  # the local workers ignore it; only the client stops
+    document = json.loads(stdout)
+    rows = list(csv.DictReader(out.open()))
+    assert document["interrupted"] and 3 <= document["completed"] == len(rows) < 200
