@@ -176,7 +176,9 @@ def scenario_friction(robot: Robot, at_least_default: bool, q: np.ndarray, scale
     robot declares less, each default part capped so that it accelerates the joint by at most
     100 rad/s² (at 1 rad/s for the viscous part) × 1/(M0⁻¹)_ii(q): 1 % of SO-100's 35 N·m on its
     2·10⁻⁵ kg·m² gripper would be a 17,500 s⁻¹ damper. Friction added by ``scale > 1`` is a
-    disturbance like any other: its acceleration is capped at 1000 rad/s² (at 1 rad/s) per joint."""
+    disturbance like any other, viscous and Coulomb parts scaled alike: at 1 rad/s it accelerates a
+    joint by at most 1000 rad/s² and takes at most what is left of half its effort limit (Talos's
+    1 N·m Coulomb friction × 3 would exceed its 3 N·m wrist motor and its 1 N·m gripper)."""
     viscous, coulomb = robot.viscous_friction.copy(), robot.coulomb_friction.copy()
     inertia = _inertia(robot, q)
     if at_least_default:
@@ -184,9 +186,15 @@ def scenario_friction(robot: Robot, at_least_default: bool, q: np.ndarray, scale
         cap = FRICTION_ACCELERATION_RAD_S2 * inertia
         viscous = np.maximum(viscous, np.minimum(0.01 * effort, cap))
         coulomb = np.maximum(coulomb, np.minimum(0.02 * effort, cap))
-    added = DISTURBANCE_ACCELERATION_RAD_S2 * inertia
-    viscous = np.minimum(scale * viscous, viscous + added) if scale > 1 else scale * viscous
-    coulomb = np.minimum(scale * coulomb, coulomb + added) if scale > 1 else scale * coulomb
+    if scale > 1:  # the added part: ≤ 1000 rad/s² per joint, and no more than the actuator has left
+        effort = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, np.inf)
+        room = np.maximum(DISTURBANCE_EFFORT_FRACTION * effort - viscous - coulomb, 0.0)  # N·m at 1 rad/s
+        wanted = (scale - 1) * (viscous + coulomb)
+        share = np.minimum(1.0, np.minimum(room, DISTURBANCE_ACCELERATION_RAD_S2 * inertia)
+                           / np.where(wanted > 0, wanted, np.inf))
+        viscous, coulomb = viscous * (1 + (scale - 1) * share), coulomb * (1 + (scale - 1) * share)
+    else:
+        viscous, coulomb = scale * viscous, scale * coulomb
     return Friction(viscous, coulomb) if np.any(viscous > 0) or np.any(coulomb > 0) else None
 
 

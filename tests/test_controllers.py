@@ -61,7 +61,8 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     norm = min(np.abs(e).sum(), p["error_norm_limit"][0])
     switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
     reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
-    basis = fuzzy_basis(kind, q, v, p["fuzzy_centres"], p["fuzzy_widths"])
+    on_reference = p["basis_on_reference"][0] == 1  # Ξ(x_d) by default, Ξ(x) as eq. 6 prints it on the paper arm
+    basis = fuzzy_basis(kind, *((q_ref, v_ref) if on_reference else (q, v)), p["fuzzy_centres"], p["fuzzy_widths"])
     varsigma = v - mu
     weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :]
     norms = np.linalg.norm(weights_next, axis=0)

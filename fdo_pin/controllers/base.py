@@ -248,13 +248,14 @@ def build_step(
     state_next = state
     if observer is not None:
         dt = p["control_period"]
-        omega = observer.estimate(state, ObserverInputs(q, v, zeros, dt, p))
+        omega = observer.estimate(state, ObserverInputs(q, v, q_ref, v_ref, zeros, dt, p))
         feedforward = feedforward - ca.mtimes(mass_matrix, omega)
     tau_command = feedforward + law_torque.feedback
     tau = directional_saturation(feedforward, law_torque.feedback, p["effort_limit"])
     if observer is not None:
         nominal_acceleration = tree_solve(tree, mass_matrix, tau - nonlinear_effects)  # f0 + b0 u (eq. 4)
-        state_next, observer_signals = observer.step(state, ObserverInputs(q, v, nominal_acceleration, dt, p))
+        state_next, observer_signals = observer.step(state, ObserverInputs(q, v, q_ref, v_ref, nominal_acceleration,
+                                                                           dt, p))
         signals.update({OMEGA.name: omega, **observer_signals})
     signals[TAU_COMMAND.name] = tau_command
 

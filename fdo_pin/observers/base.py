@@ -28,6 +28,8 @@ class ObserverInputs:
 
     q: ca.SX  # measured position, rad
     v: ca.SX  # measured velocity, rad/s
+    q_ref: ca.SX  # reference position, rad
+    v_ref: ca.SX  # reference velocity, rad/s
     nominal_acceleration: ca.SX  # f0(x) + b0(x) u with the applied u, rad/s²
     dt: ca.SX  # control period, s
     p: dict[str, ca.SX]  # parameter slices by name

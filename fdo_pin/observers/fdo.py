@@ -1,6 +1,12 @@
 """Fuzzy disturbance observer (FDO), eqs. 7, 8 and 12 with D8–D12.
 
-State ``(μ, Ŵ)``, with ``ς = q̇ − μ`` and ``Ω = Ŵᵀ Ξ(x)`` (joint-wise, see :mod:`fdo_pin.fuzzy`):
+State ``(μ, Ŵ)``, with ``ς = q̇ − μ`` and ``Ω = Ŵᵀ Ξ(x)`` (joint-wise, see :mod:`fdo_pin.fuzzy`),
+Ξ evaluated on the measured state x = (q, q̇) as eq. 6 prints it, or on the reference
+x_d = (q_ref, q̇_ref) (``basis_on_reference = 1``, the default on arms without the paper's gains):
+the regressor on the desired trajectory, as in Sadegh & Horowitz's desired compensation adaptation
+law. When the arm tracks, x ≈ x_d and the estimate is the same; but Ω(x) also feeds the measured
+velocity back through ∂Ω/∂q̇ = Ŵᵀ∂Ξ/∂q̇, which destabilized SO-100's 20 g gripper (6 of 60 random
+runs of ``fdo-pin sweep so100`` diverged, none with Ξ(x_d)):
 
 * (7), D8:  ``μ̇ = σ ς + f(x) + b(x) u + Ω``, so that (8) ``ς̇ = −σ ς + T_d − Ω``;
 * (12), D9: ``Ŵ̇ = η Ξ(x) diag(ς)`` (plus sign: cancels the w̃ cross-term of V̇ in (13));
@@ -61,6 +67,7 @@ class FuzzyDisturbanceObserver(Observer):
             Parameter("sigma", "1/s", "observer gain σ of eq. 7 (the paper's r = 250, D23)", per_joint=True),
             Parameter("eta", "1/s²", "adaptation gain η of eq. 12", per_joint=True),
             Parameter("weight_bound", "rad/s²", "m_w: projection radius of each ŵ_i (D10)", per_joint=True),
+            Parameter("basis_on_reference", "-", "1: Ξ(q_ref, q̇_ref); 0: Ξ(q, q̇) as eq. 6", constraint="flag"),
             *self.rule_base.parameters(),
         )
 
@@ -87,6 +94,7 @@ class FuzzyDisturbanceObserver(Observer):
             "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
             "eta": np.full(n, ETA_TIMES_PERIOD_SQUARED / h**2),
             "weight_bound": bound,
+            "basis_on_reference": np.array([1.0]),
             **default_sets(design.position_low, design.position_high, design.speed_max, self.rule_base.sets),
         }
 
@@ -114,7 +122,10 @@ class FuzzyDisturbanceObserver(Observer):
         then projected onto ‖ŵ_i‖ ≤ m_w,i (D10)."""
         dof = inputs.q.numel()
         mu, weights = self._split(state, dof)
-        basis = self.rule_base.basis(inputs.q, inputs.v, inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
+        on_reference = inputs.p["basis_on_reference"] > 0
+        basis = self.rule_base.basis(ca.if_else(on_reference, inputs.q_ref, inputs.q),
+                                     ca.if_else(on_reference, inputs.v_ref, inputs.v),
+                                     inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
         varsigma = inputs.v - mu  # ς = x2 − μ
         rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T, basis.size1(), 1)  # η ξ ςᵀ, column-wise
         weights_next = weights + inputs.dt * rate
