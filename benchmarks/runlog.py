@@ -23,28 +23,29 @@ from fdo_pin.scenarios import make_scenario
 CASES = (("paper_2dof", "paper"), ("panda", "stress"))
 CONTROLLER = "fdo-ntsmc"
 REPEATS = 3
-BACKENDS = ("compiled", "casadi")  # `fdo-pin sim` uses the compiled one when a C compiler is found
+PLANTS = ("native", "pinocchio")  # `fdo-pin sim`'s default, and the Python reference with the compiled step
 MIB = 2**20
 
 
 def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="fdo-pin-runlog-bench-") as folder:
-        for (robot_name, scenario_name), backend in itertools.product(CASES, BACKENDS):
+        for (robot_name, scenario_name), plant in itertools.product(CASES, PLANTS):
             robot = load_robot(robot_name)
             scenario = make_scenario(robot, scenario_name)
-            step = compiled_controller(robot, CONTROLLER).step if backend == "compiled" else None
-            run(robot, CONTROLLER, scenario, step_function=step)  # warm-up: controller build, caches
+            step = compiled_controller(robot, CONTROLLER).step if plant == "pinocchio" else None
+            options = {"plant": plant, "step_function": step}
+            run(robot, CONTROLLER, scenario, **options)  # warm-up: controller build, caches
             times: dict[str, list[float]] = {"none": [], "mcap": [], "mcap+rrd": []}
             for _ in range(REPEATS):
-                times["none"].append(run(robot, CONTROLLER, scenario, step_function=step).wall_time_s)
+                times["none"].append(run(robot, CONTROLLER, scenario, **options).wall_time_s)
                 for kind, rrd in (("mcap", False), ("mcap+rrd", True)):
                     with open_run_log(Path(folder), robot.name, CONTROLLER, rrd=rrd) as log:
-                        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks, step_function=step)
+                        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks, **options)
                         times[kind].append(outcome.wall_time_s)
             unlogged, mcap, both = (statistics.median(times[k]) for k in ("none", "mcap", "mcap+rrd"))
             rows.append({
-                "robot": robot_name, "scenario": scenario_name, "backend": backend, "samples": scenario.steps + 1,
+                "robot": robot_name, "scenario": scenario_name, "plant": plant, "samples": scenario.steps + 1,
                 "no log s": unlogged, "MCAP s": mcap, "MCAP+rrd s": both,
                 "MCAP+rrd / no log": both / unlogged,
                 ".mcap MiB": log.mcap_path.stat().st_size / MIB, ".rrd MiB": log.rrd_path.stat().st_size / MIB,
