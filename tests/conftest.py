@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fdo_pin.catalog import SHIPPED_URDF_DIR
@@ -52,3 +53,13 @@ def tree_urdf() -> str:
         joint("right_fixed", "l4", "l5", kind="fixed"), link("l5", mass="0.2"),
         joint("right_tip", "l5", "l6", axis="1 0 0"), link("l6", mass="0.4"),
     )
+
+
+def design_by_hand():
+    """A design point with round numbers, a joint without an effort limit and one with a narrow range, so that the
+    default gains and fuzzy sets derived from it can be computed by hand (:class:`fdo_pin.controllers.DesignPoint`)."""
+    from fdo_pin.controllers import DesignPoint
+
+    return DesignPoint(dof=2, inertia_scale=np.array([2.0, 0.25]), acceleration_authority=np.array([4.0, 300.0]),
+                       effort_limit=np.array([40.0, np.inf]), control_period=2e-3, position_low=np.array([-1.0, 0.2]),
+                       position_high=np.array([1.0, 1.4]), speed_max=np.array([0.5, 0.05]))

@@ -2,52 +2,37 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
-import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdo_pin.catalog import example_robot_data_dir
-from fdo_pin.controllers import REGISTRY, build_controller
+from fdo_pin.codegen import controller_prefix, generate_controller
+from fdo_pin.controllers import REGISTRY, Law, LawTorque, build_controller, controller_spec, parameter_catalog
+from fdo_pin.controllers.adaptive_ntsmc import AdaptiveNTSMC, regularized_power, switching
+from fdo_pin.controllers.base import STATUS_BAD_COMMAND, all_finite, all_within, build_step
+from fdo_pin.controllers.computed_torque import ComputedTorque
+from fdo_pin.controllers.feng_ntsmc import FengNTSMC
+from fdo_pin.controllers.pd import PD
+from fdo_pin.dynamics import TreeModel
+from fdo_pin.observers import NonlinearDisturbanceObserver
+from fdo_pin.parameters import Parameter
+from fdo_pin.signals import Signal
 from fdo_pin.errors import FdoPinError
 from fdo_pin.design import design_point
 from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
 
-from conftest import PAPER_URDF, tree_urdf
-
-
-def spow(x, a):
-    return np.sign(x) * np.abs(x) ** a
-
-
-def nominal_terms(robot, q, v):
-    model, data = robot.model, robot.model.createData()
-    mass_matrix = pin.crba(model, data, q)
-    mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
-    return mass_matrix, pin.nonLinearEffects(model, data, q, v).copy(), pin.computeGeneralizedGravity(model, data, q).copy()
-
-
-def fuzzy_basis(kind, q, v, centres, widths):
-    """Ξ (R×n) by hand: Gaussian sets, product inference, normalization (eq. 6)."""
-    n = q.size
-    x = np.concatenate([q, v])
-    memberships = np.exp(-(((x[:, None] - centres.reshape(2 * n, -1)) / widths[:, None]) ** 2))
-
-    def product(rows):
-        firing = np.ones(1)
-        for row in rows:
-            firing = np.outer(firing, row).reshape(-1)
-        return firing / firing.sum()
-
-    if kind == "full-state":
-        column = product(memberships)
-        return np.tile(column[:, None], (1, n))
-    return np.stack([product([memberships[i], memberships[n + i]]) for i in range(n)], axis=1)
+from by_hand import (assert_values, directional_by_hand, fdo_mu_next, fdo_weights, feng_by_hand, feng_u1, ndo_by_hand,
+                     nominal_acceleration, nominal_terms, numeric, spow)
+from conftest import PAPER_URDF, design_by_hand, tree_urdf
 
 
 def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
@@ -61,28 +46,13 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     norm = min(np.abs(e).sum(), p["error_norm_limit"][0])
     switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
     reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
-    basis = fuzzy_basis(kind, q, v, p["fuzzy_centres"], p["fuzzy_widths"])
-    varsigma = v - mu
-    weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :]
-    norms = np.linalg.norm(weights_next, axis=0)
-    weights_next *= np.minimum(1, p["weight_bound"] / norms)[None, :]
-    omega = (weights_next * basis).sum(axis=0)
+    varsigma, _, weights_next, omega = fdo_weights(p, kind, q, v, mu, weights)
     feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
     tau_command = feedforward + feedback
     tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
-    nominal_acceleration = pin.aba(robot.model, robot.model.createData(), q, v, tau)
-    mu_next = mu + p["control_period"] * (p["sigma"] * varsigma + nominal_acceleration + omega)
+    mu_next = fdo_mu_next(p, mu, varsigma, nominal_acceleration(robot, q, v, tau), omega)
     return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
         [s, omega, np.linalg.norm(weights_next, axis=0), tau_command])
-
-
-def directional_by_hand(feedforward, feedback, limit):
-    """The largest λ in [0, 1] with |ff + λ fb| ≤ L on every joint whose |ff| ≤ L, then a clip."""
-    scale = 1.0
-    for ff, fb, bound in zip(feedforward, feedback, limit):
-        if abs(ff) <= bound and fb != 0:
-            scale = min(scale, (bound - np.sign(fb) * ff) / abs(fb))
-    return np.clip(feedforward + max(scale, 0.0) * feedback, -limit, limit)
 
 
 @pytest.mark.parametrize("target, scenario_name", [(str(PAPER_URDF), "paper"), ("panda", "stress")])
@@ -128,13 +98,14 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
     robot = load_robot(PAPER_URDF)
     rng = np.random.default_rng(2)
     q, v, q_ref, v_ref, a_ref = (rng.normal(size=2) for _ in range(5))
+    v_ref[0] = v[0] - 2.5  # ė of the size of ė_2, so that A = C1 diag(|ė|^{β/α−1}) M0⁻¹ is far from rank one
     e, e_dot = q - q_ref, v - v_ref
     mass_matrix, nle, gravity = nominal_terms(robot, q, v)
     scenario = make_scenario(robot, "paper")
 
-    def step(name):
+    def step(name, overrides=None):
         controller = build_controller(robot, name)
-        values = controller_values(robot, controller, scenario.dt)
+        values = controller_values(robot, controller, scenario.dt, overrides, "test")
         state = np.zeros(controller.state_size)
         tau, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
         return np.asarray(tau).ravel(), np.asarray(diagnostics).ravel(), values
@@ -142,22 +113,17 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
     limit = np.full(2, 100.0)
     tau, _, p = step("pd")
     assert np.allclose(tau, directional_by_hand(np.zeros(2), -p["kp"] * e - p["kd"] * e_dot, limit))
-    tau, _, p = step("computed-torque")
-    omega, zeta = p["natural_frequency"], p["damping_ratio"]
+    tau, _, p = step("computed-torque", {"natural_frequency": [9.0, 13.0], "damping_ratio": [0.7, 1.3]})
+    omega, zeta = np.array([9.0, 13.0]), np.array([0.7, 1.3])
     feedback = -mass_matrix @ (2 * zeta * omega * e_dot + omega**2 * e)
-    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit))
+    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit), rtol=1e-12)
     _, diagnostics, p = step("ndo-ntsmc")
-    ratio = p["exp_beta"][0] / p["exp_alpha"][0]
-    s = e + p["c1"] * spow(e_dot, ratio)
-    u1 = -mass_matrix @ (spow(e_dot, 2 - ratio) / p["c1"]) / ratio
-    a_matrix = np.diag(p["c1"] * np.abs(e_dot) ** (ratio - 1)) @ np.linalg.inv(mass_matrix)
-    w = a_matrix.T @ s
-    u2 = -p["gamma"][0] * w * np.linalg.norm(s) * np.linalg.norm(a_matrix, 2) / (w @ w)
+    s, u1, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)  # the spectral norm for n = 2 (D18)
     estimate = np.zeros(2) + p["ndo_gain"] * v  # T̂ = z + L q̇ with the state z = 0 (D21)
     expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ estimate  # D20
-    assert np.allclose(diagnostics[:2], s)
-    assert np.allclose(diagnostics[2:4], estimate)
-    assert np.allclose(diagnostics[4:6], expected)  # unsaturated command
+    assert np.allclose(diagnostics[:2], s, rtol=1e-12)
+    assert np.allclose(diagnostics[2:4], estimate, rtol=1e-12)
+    assert np.allclose(diagnostics[4:6], expected, rtol=1e-12)  # unsaturated command
 
 
 def test_the_weight_projection_puts_every_column_back_on_its_bound():
@@ -185,14 +151,8 @@ def test_ndo_ntsmc_above_two_joints_uses_the_frobenius_norm_by_hand():
     rng = np.random.default_rng(4)
     q, v = robot.sample_configuration(rng), rng.normal(size=6)
     q_ref, v_ref, a_ref = q + rng.normal(0, 0.05, 6), v + rng.normal(0, 0.5, 6), rng.normal(size=6)
-    e, e_dot = q - q_ref, v - v_ref
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
-    ratio = p["exp_beta"][0] / p["exp_alpha"][0]
-    s = e + p["c1"] * spow(e_dot, ratio)
-    u1 = -mass_matrix @ (spow(e_dot, 2 - ratio) / p["c1"]) / ratio
-    a_matrix = np.diag(p["c1"] * np.abs(e_dot) ** (ratio - 1)) @ np.linalg.inv(mass_matrix)
-    w = a_matrix.T @ s
-    u2 = -p["gamma"][0] * w * np.linalg.norm(s) * np.linalg.norm(a_matrix, "fro") / (w @ w)
+    _, u1, u2 = feng_by_hand(p, mass_matrix, q - q_ref, v - v_ref, "fro")
     state = np.zeros(6)  # z = 0: T̂ = L q̇
     _, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(p))
     expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ (p["ndo_gain"] * v)
@@ -235,6 +195,9 @@ def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
         ([1.0, -2.0, 0.0], [4.0, 3.0, 100.0], [5.0, 1.0, 100.0]),  # within limits: unchanged
         ([5.0, 0.0, 0.0], [10.0, -2.0, 7.0], [10.0, -1.0, 3.5]),  # joint 1 allows λ = 0.5
         ([12.0, 0.0, 0.0], [1.0, 20.0, 1.0], [10.0, 10.0, 0.5]),  # joint 1's ff alone is over: clipped
+        ([10.0, 0.0, 0.0], [5.0, 4.0, 1.0], [10.0, 0.0, 0.0]),  # joint 1's ff right at its limit: λ = 0
+        ([9.5, 0.0, 0.0], [1.0, 0.1, 0.0], [10.0, 0.05, 0.0]),  # λ = 0.5 from a feedback of exactly 1
+        ([9.8, 0.0, 0.0], [0.5, 0.1, 0.0], [10.0, 0.04, 0.0]),  # λ = 0.2/0.5 from a feedback below 1
     ]
     for feedforward, feedback, expected in cases:
         assert np.allclose(np.asarray(function(feedforward, feedback)).ravel(), expected)
@@ -245,6 +208,7 @@ def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
     [
         ({"exp_p": 4}, "positive odd integer"),
         ({"exp_p": 7, "exp_q": 3}, "1 < p/q < 2"),
+        ({"exp_p": 3, "exp_q": 3}, r"1 < p/q < 2 \(eq. 16\), got p/q = 1$"),
         ({"exp_g": 5, "exp_h": 3}, "g/h > p/q"),
         ({"epsilon": -1.0}, "non-negative"),
         ({"sigma": 0.0}, "must be positive"),
@@ -257,8 +221,18 @@ def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
 def test_invalid_gains_are_refused(overrides, message):
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
-    with pytest.raises(FdoPinError, match=message):
+    with pytest.raises(FdoPinError, match=message) as refused:
         controller_values(robot, controller, 1e-3, overrides, "test.toml")
+    assert refused.value.source == "test.toml"  # every refusal names its input
+
+
+@pytest.mark.parametrize("alpha, beta", [(3, 3), (3, 7), (5, 3)])
+def test_feng_exponents_outside_one_to_two_are_refused_naming_the_input(alpha, beta):
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "ndo-ntsmc")
+    with pytest.raises(FdoPinError) as refused:
+        controller_values(robot, controller, 1e-3, {"exp_alpha": alpha, "exp_beta": beta}, "test.toml")
+    assert str(refused.value) == f"test.toml: exponents need 1 < exp_beta/exp_alpha < 2 (D17), got {beta / alpha:g}"
 
 
 def test_an_adaptation_gain_stable_only_near_the_sets_is_accepted_with_a_note():
@@ -381,3 +355,237 @@ def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
     assert np.all(np.isfinite(torques))
     # ė^(1/3) from 1e-300 to 1e-12 is below 1e-4 rad/s: the torque moves by less than 1 % of the limit
     assert np.max(np.abs(np.array(torques) - torques[0])) < 1.0
+
+
+# ---- What each controller declares: every parameter's name, unit, constraint and size (on a 2-joint arm), its
+# state blocks and its diagnostics, in order, as equations.md and the module docstrings give them. The layout, the
+# validation, the parameter catalog and the generated C header must all say the same.
+
+COMMON = [("control_period", "s", "positive", 1), ("effort_limit", "N·m", "limit", 2)]
+ADAPTIVE_NTSMC = [
+    ("alpha", "rad^(g/h-1)", "positive", 2), ("beta", "(rad/s)^(p/q)/rad", "positive", 2),
+    ("exp_g", "-", "odd", 1), ("exp_h", "-", "odd", 1), ("exp_p", "-", "odd", 1), ("exp_q", "-", "odd", 1),
+    ("epsilon", "rad/s²", "nonnegative", 2), ("k", "1/s²", "nonnegative", 2), ("c", "1/(s²·rad)", "nonnegative", 1),
+    ("error_norm_limit", "rad", "positive", 1), ("phi", "rad", "nonnegative", 2), ("delta", "rad/s", "nonnegative", 2),
+]
+FENG_NTSMC = [("c1", "rad^(1-β/α)·s^(β/α)", "positive", 2), ("exp_alpha", "-", "odd", 1), ("exp_beta", "-", "odd", 1),
+              ("gamma", "N·m", "nonnegative", 1)]
+PD_LAW = [("kp", "N·m/rad", "nonnegative", 2), ("kd", "N·m·s/rad", "nonnegative", 2),
+          ("gravity_compensation", "-", "flag", 1)]
+COMPUTED_TORQUE = [("natural_frequency", "rad/s", "nonnegative", 2), ("damping_ratio", "-", "nonnegative", 2)]
+# the FDO over the paper arm's full-state rule base: 4 inputs × 3 sets, 81 rules
+FDO = ([("sigma", "1/s", "positive", 2), ("eta", "1/s²", "positive", 2), ("weight_bound", "rad/s²", "positive", 2),
+        ("fuzzy_centres", "rad | rad/s", "any", 12), ("fuzzy_widths", "rad | rad/s", "positive", 4)],
+       [("mu", "2", "rad/s"), ("weights", "81x2", "rad/s²")], [("omega", "rad/s²"), ("weight_norm", "rad/s²")])
+NDO = ([("ndo_gain", "1/s", "positive", 2)], [("z", "2", "rad/s²")], [("omega", "rad/s²")])
+NO_OBSERVER = ([], [], [])
+SURFACE = [("s", "rad")]
+DECLARED = {  # controller: (law parameters, law diagnostics, observer)
+    "fdo-ntsmc": (ADAPTIVE_NTSMC, SURFACE, FDO), "ntsmc": (ADAPTIVE_NTSMC, SURFACE, NO_OBSERVER),
+    "fdo-pd": (PD_LAW, [], FDO), "ndo-ntsmc": (FENG_NTSMC, SURFACE, NDO),
+    "ndo-adaptive-ntsmc": (ADAPTIVE_NTSMC, SURFACE, NDO), "pd": (PD_LAW, [], NO_OBSERVER),
+    "computed-torque": (COMPUTED_TORQUE, [], NO_OBSERVER),
+}
+VIOLATION = {"positive": (0.0, "must be positive"), "limit": (0.0, "must be positive"),
+             "nonnegative": (-1.0, "must be non-negative"), "odd": (2.0, "must be a positive odd integer"),
+             "flag": (0.5, "must be 0 or 1")}
+
+
+def _header_rows(header, prefix, block):
+    """``(NAME, offset, size, unit, doc)`` of every ``#define <P>_<block>_<NAME> offset  /* [size] unit: doc */``."""
+    return re.findall(rf"#define {prefix.upper()}_{block}_(\w+) (\d+)  /\* \[([\dx]+)\] (.*?): (.*) \*/", header)
+
+
+def test_the_table_names_every_registered_controller():
+    assert sorted(DECLARED) == sorted(REGISTRY)
+
+
+@pytest.mark.parametrize("name", list(DECLARED))
+def test_parameters_state_and_diagnostics_are_declared_with_their_units_in_the_layout_the_checks_and_the_header(
+        name, tmp_path):
+    law_parameters, law_diagnostics, (observer_parameters, state_blocks, observer_diagnostics) = DECLARED[name]
+    parameters = COMMON + law_parameters + observer_parameters
+    robot = load_robot(PAPER_URDF)
+    prefix = controller_prefix(robot, name)
+    controller = build_controller(robot, name, function_name=prefix)
+    assert [(p.name, p.unit, p.constraint, p.length(2)) for p in controller.layout.parameters] == parameters
+    catalog = parameter_catalog(2)
+    for parameter, unit, constraint, size in law_parameters + observer_parameters:
+        assert (catalog[parameter].unit, catalog[parameter].constraint, catalog[parameter].length(2)) == (
+            unit, constraint, size)
+
+    values = controller_values(robot, controller, 1e-3)
+    generate_controller(robot, controller, controller.layout.pack(values), tmp_path)
+    header = (tmp_path / f"{prefix}_step.h").read_text()
+    offsets = np.cumsum([0] + [size for *_, size in parameters])
+    rows = _header_rows(header, prefix, "PARAM")
+    assert [(key.lower(), int(offset), int(size), unit) for key, offset, size, unit, _ in rows] == [
+        (parameter, offset, size, unit) for (parameter, unit, _, size), offset in zip(parameters, offsets)]
+    state_offsets = np.cumsum([0] + [int(np.prod([int(d) for d in shape.split("x")])) for _, shape, _ in state_blocks])
+    rows += (state := _header_rows(header, prefix, "STATE"))
+    assert [(key.lower(), int(offset), shape, unit) for key, offset, shape, unit, _ in state] == [
+        (block, offset, shape, unit) for (block, shape, unit), offset in zip(state_blocks, state_offsets)]
+    diagnostics = law_diagnostics + observer_diagnostics + [("tau_command", "N·m")]
+    rows += (published := _header_rows(header, prefix, "DIAGNOSTICS"))
+    assert [(key.lower(), int(offset), size, unit) for key, offset, size, unit, _ in published] == [
+        (signal, 2 * index, "2", unit) for index, (signal, unit) in enumerate(diagnostics)]
+    assert all(doc.strip() and doc != "None" for *_, doc in rows)  # every entry says what it is
+
+    for parameter, _, constraint, size in parameters:
+        if constraint == "any":
+            controller.check({**values, parameter: np.full(size, -5.0)}, "gains.toml")
+            continue
+        bad, message = VIOLATION[constraint]
+        with pytest.raises(FdoPinError, match=f"parameter '{parameter}' {message}") as refused:
+            controller.check({**values, parameter: np.full(size, bad)}, "gains.toml")
+        assert refused.value.source == "gains.toml"
+
+
+def test_a_built_controller_carries_its_name_its_c_symbols_and_its_options():
+    """The step is named after the controller (``-`` → ``_``) unless ``function_name`` says otherwise, and the initial
+    state Function is ``<step>_initial_state(v0, params) -> state``: the symbols the generated C API calls."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "fdo-ntsmc")
+    assert controller.name == "fdo-ntsmc" and controller.step.name() == "fdo_ntsmc"
+    assert controller.initial.name() == "fdo_ntsmc_initial_state"
+    assert controller.initial.name_in() == ["v0", "params"] and controller.initial.name_out() == ["state"]
+    custom = build_controller(robot, "fdo-ntsmc", rule_base="per-joint", function_name="arm_step")
+    assert custom.step.name() == "arm_step" and custom.initial.name() == "arm_step_initial_state"
+    assert custom.observer.rule_base.kind == "per-joint" and custom.state_size == 2 + 9 * 2  # μ, then 3² rules × 2
+
+
+def test_an_unknown_controller_is_refused_naming_it_and_every_choice():
+    with pytest.raises(FdoPinError) as refused:
+        controller_spec("fdo-magic")
+    assert refused.value.source == "fdo-magic"
+    assert refused.value.problem == "unknown controller; choose from " + ", ".join(sorted(DECLARED, key=list(REGISTRY).index))
+
+
+class SpringLaw(Law):
+    """A law written in this test: ``τ = k (q_ref − q) + (v_ref − v)/2`` on the raw measured and reference inputs."""
+
+    name = "spring"
+    diagnostics = (Signal("stretch", "rad", "q_ref − q"),)
+
+    def parameters(self, dof):
+        return (Parameter("stiffness", "N·m/rad", "spring constant k", per_joint=True),)
+
+    def default_values(self, design):
+        return {"stiffness": np.full(design.dof, 3.0)}
+
+    def torque(self, inputs):
+        stretch = inputs.q_ref - inputs.q
+        return LawTorque(feedforward=0 * inputs.q, feedback=inputs.p["stiffness"] * stretch + (inputs.v_ref - inputs.v) / 2,
+                         signals={"stretch": stretch})
+
+
+def test_a_law_defined_in_a_test_composes_with_the_ndo_by_the_shared_mechanism():
+    """build_step alone turns a new law plus an observer into a step: τ = τ_law − M0 T̂ within the limits, the
+    observer advanced with the applied τ, the law's own diagnostic published before the observer's (D20, D21)."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_step("spring-ndo", TreeModel.from_robot(robot), SpringLaw(), NonlinearDisturbanceObserver())
+    assert [signal.name for signal in controller.diagnostics] == ["stretch", "omega", "tau_command"]
+    values = controller.check({**controller.default_values(design_by_hand()), "ndo_gain": [30.0, 50.0]}, "test")
+    q, v, q_ref, v_ref, z = np.array([0.3, -0.2]), np.array([0.5, 0.1]), np.array([0.1, 0.4]), np.array([-0.2, 0.3]), \
+        np.array([-14.5, -3.0])  # T̂ = z + L q̇ = (0.5, 2) rad/s²
+    tau, z_next, diagnostics, status = (np.asarray(x).ravel() for x in controller.step(
+        q, v, q_ref, v_ref, np.zeros(2), z, controller.layout.pack(values)))
+    mass_matrix, _, _ = nominal_terms(robot, q, v)
+    estimate = z + values["ndo_gain"] * v
+    expected = 3.0 * (q_ref - q) + (v_ref - v) / 2 - mass_matrix @ estimate
+    assert status[0] == 0 and np.all(np.abs(expected) < 40.0)  # within the 40 N·m limit of joint 1: unsaturated
+    assert np.allclose(tau, expected, rtol=1e-12)
+    _, expected_z = ndo_by_hand(values, z, v, nominal_acceleration(robot, q, v, tau))
+    assert np.allclose(z_next, expected_z, rtol=1e-12)
+    assert np.allclose(diagnostics, np.concatenate([q_ref - q, estimate, expected]), rtol=1e-12)
+
+
+def test_default_law_gains_follow_the_design_point_by_hand():
+    design = design_by_hand()  # h = 2 ms, M0_ii ≈ (2, 0.25) kg·m², effort limits (40 N·m, none)
+    omega = 0.3 / 2e-3  # ω_c = 0.3/h; K = ω_c², D = 2ζω_c with ζ = 1; k = K/2, ε/φ = K/2
+    assert_values(AdaptiveNTSMC().default_values(design), {
+        "alpha": [3.0, 3.0], "beta": [2 * omega * 5 / 3] * 2,  # slope β (q/p) δ^{1−p/q} = D at δ = 1 rad/s
+        "exp_g": [7.0], "exp_h": [3.0], "exp_p": [5.0], "exp_q": [3.0], "epsilon": [2.5, 20.0],  # 5 N·m / M0_ii
+        "k": [omega**2 / 2] * 2, "c": [5.0], "error_norm_limit": [1.0], "phi": [5.0 / omega**2, 40.0 / omega**2],
+        "delta": [1.0, 1.0]})
+    feng = {"c1": [0.9, 0.9], "exp_alpha": [3.0], "exp_beta": [5.0], "gamma": [2.0]}  # Γ: 5 % of the tightest limit
+    assert_values(FengNTSMC().default_values(design), feng)
+    unlimited = dataclasses.replace(design, effort_limit=np.full(2, np.inf))
+    assert_values(FengNTSMC().default_values(unlimited), {**feng, "gamma": [5.0]})  # no limit anywhere: Γ = 5 N·m
+    assert_values(PD().default_values(design),  # ω = 20 rad/s, critically damped, on M0_ii
+                  {"kp": [800.0, 100.0], "kd": [80.0, 10.0], "gravity_compensation": [0.0]})
+    assert_values(ComputedTorque().default_values(design), {"natural_frequency": [20.0, 20.0], "damping_ratio": [1.0, 1.0]})
+
+
+def _feng_step(robot, q, v):
+    """The ndo-ntsmc step's torque command at (q, q̇) against a zero reference, with T̂ = 0 (z = −L q̇)."""
+    controller = build_controller(robot, "ndo-ntsmc")
+    values = controller_values(robot, controller, 1e-3)
+    state = -values["ndo_gain"] * v
+    zeros = np.zeros(robot.dof)
+    _, _, diagnostics, status = controller.step(q, v, zeros, zeros, zeros, state, controller.layout.pack(values))
+    assert int(status) == 0
+    return np.asarray(diagnostics).ravel()[-robot.dof:], values
+
+
+@pytest.mark.parametrize("e, e_dot", [([0.0, 0.1], [0.0, 0.3]), ([0.1, 0.0], [0.3, 0.0])])
+def test_feng_u2_acts_when_one_joint_sits_exactly_on_its_reference(e, e_dot):
+    """D18 with s_i = ė_i = 0 on one joint: A has a zero row, u2 is still −Γ w‖s‖‖A‖/‖w‖² (not switched off)."""
+    robot = load_robot(PAPER_URDF)
+    q, v = np.array(e), np.array(e_dot)
+    command, p = _feng_step(robot, q, v)
+    mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    _, u1, u2 = feng_by_hand(p, mass_matrix, q, v, 2)
+    assert np.linalg.norm(u2) == pytest.approx(p["gamma"][0])  # A of rank one: ‖u2‖ = Γ
+    assert np.allclose(command, nle + u1 + u2, rtol=1e-12)
+
+
+def test_feng_u2_is_unchanged_by_a_scale_that_underflows_a_plain_evaluation():
+    """u2 = −Γ w‖s‖‖A‖/‖w‖² is invariant under s → c s, A → d A: at ė = λ ė', e = λ^{5/3} e' with λ = 10⁻¹⁵⁰,
+    s ≈ 10⁻²⁵⁰ and A ≈ 10⁻¹⁰⁰ (so ‖w‖² and det A² underflow unless scaled first), u2 equals that of (e', ė')."""
+    robot = load_robot(PAPER_URDF)
+    e, e_dot, scale = np.array([0.2, -0.1]), np.array([0.4, -0.7]), 1e-150
+    q, v = scale ** (5 / 3) * e, scale * e_dot
+    command, p = _feng_step(robot, q, v)
+    mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    _, _, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)
+    assert np.allclose(command, nle + feng_u1(p, mass_matrix, v) + u2, rtol=1e-9)
+
+
+def test_a_command_that_overflows_from_finite_inputs_is_a_fault_with_the_safe_zero_torque():
+    """k_P = 1e301 N·m/rad passes every check, but 1e8 rad of error makes the command −inf while its clip to the
+    limit is finite: the status is BAD_COMMAND and τ = 0."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "pd")
+    params = controller.layout.pack(controller_values(robot, controller, 1e-3, {"kp": 1e301}, "test"))
+    zeros = np.zeros(2)
+    tau, _, diagnostics, status = controller.step(np.array([1e8, 0.0]), zeros, zeros, zeros, zeros, np.zeros(0), params)
+    assert np.isneginf(np.asarray(diagnostics).ravel()[0])
+    assert int(status) == STATUS_BAD_COMMAND and np.all(np.asarray(tau) == 0.0)
+
+
+def test_the_finite_and_bound_tests_of_the_status():
+    x, one = ca.SX.sym("x", 3), ca.SX.sym("one", 1)
+    finite, within = numeric(all_finite(x), x), numeric(all_within(x, 2.0), x)
+    assert finite([1e308, 1e308, -1e308]).tolist() == [1.0]  # the sum of huge finite entries must not overflow
+    assert finite([1e-320, 0.0, -5.0]).tolist() == [1.0]
+    for bad in (np.nan, np.inf, -np.inf):
+        assert finite([0.0, bad, 1.0]).tolist() == [0.0] and within([0.0, bad, 1.0]).tolist() == [0.0]
+        assert numeric(all_finite(one), one)([bad]).tolist() == [0.0]
+    assert numeric(all_finite(ca.SX(0, 1)))().tolist() == [1.0]  # nothing to test: finite
+    assert within([2.0, -2.0, 0.0]).tolist() == [1.0]  # |x| = bound is within
+    assert within([2.0 + 1e-15, 0.0, 0.0]).tolist() == [0.0]
+
+
+def test_the_switching_function_and_the_regularized_power():
+    s, phi = ca.SX.sym("s"), ca.SX.sym("phi")
+    switch = numeric(switching(s, phi), s, phi)
+    for value in (-2.0, -1e-310, 0.0, 3e-320, 5.0):  # φ = 0: sgn(s) exactly, even for subnormal s
+        assert switch(value, 0.0).tolist() == [np.sign(value)]
+    for value, expected in ((0.2, 0.4), (-0.1, -0.2), (1.0, 1.0), (-3.0, -1.0)):  # φ = 0.5: sat(s/φ)
+        assert switch(value, 0.5) == pytest.approx([expected], rel=1e-15)
+    x, exponent, delta = ca.SX.sym("x"), ca.SX.sym("a"), ca.SX.sym("d")
+    power = numeric(regularized_power(x, exponent, delta), x, exponent, delta)
+    for value in (-0.7, 0.0, 0.3, 2.5):
+        assert power(value, 1 / 3, 0.5) == pytest.approx([value * (value**2 + 0.25) ** (-1 / 3)], rel=1e-14)
+        assert power(value, 1 / 3, 0.0) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
