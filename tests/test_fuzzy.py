@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fdo_pin.errors import FdoPinError
-from fdo_pin.fuzzy import RuleBase, default_sets
+from fdo_pin.fuzzy import RuleBase, default_rule_base, default_sets
 
 
 def _basis(rule_base: RuleBase, q, v, centres, widths) -> np.ndarray:
@@ -22,10 +22,13 @@ def _basis(rule_base: RuleBase, q, v, centres, widths) -> np.ndarray:
     return np.array(function(q, v, centres, widths))
 
 
-D12 = default_sets(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([0.2 * math.pi] * 2))
+def d12():
+    """The sets for the paper's sin(0.2πt) on both joints (called in each test, so that mutmut sees who uses them)."""
+    return default_sets(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([0.2 * math.pi] * 2))
 
 
 def test_default_sets_reproduce_d12_for_the_paper_sine():
+    D12 = d12()
     centres = D12["fuzzy_centres"].reshape(4, 3)
     assert np.allclose(centres[:2], [[-1, 0, 1]] * 2)
     assert np.allclose(centres[2:], [[-0.2 * math.pi, 0, 0.2 * math.pi]] * 2)
@@ -33,6 +36,7 @@ def test_default_sets_reproduce_d12_for_the_paper_sine():
 
 
 def test_full_state_basis_has_81_rules_each_column_normalized_and_equal():
+    D12 = d12()
     rule_base = RuleBase("full-state", 2)
     xi = _basis(rule_base, [0.3, -0.2], [0.1, 0.4], D12["fuzzy_centres"], D12["fuzzy_widths"])
     assert xi.shape == (81, 2)
@@ -42,6 +46,7 @@ def test_full_state_basis_has_81_rules_each_column_normalized_and_equal():
 
 
 def test_full_state_basis_equals_hand_computed_product_inference():
+    D12 = d12()
     rule_base = RuleBase("full-state", 2)
     x = np.array([0.3, -0.2, 0.1, 0.4])
     centres, widths = D12["fuzzy_centres"].reshape(4, 3), D12["fuzzy_widths"]
@@ -63,10 +68,31 @@ def test_per_joint_basis_uses_each_joints_own_state():
 
 
 def test_full_state_rule_base_is_refused_when_it_explodes():
-    with pytest.raises(FdoPinError, match="use the per-joint rule base"):
+    with pytest.raises(FdoPinError) as refused:
         RuleBase("full-state", 7)
-    with pytest.raises(FdoPinError, match="unknown rule base"):
+    assert str(refused.value) == "full-state: 3^14 = 4782969 rules for 7 joints; use the per-joint rule base"
+    assert RuleBase("full-state", 2, sets=10).rules == 10_000  # at the limit: accepted
+    with pytest.raises(FdoPinError, match="^full-state: 11\\^4 = 14641 rules for 2 joints"):
+        RuleBase("full-state", 2, sets=11)
+    with pytest.raises(FdoPinError) as refused:
         RuleBase("fancy", 2)
+    assert str(refused.value) == "fancy: unknown rule base; choose from full-state, per-joint"
+
+
+def test_the_default_rule_base_is_the_papers_up_to_two_joints():
+    assert [default_rule_base(dof) for dof in (1, 2, 3, 7)] == ["full-state", "full-state", "per-joint", "per-joint"]
+    assert [RuleBase(default_rule_base(dof), dof).rules for dof in (1, 2, 3)] == [9, 81, 9]
+
+
+def test_default_sets_follow_an_asymmetric_range_and_keep_a_minimum_span():
+    """Five sets: joint 1 visits [0.2, 1.4] rad at up to 0.5 rad/s; joint 2 sits still at 0.5 rad, so its sets get the
+    minimum half-span 0.1 rad and speed 0.1 rad/s. Centres spaced evenly, widths 0.8 × the spacing."""
+    sets = default_sets(np.array([0.2, 0.5]), np.array([1.4, 0.5]), np.array([0.5, 0.02]), sets=5)
+    assert sorted(sets) == ["fuzzy_centres", "fuzzy_widths"]
+    assert np.allclose(sets["fuzzy_centres"], [0.2, 0.5, 0.8, 1.1, 1.4, 0.4, 0.45, 0.5, 0.55, 0.6,  # q_1, q_2
+                                               -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],  # q̇_1, q̇_2
+                       rtol=0, atol=1e-15)
+    assert np.allclose(sets["fuzzy_widths"], [0.24, 0.04, 0.2, 0.04], rtol=0, atol=1e-15)
 
 
 def test_a_state_far_outside_every_set_gives_the_edge_rule_not_nan():
@@ -85,6 +111,7 @@ finite = st.floats(min_value=-1e8, max_value=1e8, allow_nan=False, allow_infinit
 @settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.lists(finite, min_size=4, max_size=4), st.lists(st.floats(0.01, 10.0), min_size=4, max_size=4))
 def test_the_basis_is_finite_normalized_and_exact_wherever_the_plain_form_is(x, widths):
+    D12 = d12()
     rule_base = RuleBase("full-state", 2)
     x, widths = np.array(x), np.array(widths)
     xi = _basis(rule_base, x[:2], x[2:], D12["fuzzy_centres"], widths)

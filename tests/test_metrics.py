@@ -49,3 +49,58 @@ def test_a_run_shorter_than_one_second_gives_none_not_a_crash():
     summary = summarize(t, _signals(t, error, error), dt=1e-3, duration=0.5, edges=[], rms_start=2.0,
                         rms_samples=641, effort_limit=np.ones(2), has_observer=False)
     assert summary["rms"] == [None, None] and summary["max_abs_error_after_1s"] == [None, None]
+
+
+FIGURES = ["disturbance_estimation_rms", "disturbance_rms", "max_abs_error_after_1s", "max_abs_error_steady", "rms",
+           "saturated_fraction", "torque_hf_rms", "torque_total_variation"]
+
+
+def test_the_settled_and_edge_windows_take_times_that_are_the_instant_up_to_rounding():
+    """t ≥ 1 s, and the steady samples outside [2 s, 2.02 s) after the edge at 2 s, where a time stands for an
+    instant up to rounding (one ulp below 1 s is settled; one ulp below 2.02 s is outside the window)."""
+    t = np.array([0.5, 1 - 1e-9, np.nextafter(1.0, 0), 1.0, 1.2, 2 - 1e-9, np.nextafter(2.0, 0), 2.0, 2.01,
+                  np.nextafter(2.02, 0), 2.02, 2.5])
+    error = np.array([
+        [9.0, 9.0, 0.9, 0.6, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1],  # the settled maximum: one ulp below 1 s
+        [9.0, 9.0, 0.1, 0.1, 0.1, 0.3, 0.5, 0.5, 0.5, 0.4, 0.35, 0.1],  # the steady maximum: one ulp below 2.02 s
+    ]).T
+    summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=0.01, duration=2.5, edges=[2.0], rms_start=1.0,
+                        rms_samples=None, effort_limit=np.ones(2), has_observer=False)
+    assert summary["max_abs_error_after_1s"] == [0.9, 0.5]
+    assert summary["max_abs_error_steady"] == [0.9, 0.4]
+    assert np.allclose(summary["rms"], np.sqrt(np.mean(error[2:] ** 2, axis=0)), rtol=1e-14)  # every sample from 1 s
+    assert sorted(summary) == FIGURES and summary["disturbance_rms"] is None
+
+
+def test_chatter_is_measured_against_a_three_sample_average_at_a_10_ms_period():
+    """20 ms at dt = 10 ms is a window of 3 samples (odd, at least 3), padded with the end values: a 3, 1, 3, …
+    torque deviates from its centred average (7/3 or 5/3) by 4/3, except the last sample, whose window repeats it
+    (1, 3, 3): 2/3; a constant torque deviates by nothing, to the last sample."""
+    t = np.arange(301) * 0.01
+    tau = np.stack([np.where(np.arange(t.size) % 2 == 0, 3.0, 1.0), np.full(t.size, -3.0), np.full(t.size, 5.0)], axis=1)
+    q_ref = np.stack([np.sin(t), np.cos(t), t], axis=1)
+    signals = {**_signals(t, q_ref + 0.01, tau), "q_ref": q_ref}
+    summary = summarize(t, signals, dt=0.01, duration=3.0, edges=[], rms_start=1.0, rms_samples=None,
+                        effort_limit=np.array([3.0, 3.0, 5.0]), has_observer=False)
+    chatter = np.sqrt((200 * (4 / 3) ** 2 + (2 / 3) ** 2) / 201)  # the 201 samples from 1 s to 3 s
+    assert np.allclose(summary["torque_hf_rms"], [chatter, 0.0, 0.0], rtol=1e-12, atol=1e-12)
+    assert summary["saturated_fraction"] == 0.0  # a command exactly at its limit is not beyond it
+    assert np.allclose(summary["max_abs_error_after_1s"], 0.01, rtol=1e-9)  # e = q − q_ref
+
+
+def test_the_estimation_error_leaves_out_the_first_second_and_the_200_ms_after_each_edge():
+    t = np.arange(3001) * 1e-3
+    td = np.ones((t.size, 2))
+    omega = np.where(t < 1.0, -5.0, np.where((t >= 2.0) & (t < 2.2), 0.0, 0.9))[:, None] * np.ones((1, 2))
+    summary = summarize(t, _signals(t, np.zeros_like(td), np.zeros_like(td), td=td, omega=omega), dt=1e-3, duration=3.0,
+                        edges=[2.0], rms_start=1.0, rms_samples=None, effort_limit=np.ones(2), has_observer=True)
+    assert np.allclose(summary["disturbance_estimation_rms"], 0.1, rtol=1e-12)
+    assert np.allclose(summary["disturbance_rms"], 1.0, rtol=1e-12)
+
+
+def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
+    t = np.arange(2001) * 1e-3
+    error = np.stack([3 * t, -t], axis=1)
+    summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=2.0, edges=[], rms_start=2.0,
+                        rms_samples=641, effort_limit=np.ones(2), has_observer=False)
+    assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12)  # 641 samples, all at t = 2 s

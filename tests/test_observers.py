@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import warnings
+
+import casadi as ca
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from fdo_pin.controllers import build_controller
+from fdo_pin.errors import FdoPinError
+from fdo_pin.fuzzy import RuleBase, default_sets
 from fdo_pin.gains import controller_values
+from fdo_pin.observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver, ObserverInputs
+from fdo_pin.parameters import ParameterLayout
 from fdo_pin.robot import load_robot
 
-from conftest import PAPER_URDF
+from by_hand import assert_values, fdo_mu_next, fdo_weights, ndo_by_hand
+from conftest import PAPER_URDF, design_by_hand
 
 
 def _setup(name):
@@ -60,3 +69,84 @@ def test_fdo_estimate_converges_to_a_constant_disturbance():
     history, td, _, _ = _track_constant_disturbance("fdo-ntsmc", 400)
     assert np.allclose(history[-1], td, atol=1e-3)
     assert np.abs(history[5] - td).max() > 0.05  # it did have to converge
+
+
+def _observer_by_itself(observer, values, dof=2):
+    """``(state, q, q̇, f0 + b0 u) -> (Ω, state_next, *diagnostics after Ω)`` of ``observer`` alone, numerically."""
+    layout = ParameterLayout(observer.parameters(dof), dof)
+    state, q, v, acceleration = (ca.SX.sym(label, size) for label, size in (
+        ("state", observer.state_size(dof)), ("q", dof), ("v", dof), ("a0", dof)))
+    params, dt = ca.SX.sym("params", layout.size), ca.SX.sym("dt")
+    inputs = ObserverInputs(q, v, acceleration, dt, layout.symbols(params))
+    state_next, signals = observer.step(state, inputs)
+    function = ca.Function("observer", [state, q, v, acceleration, dt, params],
+                           [observer.estimate(state, inputs), state_next, *signals.values()])
+    packed = layout.pack({name: values[name] for name in layout.offsets()})
+    return lambda *x: [np.asarray(y).ravel() for y in function(*x, values["control_period"][0], packed)]
+
+
+def test_the_ndo_step_by_itself_is_forward_euler_of_d21():
+    values = {"control_period": np.array([2e-3]), "ndo_gain": np.array([30.0, 50.0])}
+    z, v, acceleration = np.array([1.5, -2.0]), np.array([0.5, 0.1]), np.array([-3.0, 7.0])  # f0 + b0 u ≠ −T̂
+    estimate, z_next = _observer_by_itself(NonlinearDisturbanceObserver(), values)(z, np.zeros(2), v, acceleration)
+    expected_estimate, expected_z = ndo_by_hand(values, z, v, acceleration)
+    assert np.allclose(estimate, expected_estimate, rtol=1e-15) and np.allclose(z_next, expected_z, rtol=1e-14)
+
+
+def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_and_above_the_bound():
+    rule_base = RuleBase("per-joint", 2)
+    values = {"control_period": np.array([2e-3]), "sigma": np.array([200.0, 300.0]), "eta": np.array([4e4, 9e4]),
+              "weight_bound": np.array([0.5, 0.5]),  # below 1: a projection that divides by max(‖ŵ‖, 1) would show
+              **default_sets(np.array([-1.0, 0.2]), np.array([1.0, 1.4]), np.array([0.5, 0.1]))}
+    rng = np.random.default_rng(7)
+    weights = np.stack([rng.normal(0, 0.05, 9), rng.normal(0, 1.0, 9)], axis=1)  # ‖ŵ_1‖ < 0.5 < ‖ŵ_2‖
+    q, v, mu, acceleration = np.array([0.3, 0.9]), np.array([0.2, -0.05]), np.array([0.199, -0.049]), np.array([1.0, -2.0])
+    state = np.concatenate([mu, weights.reshape(-1, order="F")])
+    omega, state_next, weight_norm = _observer_by_itself(FuzzyDisturbanceObserver(rule_base), values)(
+        state, q, v, acceleration)
+    varsigma, _, weights_next, expected_omega = fdo_weights(values, "per-joint", q, v, mu, weights)
+    norms = np.linalg.norm(weights_next, axis=0)
+    assert norms[0] < 0.5 and norms[1] == pytest.approx(0.5, rel=1e-12)  # one column inside, one projected
+    assert np.allclose(omega, expected_omega, rtol=1e-12)
+    assert np.allclose(state_next[:2], fdo_mu_next(values, mu, varsigma, acceleration, expected_omega), rtol=1e-12)
+    assert np.allclose(state_next[2:], weights_next.reshape(-1, order="F"), rtol=1e-12)
+    assert np.allclose(weight_norm, norms, rtol=1e-12)
+
+
+def test_default_observer_gains_follow_the_design_point_by_hand():
+    design = design_by_hand()  # h = 2 ms; acceleration authority (4, 300) rad/s²; the sets of test_fuzzy's hand case
+    full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
+    assert_values(full.default_values(design), {
+        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 5400.0],
+        "fuzzy_centres": [-1.0, 0.0, 1.0, 0.2, 0.8, 1.4, -0.5, 0.0, 0.5, -0.1, 0.0, 0.1],
+        "fuzzy_widths": [0.8, 0.48, 0.4, 0.08]})
+    five = FuzzyDisturbanceObserver(RuleBase("per-joint", 2, sets=5))  # 25 rules: m_w = max(100, 2 · 5 · authority)
+    assert_values(five.default_values(design), {
+        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 3000.0],
+        "fuzzy_centres": [-1.0, -0.5, 0.0, 0.5, 1.0, 0.2, 0.5, 0.8, 1.1, 1.4,
+                          -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
+        "fuzzy_widths": [0.4, 0.24, 0.2, 0.04]})
+    assert_values(NonlinearDisturbanceObserver().default_values(design), {"ndo_gain": [65.0, 65.0]})
+
+
+def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the_input():
+    """FDO: hσ ≥ 2 is refused, h²η ≥ 4 − 2hσ noted (module docstring); NDO: hL ≥ 2 refused (h = 0.5 s: exact)."""
+    fdo, ndo = FuzzyDisturbanceObserver.for_robot(2), NonlinearDisturbanceObserver()
+    h = np.array([0.5])
+    with pytest.raises(FdoPinError) as refused:
+        fdo.validate({"control_period": h, "sigma": np.array([1.0, 4.0]), "eta": np.ones(2)}, "test.toml")
+    assert str(refused.value) == ("test.toml: sigma = [1.0, 4.0] makes the FDO unstable at the control period 0.5 s "
+                                  "(it needs h·sigma < 2)")
+    with pytest.warns(UserWarning) as noted:  # hσ = 0.5, h²η = 3 = 4 − 2hσ on joint 1
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([12.0, 1.0])}, "test.toml")
+    assert str(noted[0].message) == (
+        "test.toml: eta = [12.0, 1.0] at the control period 0.5 s keeps the FDO stable only while ‖ξ‖² < 1, i.e. near "
+        "the fuzzy sets (stable everywhere needs h²·eta < 4 − 2·h·sigma)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([11.6, 1.0])}, "test.toml")  # 2.9 < 3
+        ndo.validate({"control_period": h, "ndo_gain": np.array([3.9, 1.0])}, "test.toml")
+    with pytest.raises(FdoPinError) as refused:
+        ndo.validate({"control_period": h, "ndo_gain": np.array([4.0, 1.0])}, "test.toml")
+    assert str(refused.value) == ("test.toml: ndo_gain = [4.0, 1.0] makes the NDO unstable at the control period "
+                                  "0.5 s (it needs h·ndo_gain < 2)")
