@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.codegen import controller_prefix, generate_controller
 from fdo_pin.controllers import REGISTRY, Law, LawTorque, build_controller, controller_spec, parameter_catalog
+from fdo_pin.controllers import adaptive_ntsmc
 from fdo_pin.controllers.adaptive_ntsmc import AdaptiveNTSMC, regularized_power, switching
 from fdo_pin.controllers.base import STATUS_BAD_COMMAND, all_finite, all_within, build_step
 from fdo_pin.controllers.computed_torque import ComputedTorque
@@ -515,6 +516,17 @@ def test_default_law_gains_follow_the_design_point_by_hand():
     assert_values(PD().default_values(design),  # ω = 20 rad/s, critically damped, on M0_ii
                   {"kp": [800.0, 100.0], "kd": [80.0, 10.0], "gravity_compensation": [0.0]})
     assert_values(ComputedTorque().default_values(design), {"natural_frequency": [20.0, 20.0], "damping_ratio": [1.0, 1.0]})
+
+
+def test_the_adaptive_defaults_set_the_linear_slope_for_any_damping_and_regularization(monkeypatch):
+    """β is chosen so that the slope of β (q/p) ė (ė² + δ²)^{(1−p/q)/2} at ė = 0, β (q/p) δ^{1−p/q}, is D = 2ζω_c: with
+    ζ and δ moved off 1 (where a wrong factor or exponent of either would not show)."""
+    monkeypatch.setattr(adaptive_ntsmc, "DAMPING_RATIO", 0.7)
+    monkeypatch.setattr(adaptive_ntsmc, "REGULARIZATION_RAD_S", 0.5)
+    values = AdaptiveNTSMC().default_values(design_by_hand())
+    assert values["delta"].tolist() == [0.5, 0.5]
+    slope = values["beta"] * 3 / 5 * 0.5 ** (1 - 5 / 3)
+    assert np.allclose(slope, 2 * 0.7 * 0.3 / 2e-3, rtol=1e-12)  # ω_c = 0.3/h = 150 rad/s
 
 
 def _feng_step(robot, q, v):
