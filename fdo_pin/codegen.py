@@ -74,7 +74,7 @@ def _mark_unused(code: str) -> str:
     return _SIGNATURE.sub(cast, code)
 
 
-def _write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> list[Path]:
+def write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> list[Path]:
     generator = ca.CodeGenerator(f"{basename}.c", {"with_header": True})
     for function in functions:
         generator.add(function)
@@ -90,7 +90,7 @@ def generate_dynamics(robot: Robot, out_dir: Path) -> tuple[Dynamics, list[Path]
     prefix = c_identifier(robot.name) + "_"
     dynamics = dynamics_functions(robot, name_prefix=prefix)
     functions = [dynamics.M, dynamics.C, dynamics.g, dynamics.nle, dynamics.ddq]
-    return dynamics, _write_casadi(functions, f"{prefix}dynamics", out_dir)
+    return dynamics, write_casadi(functions, f"{prefix}dynamics", out_dir)
 
 
 @dataclass(frozen=True)
@@ -271,7 +271,7 @@ def generate_controller(robot: Robot, controller: Controller, defaults: np.ndarr
     """
     generated = describe_generated(controller)
     prefix = generated.prefix
-    paths = _write_casadi([controller.step, controller.initial], prefix, out_dir)
+    paths = write_casadi([controller.step, controller.initial], prefix, out_dir)
     header, source = out_dir / f"{prefix}_step.h", out_dir / f"{prefix}_step.c"
     header.write_text(_api_header(robot, controller, generated, defaults))
     source.write_text(_api_source(generated))

@@ -21,9 +21,15 @@ def nominal_terms(robot, q, v):
     return mass_matrix, pin.nonLinearEffects(model, data, q, v).copy(), pin.computeGeneralizedGravity(model, data, q).copy()
 
 
-def nominal_acceleration(robot, q, v, tau):
-    """``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0)`` (eq. 4) by Pinocchio's ABA."""
-    return pin.aba(robot.model, robot.model.createData(), q, v, tau).copy()
+def declared_friction(p, v_ref):
+    """The declared friction fed forward at the reference speed, ``D̂ = η̂_v q̇_ref + μ̂_c tanh(q̇_ref/v_s)``,
+    v_s = 0.01 rad/s (D7)."""
+    return p["friction_viscous"] * v_ref + p["friction_coulomb"] * np.tanh(v_ref / 0.01)
+
+
+def nominal_acceleration(robot, q, v, tau, friction=0.0):
+    """``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0 − D̂)`` (eq. 4 with the declared friction D̂) by Pinocchio's ABA."""
+    return pin.aba(robot.model, robot.model.createData(), q, v, tau - friction).copy()
 
 
 def fuzzy_basis(kind, q, v, centres, widths):

@@ -1,4 +1,4 @@
-"""Shared fixtures: URDF text builders for good and deliberately bad models."""
+"""Shared fixtures: URDF text builders for good and deliberately bad models, a design point by hand."""
 
 from __future__ import annotations
 
@@ -61,5 +61,6 @@ def design_by_hand():
     from fdo_pin.controllers import DesignPoint
 
     return DesignPoint(dof=2, inertia_scale=np.array([2.0, 0.25]), acceleration_authority=np.array([4.0, 300.0]),
-                       effort_limit=np.array([40.0, np.inf]), control_period=2e-3, position_low=np.array([-1.0, 0.2]),
+                       effort_limit=np.array([40.0, np.inf]), viscous_friction=np.array([0.5, 0.0]),
+                       coulomb_friction=np.array([0.3, 0.1]), control_period=2e-3, position_low=np.array([-1.0, 0.2]),
                        position_high=np.array([1.0, 1.4]), speed_max=np.array([0.5, 0.05]))

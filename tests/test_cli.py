@@ -6,15 +6,15 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ElementTree
 
+import numpy as np
 import pytest
+from conftest import PAPER_URDF, joint, link, robot_xml
+from test_output import strict_loads
 
 from fdo_pin import __version__, paper
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.cli import main
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF, joint, link, robot_xml
-from test_output import strict_loads
 
 BAXTER = example_robot_data_dir() / "baxter_description" / "urdf" / "baxter.urdf"
 
@@ -132,6 +132,7 @@ def test_sim_table_output(capfd):
         ([], "[controller]\nfoo = 1\n", "unknown parameter"),
         ([], "[plant]\nx = 1\n", "unknown section"),
         (["--backend", "gpu"], None, "unknown backend"),
+        (["--plant", "moon"], None, "unknown plant"),
     ],
 )
 def test_sim_bad_input_is_one_line_and_status_2(capfd, tmp_path, args, config, message):
@@ -264,3 +265,21 @@ def test_baxter_left_arm_runs_the_stress_scenario(capfd):
     assert status == 0, err
     summary = strict_loads(out)
     assert summary["robot"] == "baxter_left_arm" and len(summary["joints"]) == 7
+
+
+def test_sim_plants_native_and_pinocchio_report_the_same_figures(capfd):
+    summaries = {}
+    for plant in ("native", "pinocchio"):
+        status, out, err = run_cli(capfd, "sim", "--json", "--duration", "1.2", "--no-log", "--plant", plant)
+        assert status == 0, err
+        summaries[plant] = strict_loads(out)
+    assert summaries["native"]["plant"] == "native" and summaries["pinocchio"]["plant"] == "pinocchio"
+    assert np.allclose(summaries["native"]["max_abs_error_after_1s"], summaries["pinocchio"]["max_abs_error_after_1s"],
+                       rtol=1e-9, atol=0)
+
+
+def test_sim_without_a_c_compiler_falls_back_to_the_pinocchio_plant_with_a_note(capfd, monkeypatch):
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    status, out, err = run_cli(capfd, "sim", "--json", "--duration", "0.2", "--no-log")
+    assert status == 0 and strict_loads(out)["plant"] == "pinocchio"
+    assert "fdo-pin: no C compiler found; using the pinocchio plant instead" in err.splitlines()

@@ -9,37 +9,38 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 import pytest
+from by_hand import (assert_values, declared_friction, directional_by_hand, fdo_mu_next, fdo_weights, feng_by_hand,
+                     feng_u1, ndo_by_hand, nominal_acceleration, nominal_terms, numeric, spow)
+from conftest import PAPER_URDF, design_by_hand, tree_urdf
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.codegen import controller_prefix, generate_controller
-from fdo_pin.controllers import REGISTRY, Law, LawTorque, build_controller, controller_spec, parameter_catalog
-from fdo_pin.controllers import adaptive_ntsmc
+from fdo_pin.controllers import REGISTRY, Law, LawTorque, adaptive_ntsmc, build_controller, controller_spec, parameter_catalog
 from fdo_pin.controllers.adaptive_ntsmc import AdaptiveNTSMC, regularized_power, switching
 from fdo_pin.controllers.base import STATUS_BAD_COMMAND, all_finite, all_within, build_step
 from fdo_pin.controllers.computed_torque import ComputedTorque
 from fdo_pin.controllers.feng_ntsmc import FengNTSMC
 from fdo_pin.controllers.pd import PD
+from fdo_pin.design import design_point
+from fdo_pin.errors import FdoPinError
+from fdo_pin.gains import controller_values
 from fdo_pin.dynamics import TreeModel
 from fdo_pin.observers import NonlinearDisturbanceObserver
 from fdo_pin.parameters import Parameter
-from fdo_pin.signals import Signal
-from fdo_pin.errors import FdoPinError
-from fdo_pin.design import design_point
-from fdo_pin.gains import controller_values
 from fdo_pin.robot import load_robot
 from fdo_pin.scenarios import make_scenario
+from fdo_pin.signals import Signal
 
-from by_hand import (assert_values, directional_by_hand, fdo_mu_next, fdo_weights, feng_by_hand, feng_u1, ndo_by_hand,
-                     nominal_acceleration, nominal_terms, numeric, spow)
-from conftest import PAPER_URDF, design_by_hand, tree_urdf
 
 
 def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     """Eqs. 16–22 (torque form), eqs. 6, 7, 12 and D10, forward Euler with the newest innovation."""
     e, e_dot = q - q_ref, v - v_ref
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    friction = declared_friction(p, v_ref)
+    nle = nle + friction
     gh, pq = p["exp_g"][0] / p["exp_h"][0], p["exp_p"][0] / p["exp_q"][0]
     s = e + spow(e, gh) / p["alpha"] + spow(e_dot, pq) / p["beta"]
     power = (e_dot * (e_dot**2 + p["delta"] ** 2) ** ((1 - pq) / 2)) if np.all(p["delta"] > 0) else spow(e_dot, 2 - pq)
@@ -51,7 +52,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
     tau_command = feedforward + feedback
     tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
-    mu_next = fdo_mu_next(p, mu, varsigma, nominal_acceleration(robot, q, v, tau), omega)
+    mu_next = fdo_mu_next(p, mu, varsigma, nominal_acceleration(robot, q, v, tau, friction), omega)
     return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
         [s, omega, np.linalg.norm(weights_next, axis=0), tau_command])
 
@@ -91,7 +92,11 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     values = controller_values(robot, controller, 1e-3)
     inertia = design_point(robot, 1e-3).inertia_scale
     assert np.allclose(values["epsilon"] * inertia, 5.0)  # ε_i = ε_τ / M0_ii
-    assert np.allclose(values["k"], 0.5 * 300.0**2) and np.allclose(values["phi"], 2 * values["epsilon"] / 300.0**2)
+    # ω_i = min(0.3/h, (½ τ_max / (M0_ii · 3 mrad))^½): heavy joints are bounded by their actuator
+    omega = np.minimum(300.0, np.sqrt(0.5 * robot.effort_limit / (inertia * 3e-3)))
+    assert np.any(omega < 300.0) and np.any(omega == 300.0)
+    assert np.allclose(values["k"], 0.5 * omega**2) and np.allclose(values["phi"], 2 * values["epsilon"] / omega**2)
+    assert np.allclose(values["friction_coulomb"], robot.coulomb_friction)  # the declared friction, fed forward
     assert controller.observer.rule_base.kind == "per-joint"
 
 
@@ -362,7 +367,8 @@ def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
 # state blocks and its diagnostics, in order, as equations.md and the module docstrings give them. The layout, the
 # validation, the parameter catalog and the generated C header must all say the same.
 
-COMMON = [("control_period", "s", "positive", 1), ("effort_limit", "N·m", "limit", 2)]
+COMMON = [("control_period", "s", "positive", 1), ("effort_limit", "N·m", "limit", 2),
+          ("friction_viscous", "N·m·s/rad", "nonnegative", 2), ("friction_coulomb", "N·m", "nonnegative", 2)]
 ADAPTIVE_NTSMC = [
     ("alpha", "rad^(g/h-1)", "positive", 2), ("beta", "(rad/s)^(p/q)/rad", "positive", 2),
     ("exp_g", "-", "odd", 1), ("exp_h", "-", "odd", 1), ("exp_p", "-", "odd", 1), ("exp_q", "-", "odd", 1),
@@ -482,7 +488,8 @@ class SpringLaw(Law):
 
 def test_a_law_defined_in_a_test_composes_with_the_ndo_by_the_shared_mechanism():
     """build_step alone turns a new law plus an observer into a step: τ = τ_law − M0 T̂ within the limits, the
-    observer advanced with the applied τ, the law's own diagnostic published before the observer's (D20, D21)."""
+    observer advanced with the applied τ through the nominal model with its declared friction at q̇_ref, the law's
+    own diagnostic published before the observer's (D20, D21)."""
     robot = load_robot(PAPER_URDF)
     controller = build_step("spring-ndo", TreeModel.from_robot(robot), SpringLaw(), NonlinearDisturbanceObserver())
     assert [signal.name for signal in controller.diagnostics] == ["stretch", "omega", "tau_command"]
@@ -496,18 +503,24 @@ def test_a_law_defined_in_a_test_composes_with_the_ndo_by_the_shared_mechanism()
     expected = 3.0 * (q_ref - q) + (v_ref - v) / 2 - mass_matrix @ estimate
     assert status[0] == 0 and np.all(np.abs(expected) < 40.0)  # within the 40 N·m limit of joint 1: unsaturated
     assert np.allclose(tau, expected, rtol=1e-12)
-    _, expected_z = ndo_by_hand(values, z, v, nominal_acceleration(robot, q, v, tau))
+    acceleration = nominal_acceleration(robot, q, v, tau, declared_friction(values, v_ref))  # D̂ ≠ 0 by design
+    _, expected_z = ndo_by_hand(values, z, v, acceleration)
     assert np.allclose(z_next, expected_z, rtol=1e-12)
     assert np.allclose(diagnostics, np.concatenate([q_ref - q, estimate, expected]), rtol=1e-12)
 
 
+# ω_c,i = min(0.3/h, (½ τ_max,i / (M0_ii · 3 mrad))^½) at the design point by hand: joint 1's 40 N·m bounds it
+BANDWIDTH_BY_HAND = np.array([np.sqrt(0.5 * 40.0 / (2.0 * 3e-3)), 0.3 / 2e-3])
+
+
 def test_default_law_gains_follow_the_design_point_by_hand():
     design = design_by_hand()  # h = 2 ms, M0_ii ≈ (2, 0.25) kg·m², effort limits (40 N·m, none)
-    omega = 0.3 / 2e-3  # ω_c = 0.3/h; K = ω_c², D = 2ζω_c with ζ = 1; k = K/2, ε/φ = K/2
+    omega = BANDWIDTH_BY_HAND  # K = ω_c², D = 2ζω_c with ζ = 1; k = K/2, ε/φ = K/2
+    assert omega[0] < 0.3 / 2e-3
     assert_values(AdaptiveNTSMC().default_values(design), {
-        "alpha": [3.0, 3.0], "beta": [2 * omega * 5 / 3] * 2,  # slope β (q/p) δ^{1−p/q} = D at δ = 1 rad/s
+        "alpha": [3.0, 3.0], "beta": 2 * omega * 5 / 3,  # slope β (q/p) δ^{1−p/q} = D at δ = 1 rad/s
         "exp_g": [7.0], "exp_h": [3.0], "exp_p": [5.0], "exp_q": [3.0], "epsilon": [2.5, 20.0],  # 5 N·m / M0_ii
-        "k": [omega**2 / 2] * 2, "c": [5.0], "error_norm_limit": [1.0], "phi": [5.0 / omega**2, 40.0 / omega**2],
+        "k": omega**2 / 2, "c": [5.0], "error_norm_limit": [1.0], "phi": np.array([5.0, 40.0]) / omega**2,
         "delta": [1.0, 1.0]})
     feng = {"c1": [0.9, 0.9], "exp_alpha": [3.0], "exp_beta": [5.0], "gamma": [2.0]}  # Γ: 5 % of the tightest limit
     assert_values(FengNTSMC().default_values(design), feng)
@@ -526,7 +539,7 @@ def test_the_adaptive_defaults_set_the_linear_slope_for_any_damping_and_regulari
     values = AdaptiveNTSMC().default_values(design_by_hand())
     assert values["delta"].tolist() == [0.5, 0.5]
     slope = values["beta"] * 3 / 5 * 0.5 ** (1 - 5 / 3)
-    assert np.allclose(slope, 2 * 0.7 * 0.3 / 2e-3, rtol=1e-12)  # ω_c = 0.3/h = 150 rad/s
+    assert np.allclose(slope, 2 * 0.7 * BANDWIDTH_BY_HAND, rtol=1e-12)
 
 
 def _feng_step(robot, q, v):

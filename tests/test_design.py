@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import PAPER_URDF
 
 from fdo_pin.design import design_point, full_range, operating_range
 from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
-
-from conftest import PAPER_URDF
 
 
 def test_the_paper_arm_inertia_scale_matches_its_closed_form_mass_matrix():
@@ -38,10 +37,12 @@ def test_acceleration_authority_bounds_what_every_actuator_together_can_do():
         assert np.all(reachable <= design.acceleration_authority * 1.05)
 
 
-def test_the_full_range_uses_limits_and_caps_speeds():
+def test_the_full_range_uses_limits_and_keeps_speeds_within_pi_and_two_pi():
     robot = load_robot("finger_edu")  # declares 1000 rad/s
     where = full_range(robot)
-    assert np.allclose(where.velocity_max, math.pi)
+    assert np.allclose(where.velocity_max, 2 * math.pi)
+    assert np.allclose(full_range(load_robot("so100")).velocity_max, math.pi)  # declares 1 rad/s
+    assert np.allclose(full_range(load_robot("ur5")).velocity_max, [3.15] * 3 + [3.2] * 3)
     assert np.allclose(where.position_lower, robot.position_lower)
     unbounded = full_range(load_robot("double_pendulum"))
     assert np.allclose(unbounded.position_lower, -math.pi) and np.allclose(unbounded.position_upper, math.pi)

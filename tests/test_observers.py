@@ -8,6 +8,8 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from by_hand import assert_values, fdo_mu_next, fdo_weights, ndo_by_hand
+from conftest import PAPER_URDF, design_by_hand
 
 from fdo_pin.controllers import build_controller
 from fdo_pin.errors import FdoPinError
@@ -16,9 +18,6 @@ from fdo_pin.gains import controller_values
 from fdo_pin.observers import FuzzyDisturbanceObserver, NonlinearDisturbanceObserver, ObserverInputs
 from fdo_pin.parameters import ParameterLayout
 from fdo_pin.robot import load_robot
-
-from by_hand import assert_values, fdo_mu_next, fdo_weights, ndo_by_hand
-from conftest import PAPER_URDF, design_by_hand
 
 
 def _setup(name):

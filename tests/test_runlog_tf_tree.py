@@ -6,11 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import tree_urdf
 
 from fdo_pin.robot import load_robot
 from fdo_pin.runlog.tf_tree import TfTree, quaternion_product
-
-from conftest import tree_urdf
 
 
 def rotation(quaternion: np.ndarray) -> np.ndarray:
