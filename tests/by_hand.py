@@ -18,7 +18,8 @@ def nominal_terms(robot, q, v):
     model, data = robot.model, robot.model.createData()
     mass_matrix = pin.crba(model, data, q)
     mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
-    return mass_matrix, pin.nonLinearEffects(model, data, q, v).copy(), pin.computeGeneralizedGravity(model, data, q).copy()
+    gravity = pin.computeGeneralizedGravity(model, data, q).copy()
+    return mass_matrix, pin.nonLinearEffects(model, data, q, v).copy(), gravity
 
 
 def declared_friction(p, v_ref):

@@ -17,16 +17,17 @@ from hypothesis import strategies as st
 
 from fdo_pin.catalog import example_robot_data_dir
 from fdo_pin.codegen import controller_prefix, generate_controller
-from fdo_pin.controllers import REGISTRY, Law, LawTorque, adaptive_ntsmc, build_controller, controller_spec, parameter_catalog
+from fdo_pin.controllers import (REGISTRY, Law, LawTorque, adaptive_ntsmc, build_controller, controller_spec,
+                                 parameter_catalog)
 from fdo_pin.controllers.adaptive_ntsmc import AdaptiveNTSMC, regularized_power, switching
 from fdo_pin.controllers.base import STATUS_BAD_COMMAND, all_finite, all_within, build_step
 from fdo_pin.controllers.computed_torque import ComputedTorque
 from fdo_pin.controllers.feng_ntsmc import FengNTSMC
 from fdo_pin.controllers.pd import PD
 from fdo_pin.design import design_point
+from fdo_pin.dynamics import TreeModel
 from fdo_pin.errors import FdoPinError
 from fdo_pin.gains import controller_values
-from fdo_pin.dynamics import TreeModel
 from fdo_pin.observers import NonlinearDisturbanceObserver
 from fdo_pin.parameters import Parameter
 from fdo_pin.robot import load_robot
@@ -465,7 +466,8 @@ def test_an_unknown_controller_is_refused_naming_it_and_every_choice():
     with pytest.raises(FdoPinError) as refused:
         controller_spec("fdo-magic")
     assert refused.value.source == "fdo-magic"
-    assert refused.value.problem == "unknown controller; choose from " + ", ".join(sorted(DECLARED, key=list(REGISTRY).index))
+    assert refused.value.problem == "unknown controller; choose from " + ", ".join(REGISTRY)
+    assert sorted(REGISTRY) == sorted(DECLARED)  # …which are the seven controllers of the table above
 
 
 class SpringLaw(Law):
@@ -482,8 +484,8 @@ class SpringLaw(Law):
 
     def torque(self, inputs):
         stretch = inputs.q_ref - inputs.q
-        return LawTorque(feedforward=0 * inputs.q, feedback=inputs.p["stiffness"] * stretch + (inputs.v_ref - inputs.v) / 2,
-                         signals={"stretch": stretch})
+        feedback = inputs.p["stiffness"] * stretch + (inputs.v_ref - inputs.v) / 2
+        return LawTorque(feedforward=0 * inputs.q, feedback=feedback, signals={"stretch": stretch})
 
 
 def test_a_law_defined_in_a_test_composes_with_the_ndo_by_the_shared_mechanism():
@@ -528,7 +530,8 @@ def test_default_law_gains_follow_the_design_point_by_hand():
     assert_values(FengNTSMC().default_values(unlimited), {**feng, "gamma": [5.0]})  # no limit anywhere: Γ = 5 N·m
     assert_values(PD().default_values(design),  # ω = 20 rad/s, critically damped, on M0_ii
                   {"kp": [800.0, 100.0], "kd": [80.0, 10.0], "gravity_compensation": [0.0]})
-    assert_values(ComputedTorque().default_values(design), {"natural_frequency": [20.0, 20.0], "damping_ratio": [1.0, 1.0]})
+    assert_values(ComputedTorque().default_values(design),
+                  {"natural_frequency": [20.0, 20.0], "damping_ratio": [1.0, 1.0]})
 
 
 def test_the_adaptive_defaults_set_the_linear_slope_for_any_damping_and_regularization(monkeypatch):

@@ -77,7 +77,8 @@ def test_chatter_is_measured_against_a_three_sample_average_at_a_10_ms_period():
     torque deviates from its centred average (7/3 or 5/3) by 4/3, except the last sample, whose window repeats it
     (1, 3, 3): 2/3; a constant torque deviates by nothing, to the last sample."""
     t = np.arange(301) * 0.01
-    tau = np.stack([np.where(np.arange(t.size) % 2 == 0, 3.0, 1.0), np.full(t.size, -3.0), np.full(t.size, 5.0)], axis=1)
+    alternating = np.where(np.arange(t.size) % 2 == 0, 3.0, 1.0)
+    tau = np.stack([alternating, np.full(t.size, -3.0), np.full(t.size, 5.0)], axis=1)
     q_ref = np.stack([np.sin(t), np.cos(t), t], axis=1)
     signals = {**_signals(t, q_ref + 0.01, tau), "q_ref": q_ref}
     summary = summarize(t, signals, dt=0.01, duration=3.0, edges=[], rms_start=1.0, rms_samples=None,

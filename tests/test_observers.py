@@ -99,7 +99,8 @@ def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_an
               **default_sets(np.array([-1.0, 0.2]), np.array([1.0, 1.4]), np.array([0.5, 0.1]))}
     rng = np.random.default_rng(7)
     weights = np.stack([rng.normal(0, 0.05, 9), rng.normal(0, 1.0, 9)], axis=1)  # ‖ŵ_1‖ < 0.5 < ‖ŵ_2‖
-    q, v, mu, acceleration = np.array([0.3, 0.9]), np.array([0.2, -0.05]), np.array([0.199, -0.049]), np.array([1.0, -2.0])
+    q, v, acceleration = np.array([0.3, 0.9]), np.array([0.2, -0.05]), np.array([1.0, -2.0])
+    mu = v - np.array([1e-3, -1e-3])  # ς = 10⁻³ rad/s
     state = np.concatenate([mu, weights.reshape(-1, order="F")])
     omega, state_next, weight_norm = _observer_by_itself(FuzzyDisturbanceObserver(rule_base), values)(
         state, q, v, acceleration)
