@@ -474,7 +474,7 @@ class SpringLaw(Law):
     """A law written in this test: ``τ = k (q_ref − q) + (v_ref − v)/2`` on the raw measured and reference inputs."""
 
     name = "spring"
-    diagnostics = (Signal("stretch", "rad", "q_ref − q"),)
+    diagnostics = (Signal("stretch", "rad", "q_ref − q", "q_ref − q", "stretch"),)
 
     def parameters(self, dof):
         return (Parameter("stiffness", "N·m/rad", "spring constant k", per_joint=True),)

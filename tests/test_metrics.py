@@ -66,7 +66,7 @@ def test_the_settled_and_edge_windows_take_times_that_are_the_instant_up_to_roun
         [9.0, 9.0, 0.1, 0.1, 0.1, 0.3, 0.5, 0.5, 0.5, 0.4, 0.35, 0.1],  # the steady maximum: one ulp below 2.02 s
     ]).T
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=0.01, duration=2.5, edges=[2.0], rms_start=1.0,
-                        rms_samples=None, effort_limit=np.ones(2), has_observer=False)
+                        rms_samples=None, effort_limit=np.ones(2))
     assert summary["max_abs_error_after_1s"] == [0.9, 0.5]
     assert summary["max_abs_error_steady"] == [0.9, 0.4]
     assert np.allclose(summary["rms"], np.sqrt(np.mean(error[2:] ** 2, axis=0)), rtol=1e-14)  # every sample from 1 s
@@ -83,7 +83,7 @@ def test_chatter_is_measured_against_a_three_sample_average_at_a_10_ms_period():
     q_ref = np.stack([np.sin(t), np.cos(t), t], axis=1)
     signals = {**_signals(t, q_ref + 0.01, tau), "q_ref": q_ref}
     summary = summarize(t, signals, dt=0.01, duration=3.0, edges=[], rms_start=1.0, rms_samples=None,
-                        effort_limit=np.array([3.0, 3.0, 5.0]), has_observer=False)
+                        effort_limit=np.array([3.0, 3.0, 5.0]))
     chatter = np.sqrt((200 * (4 / 3) ** 2 + (2 / 3) ** 2) / 201)  # the 201 samples from 1 s to 3 s
     assert np.allclose(summary["torque_hf_rms"], [chatter, 0.0, 0.0], rtol=1e-12, atol=1e-12)
     assert summary["saturated_fraction"] == 0.0  # a command exactly at its limit is not beyond it
@@ -95,7 +95,7 @@ def test_the_estimation_error_leaves_out_the_first_second_and_the_200_ms_after_e
     td = np.ones((t.size, 2))
     omega = np.where(t < 1.0, -5.0, np.where((t >= 2.0) & (t < 2.2), 0.0, 0.9))[:, None] * np.ones((1, 2))
     summary = summarize(t, _signals(t, np.zeros_like(td), np.zeros_like(td), td=td, omega=omega), dt=1e-3, duration=3.0,
-                        edges=[2.0], rms_start=1.0, rms_samples=None, effort_limit=np.ones(2), has_observer=True)
+                        edges=[2.0], rms_start=1.0, rms_samples=None, effort_limit=np.ones(2))
     assert np.allclose(summary["disturbance_estimation_rms"], 0.1, rtol=1e-12)
     assert np.allclose(summary["disturbance_rms"], 1.0, rtol=1e-12)
 
@@ -104,5 +104,5 @@ def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
     t = np.arange(2001) * 1e-3
     error = np.stack([3 * t, -t], axis=1)
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=2.0, edges=[], rms_start=2.0,
-                        rms_samples=641, effort_limit=np.ones(2), has_observer=False)
+                        rms_samples=641, effort_limit=np.ones(2))
     assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12)  # 641 samples, all at t = 2 s
