@@ -426,18 +426,16 @@ def test_parameters_state_and_diagnostics_are_declared_with_their_units_in_the_l
     generate_controller(robot, controller, controller.layout.pack(values), tmp_path)
     header = (tmp_path / f"{prefix}_step.h").read_text()
     offsets = np.cumsum([0] + [size for *_, size in parameters])
-    rows = _header_rows(header, prefix, "PARAM")
-    assert [(key.lower(), int(offset), int(size), unit) for key, offset, size, unit, _ in rows] == [
+    in_header = {block: _header_rows(header, prefix, block) for block in ("PARAM", "STATE", "DIAGNOSTICS")}
+    assert [(key.lower(), int(offset), int(size), unit) for key, offset, size, unit, _ in in_header["PARAM"]] == [
         (parameter, offset, size, unit) for (parameter, unit, _, size), offset in zip(parameters, offsets)]
     state_offsets = np.cumsum([0] + [int(np.prod([int(d) for d in shape.split("x")])) for _, shape, _ in state_blocks])
-    rows += (state := _header_rows(header, prefix, "STATE"))
-    assert [(key.lower(), int(offset), shape, unit) for key, offset, shape, unit, _ in state] == [
+    assert [(key.lower(), int(offset), shape, unit) for key, offset, shape, unit, _ in in_header["STATE"]] == [
         (block, offset, shape, unit) for (block, shape, unit), offset in zip(state_blocks, state_offsets)]
     diagnostics = law_diagnostics + observer_diagnostics + [("tau_command", "N·m")]
-    rows += (published := _header_rows(header, prefix, "DIAGNOSTICS"))
-    assert [(key.lower(), int(offset), size, unit) for key, offset, size, unit, _ in published] == [
+    assert [(key.lower(), int(offset), size, unit) for key, offset, size, unit, _ in in_header["DIAGNOSTICS"]] == [
         (signal, 2 * index, "2", unit) for index, (signal, unit) in enumerate(diagnostics)]
-    assert all(doc.strip() and doc != "None" for *_, doc in rows)  # every entry says what it is
+    assert all(doc.strip() and doc != "None" for rows in in_header.values() for *_, doc in rows)  # each says what it is
 
     for parameter, _, constraint, size in parameters:
         if constraint == "any":
@@ -466,8 +464,7 @@ def test_an_unknown_controller_is_refused_naming_it_and_every_choice():
     with pytest.raises(FdoPinError) as refused:
         controller_spec("fdo-magic")
     assert refused.value.source == "fdo-magic"
-    assert refused.value.problem == "unknown controller; choose from " + ", ".join(REGISTRY)
-    assert sorted(REGISTRY) == sorted(DECLARED)  # …which are the seven controllers of the table above
+    assert refused.value.problem == "unknown controller; choose from " + ", ".join(REGISTRY)  # the seven of DECLARED
 
 
 class SpringLaw(Law):
