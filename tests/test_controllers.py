@@ -460,6 +460,19 @@ def test_a_built_controller_carries_its_name_its_c_symbols_and_its_options():
     assert custom.observer.rule_base.kind == "per-joint" and custom.state_size == 2 + 9 * 2  # μ, then 3² rules × 2
 
 
+def test_a_step_argument_of_the_wrong_size_and_a_bad_c_name_are_refused_naming_the_input():
+    """Non-finite values are the step's own business (status 1, tested below); a wrong size is a refusal."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "pd")
+    zeros, params = np.zeros(2), controller.layout.pack(controller_values(robot, controller, 1e-3))
+    with pytest.raises(FdoPinError, match="needs 2 value") as refused:
+        controller.step(np.zeros(3), zeros, zeros, zeros, zeros, np.zeros(0), params)
+    assert refused.value.source == "pd(q)"
+    with pytest.raises(FdoPinError, match="not a valid function name") as refused:
+        build_controller(robot, "pd", function_name="2pd")
+    assert refused.value.source == "function_name '2pd'"
+
+
 def test_an_unknown_controller_is_refused_naming_it_and_every_choice():
     with pytest.raises(FdoPinError) as refused:
         controller_spec("fdo-magic")
