@@ -51,9 +51,11 @@ def fuzzy_basis(kind, q, v, centres, widths):
     return np.stack([product([memberships[i], memberships[n + i]]) for i in range(n)], axis=1)
 
 
-def fdo_weights(p, kind, q, v, mu, weights):
-    """Eq. 12 with the newest innovation, then D10: ``(ς, Ξ, Ŵ_{k+1}, Ω_k = Ŵ_{k+1}ᵀ ξ)``."""
-    basis = fuzzy_basis(kind, q, v, p["fuzzy_centres"], p["fuzzy_widths"])
+def fdo_weights(p, kind, q, v, q_ref, v_ref, mu, weights):
+    """Eq. 12 with the newest innovation, then D10: ``(ς, Ξ, Ŵ_{k+1}, Ω_k = Ŵ_{k+1}ᵀ ξ)``; Ξ on the reference
+    (q_ref, q̇_ref) where ``basis_on_reference`` is 1, on the measured (q, q̇) as eq. 6 prints it where 0."""
+    on_reference = p["basis_on_reference"][0] == 1
+    basis = fuzzy_basis(kind, *((q_ref, v_ref) if on_reference else (q, v)), p["fuzzy_centres"], p["fuzzy_widths"])
     varsigma = v - mu
     weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :]
     norms = np.linalg.norm(weights_next, axis=0)

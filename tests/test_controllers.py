@@ -49,7 +49,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     norm = min(np.abs(e).sum(), p["error_norm_limit"][0])
     switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
     reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
-    varsigma, _, weights_next, omega = fdo_weights(p, kind, q, v, mu, weights)
+    varsigma, _, weights_next, omega = fdo_weights(p, kind, q, v, q_ref, v_ref, mu, weights)
     feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
     tau_command = feedforward + feedback
     tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
@@ -383,7 +383,8 @@ PD_LAW = [("kp", "N·m/rad", "nonnegative", 2), ("kd", "N·m·s/rad", "nonnegati
 COMPUTED_TORQUE = [("natural_frequency", "rad/s", "nonnegative", 2), ("damping_ratio", "-", "nonnegative", 2)]
 # the FDO over the paper arm's full-state rule base: 4 inputs × 3 sets, 81 rules
 FDO = ([("sigma", "1/s", "positive", 2), ("eta", "1/s²", "positive", 2), ("weight_bound", "rad/s²", "positive", 2),
-        ("fuzzy_centres", "rad | rad/s", "any", 12), ("fuzzy_widths", "rad | rad/s", "positive", 4)],
+        ("basis_on_reference", "-", "flag", 1), ("fuzzy_centres", "rad | rad/s", "any", 12),
+        ("fuzzy_widths", "rad | rad/s", "positive", 4)],
        [("mu", "2", "rad/s"), ("weights", "81x2", "rad/s²")], [("omega", "rad/s²"), ("weight_norm", "rad/s²")])
 NDO = ([("ndo_gain", "1/s", "positive", 2)], [("z", "2", "rad/s²")], [("omega", "rad/s²")])
 NO_OBSERVER = ([], [], [])

@@ -71,14 +71,15 @@ def test_fdo_estimate_converges_to_a_constant_disturbance():
 
 
 def _observer_by_itself(observer, values, dof=2):
-    """``(state, q, q̇, f0 + b0 u) -> (Ω, state_next, *diagnostics after Ω)`` of ``observer`` alone, numerically."""
+    """``(state, q, q̇, q_ref, q̇_ref, f0 + b0 u) -> (Ω, state_next, *diagnostics after Ω)`` of ``observer`` alone,
+    numerically."""
     layout = ParameterLayout(observer.parameters(dof), dof)
-    state, q, v, acceleration = (ca.SX.sym(label, size) for label, size in (
-        ("state", observer.state_size(dof)), ("q", dof), ("v", dof), ("a0", dof)))
+    state, q, v, q_ref, v_ref, acceleration = (ca.SX.sym(label, size) for label, size in (
+        ("state", observer.state_size(dof)), ("q", dof), ("v", dof), ("q_ref", dof), ("v_ref", dof), ("a0", dof)))
     params, dt = ca.SX.sym("params", layout.size), ca.SX.sym("dt")
-    inputs = ObserverInputs(q, v, acceleration, dt, layout.symbols(params))
+    inputs = ObserverInputs(q, v, q_ref, v_ref, acceleration, dt, layout.symbols(params))
     state_next, signals = observer.step(state, inputs)
-    function = ca.Function("observer", [state, q, v, acceleration, dt, params],
+    function = ca.Function("observer", [state, q, v, q_ref, v_ref, acceleration, dt, params],
                            [observer.estimate(state, inputs), state_next, *signals.values()])
     packed = layout.pack({name: values[name] for name in layout.offsets()})
     return lambda *x: [np.asarray(y).ravel() for y in function(*x, values["control_period"][0], packed)]
@@ -87,24 +88,28 @@ def _observer_by_itself(observer, values, dof=2):
 def test_the_ndo_step_by_itself_is_forward_euler_of_d21():
     values = {"control_period": np.array([2e-3]), "ndo_gain": np.array([30.0, 50.0])}
     z, v, acceleration = np.array([1.5, -2.0]), np.array([0.5, 0.1]), np.array([-3.0, 7.0])  # f0 + b0 u ≠ −T̂
-    estimate, z_next = _observer_by_itself(NonlinearDisturbanceObserver(), values)(z, np.zeros(2), v, acceleration)
+    estimate, z_next = _observer_by_itself(NonlinearDisturbanceObserver(), values)(
+        z, np.zeros(2), v, np.ones(2), -v, acceleration)  # the references play no part in D21
     expected_estimate, expected_z = ndo_by_hand(values, z, v, acceleration)
     assert np.allclose(estimate, expected_estimate, rtol=1e-15) and np.allclose(z_next, expected_z, rtol=1e-14)
 
 
-def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_and_above_the_bound():
+@pytest.mark.parametrize("on_reference", [0.0, 1.0])  # Ξ(q, q̇) as eq. 6 prints it, or Ξ(q_ref, q̇_ref)
+def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_and_above_the_bound(on_reference):
     rule_base = RuleBase("per-joint", 2)
     values = {"control_period": np.array([2e-3]), "sigma": np.array([200.0, 300.0]), "eta": np.array([4e4, 9e4]),
               "weight_bound": np.array([0.5, 0.5]),  # below 1: a projection that divides by max(‖ŵ‖, 1) would show
+              "basis_on_reference": np.array([on_reference]),
               **default_sets(np.array([-1.0, 0.2]), np.array([1.0, 1.4]), np.array([0.5, 0.1]))}
     rng = np.random.default_rng(7)
     weights = np.stack([rng.normal(0, 0.05, 9), rng.normal(0, 1.0, 9)], axis=1)  # ‖ŵ_1‖ < 0.5 < ‖ŵ_2‖
     q, v, acceleration = np.array([0.3, 0.9]), np.array([0.2, -0.05]), np.array([1.0, -2.0])
+    q_ref, v_ref = np.array([-0.4, 1.2]), np.array([0.3, 0.08])  # far enough from (q, q̇) for Ξ to differ
     mu = v - np.array([1e-3, -1e-3])  # ς = 10⁻³ rad/s
     state = np.concatenate([mu, weights.reshape(-1, order="F")])
     omega, state_next, weight_norm = _observer_by_itself(FuzzyDisturbanceObserver(rule_base), values)(
-        state, q, v, acceleration)
-    varsigma, _, weights_next, expected_omega = fdo_weights(values, "per-joint", q, v, mu, weights)
+        state, q, v, q_ref, v_ref, acceleration)
+    varsigma, _, weights_next, expected_omega = fdo_weights(values, "per-joint", q, v, q_ref, v_ref, mu, weights)
     norms = np.linalg.norm(weights_next, axis=0)
     assert norms[0] < 0.5 and norms[1] == pytest.approx(0.5, rel=1e-12)  # one column inside, one projected
     assert np.allclose(omega, expected_omega, rtol=1e-12)
@@ -118,11 +123,13 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
     full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
     assert_values(full.default_values(design), {
         "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 5400.0],
+        "basis_on_reference": [1.0],  # Ξ on the reference by default
         "fuzzy_centres": [-1.0, 0.0, 1.0, 0.2, 0.8, 1.4, -0.5, 0.0, 0.5, -0.1, 0.0, 0.1],
         "fuzzy_widths": [0.8, 0.48, 0.4, 0.08]})
     five = FuzzyDisturbanceObserver(RuleBase("per-joint", 2, sets=5))  # 25 rules: m_w = max(100, 2 · 5 · authority)
     assert_values(five.default_values(design), {
         "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 3000.0],
+        "basis_on_reference": [1.0],
         "fuzzy_centres": [-1.0, -0.5, 0.0, 0.5, 1.0, 0.2, 0.5, 0.8, 1.1, 1.4,
                           -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
         "fuzzy_widths": [0.4, 0.24, 0.2, 0.04]})
