@@ -20,13 +20,8 @@
 #include "native_glue.h"
 
 #define N FDO_N
-#define NEWTON_MAX_ITERATIONS 60
-#define LINE_SEARCH_HALVINGS 40
-#define NEWTON_TOLERANCE 1e-8
-#define MIN_NEWTON_FRACTION 0.125
-#define SCALAR_MAX_ITERATIONS 100
-#define SCALAR_TOLERANCE 1e-15
-#define IMEX_GAMMA (1.0 - 1.0 / sqrt(2.0))
+/* NEWTON_*, LINE_SEARCH_HALVINGS, MIN_NEWTON_FRACTION, SCALAR_*, IMEX_GAMMA: fdo_pin.plant's constants,
+ * written into native_glue.h so that the two loops cannot drift apart */
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
        FDO_FAULT_FRICTION = 4 };
@@ -180,7 +175,11 @@ static int implicit_friction(const fdo_run *r, const double *M, double *v, doubl
     }
     spd_solve(J, step);
     double largest = 0.0, slope = 0.0;
-    for (int i = 0; i < N; ++i) { largest = fmax(largest, fabs(step[i])); slope += residual[i] * step[i]; }
+    for (int i = 0; i < N; ++i) {
+      if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
+      largest = fmax(largest, fabs(step[i]));
+      slope += residual[i] * step[i];
+    }
     if (largest <= NEWTON_TOLERANCE) { /* converged: take the step (a line search would only see rounding) */
       for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
       return 0;
@@ -264,6 +263,7 @@ int fdo_native_run(fdo_run *r, int end) {
   int imex = r->scheme == 0 && r->has_friction;
   int cursor = 0, have_M = 0;
   r->fault = FDO_FAULT_NONE;
+  if (end > r->steps) end = r->steps; /* the recorded arrays hold `steps` samples */
   for (int k = r->next; k < end; ++k) {
     double t = k * r->dt;
     for (int i = 0; i < N; ++i) {

@@ -279,6 +279,7 @@ def command_sim(args: argparse.Namespace) -> int:
     from .config import check_run_size, load_config, override_scenario
     from .controllers import controller_spec
     from .scenarios import make_scenario, require_scenario
+    from .simulate import plant_friction_scheme
 
     controller_spec(args.controller)  # refuse unknown names before loading anything
     require_scenario(args.scenario)
@@ -292,8 +293,8 @@ def command_sim(args: argparse.Namespace) -> int:
     if args.duration is not None:
         settings["duration"] = args.duration
     scenario = override_scenario(scenario, settings, config.path or "--duration")
-    check_run_size(robot, scenario, config.path or "--duration")
     runner = _Runner(args)
+    check_run_size(robot, scenario, config.path or "--duration", plant_friction_scheme(runner.plant))
     outcome = runner(robot, args.controller, scenario, config.controller, config.path or "config",
                      config.range_for(robot))
     emit(args.json, outcome.summary, lambda: _format_summary(outcome.summary))

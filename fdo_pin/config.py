@@ -128,10 +128,11 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def check_run_size(robot: Robot, scenario: Scenario, source: object) -> None:
+def check_run_size(robot: Robot, scenario: Scenario, source: object, friction_scheme: str = "auto") -> None:
     """Refuse, in one line and before anything is allocated, a run that cannot fit in memory (its
     record: samples × :data:`RECORD_FLOATS_PER_JOINT` × joints float64s, against the memory
-    available now) or in time (samples × RK4 substeps over :data:`MAX_PLANT_SUBSTEPS`)."""
+    available now) or in time (samples × substeps over :data:`MAX_PLANT_SUBSTEPS`, with the friction
+    scheme the plant will run: :func:`fdo_pin.simulate.plant_friction_scheme`)."""
     samples = scenario.duration / scenario.dt + 1  # a float: no overflow however absurd the duration
     record_bytes = samples * RECORD_FLOATS_PER_JOINT * robot.dof * 8
     available = available_memory_bytes()
@@ -141,9 +142,9 @@ def check_run_size(robot: Robot, scenario: Scenario, source: object) -> None:
                                   f"{available / 2**30:.3g} GiB are available")
     # at q0 only (the reference is not evaluated: that would allocate the run): a lower bound
     substeps = integration(scenario.mismatch.apply(robot), scenario.friction, scenario.q0[None, :], scenario.dt,
-                           substeps=scenario.substeps)[1]
+                           friction_scheme, scenario.substeps)[1]
     if samples * substeps > MAX_PLANT_SUBSTEPS:
-        raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} RK4 substeps = {samples * substeps:.3g} plant "
+        raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} substeps = {samples * substeps:.3g} plant "
                                   f"substeps, more than the {MAX_PLANT_SUBSTEPS:.0e} fdo-pin runs (hours to days of wall time)")
 
 

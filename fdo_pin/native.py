@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +34,8 @@ from .codegen import write_casadi, c_identifier, controller_prefix, describe_gen
 from .compile import cache_key, cached_library, find_compiler
 from .controllers import Controller
 from .dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba
-from .plant import FRICTION_SCHEMES, RunInputs, Trace
+from .plant import FRICTION_SCHEMES, SOLVER_CONSTANTS, RunInputs, Trace
+from .errors import FdoPinError
 from .robot import Robot
 from .spatial import SX, Inertia
 
@@ -117,19 +119,20 @@ def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.F
         f"#define FDO_PLANT_M {plant_prefix}_M",
         f"#define FDO_PLANT_NOMINAL_DDQ {plant_prefix}_nominal_ddq",
         *[f"#define FDO_PLANT_SZ_{key} {max(1, value)}" for key, value in sizes.items()],
+        *[f"#define {name} {value!r}" for name, value in SOLVER_CONSTANTS.items()],
         "",
     ])
 
 
 @dataclass
 class NativeLibrary:
-    """A loaded native loop for one (robot, controller): ``run(struct, end)`` is ``fdo_native_run``."""
+    """A loaded native loop for one (robot, controller): :meth:`run` is ``fdo_native_run``."""
 
     path: Path
-    from_cache: bool
     dof: int
-    state_size: int
-    diagnostics_size: int
+    parameter_count: int  # floats of the controller's params vector
+    state_size: int  # floats of the controller's state
+    diagnostics_size: int  # floats per sample of the controller's diagnostics block
 
     def __post_init__(self) -> None:
         self._run = ctypes.CDLL(str(self.path))["fdo_native_run"]
@@ -137,15 +140,17 @@ class NativeLibrary:
         self._run.restype = ctypes.c_int
 
     def run(self, run: _Run, end: int) -> int:
+        """Run samples ``run.next .. end − 1`` (``end`` is clamped to ``run.steps``); the fault code, 0 if none."""
         return self._run(ctypes.byref(run), end)
 
 
 @functools.lru_cache(maxsize=None)
-def _load(path: Path, from_cache: bool, dof: int, state_size: int, diagnostics_size: int) -> NativeLibrary:
-    return NativeLibrary(path, from_cache, dof, state_size, diagnostics_size)
+def _load(path: Path, dof: int, parameter_count: int, state_size: int, diagnostics_size: int) -> NativeLibrary:
+    return NativeLibrary(path, dof, parameter_count, state_size, diagnostics_size)
 
 
-_LOADED: dict[tuple[int, int], tuple[Robot, Controller, NativeLibrary]] = {}
+_PLANTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> its plant Functions
+_LOADED: dict[int, NativeLibrary] = {}  # id(controller) -> its library, dropped with the controller
 
 
 def native_library(robot: Robot, controller: Controller) -> NativeLibrary:
@@ -153,22 +158,27 @@ def native_library(robot: Robot, controller: Controller) -> NativeLibrary:
 
     ``controller`` must have been built with ``function_name=controller_prefix(robot, name)``.
     The same (robot, controller) objects get the loaded library back at no cost (a sweep builds
-    them once); a library file is loaded once per process. Raises
-    :class:`fdo_pin.compile.CompilerMissing` without a C compiler.
+    them once), a robot's plant Functions are built once, and a library file is loaded once per
+    process; nothing is kept alive for the caller. Raises :class:`fdo_pin.compile.CompilerMissing`
+    without a C compiler, :class:`fdo_pin.errors.FdoPinError` for a controller named otherwise.
     """
-    known = _LOADED.get((id(robot), id(controller)))
-    if known is not None:
-        return known[2]
-    library = _build(robot, controller)
-    _LOADED[(id(robot), id(controller))] = (robot, controller, library)  # keeps the ids alive
-    return library
+    key = id(controller)  # a controller belongs to one robot; identity, as a frozen dataclass compares by value
+    if key not in _LOADED:
+        _LOADED[key] = _build(robot, controller)
+        weakref.finalize(controller, _LOADED.pop, key, None)
+    return _LOADED[key]
 
 
 def _build(robot: Robot, controller: Controller) -> NativeLibrary:
-    compiler = find_compiler()
     symbol = controller_prefix(robot, controller.name)
+    if controller.step.name() != symbol:
+        raise FdoPinError("controller", f"the native plant needs it built with function_name={symbol!r}, "
+                                        f"not {controller.step.name()!r}")
+    compiler = find_compiler()
     plant_prefix = f"{c_identifier(robot.name)}_plant"
-    functions = list(plant_functions(robot, plant_prefix))
+    if robot not in _PLANTS:
+        _PLANTS[robot] = list(plant_functions(robot, plant_prefix))
+    functions = _PLANTS[robot]
     generated = describe_generated(controller)
     glue = _glue_header(symbol, plant_prefix, functions, robot.dof, controller.state_size, generated.diagnostics_size)
     extra = [f.serialize().encode() for f in functions] + [LOOP_SOURCE.read_bytes(), glue.encode(),
@@ -183,14 +193,15 @@ def _build(robot: Robot, controller: Controller) -> NativeLibrary:
         loop.write_bytes(LOOP_SOURCE.read_bytes())
         return [p for p in controller_paths + plant_paths if p.suffix == ".c"] + [loop]
 
-    path, from_cache = cached_library(compiler, key, f"lib{symbol}_native.so", sources)
-    return _load(path, from_cache, robot.dof, controller.state_size, generated.diagnostics_size)
+    path, _ = cached_library(compiler, key, f"lib{symbol}_native.so", sources)
+    return _load(path, robot.dof, controller.layout.size, controller.state_size, generated.diagnostics_size)
 
 
 class NativeRun:
     """One run through a :class:`NativeLibrary`: :meth:`advance` runs samples up to ``end``.
 
-    The arrays handed to C are kept alive here; ``record`` is written in place.
+    Every array handed to C is checked against (or broadcast to) the size the C loop reads, copied
+    contiguous and kept alive here; ``record`` is written in place.
     """
 
     def __init__(self, library: NativeLibrary, params: np.ndarray, inputs: RunInputs, q0: np.ndarray,
@@ -198,15 +209,17 @@ class NativeRun:
         steps, n = inputs.times.size, library.dof
         self.record = Trace(steps, n, library.diagnostics_size)
         friction = inputs.friction
-        self._arrays = {  # contiguous float64 copies, alive as long as this run
-            "q_ref": inputs.q_ref, "v_ref": inputs.v_ref, "a_ref": inputs.a_ref,
-            "noise": inputs.noise, "edge_times": inputs.external.edges, "edge_torques": inputs.external.values,
-            "viscous": friction.viscous if friction else np.zeros(n), "coulomb": friction.coulomb if friction else np.zeros(n),
-            "plant": inputs.plant_parameters, "params": params,
-            "q": q0, "v": v0, "state": state0 if state0.size else np.zeros(1),
+        edges = inputs.external.edges.size
+        given = {  # name: (array, the shape C reads)
+            "q_ref": (inputs.q_ref, (steps, n)), "v_ref": (inputs.v_ref, (steps, n)), "a_ref": (inputs.a_ref, (steps, n)),
+            "noise": (inputs.noise, (steps, 2, n)), "edge_times": (inputs.external.edges, (edges,)),
+            "edge_torques": (inputs.external.values, (edges, n)),
+            "viscous": (friction.viscous if friction else 0.0, (n,)), "coulomb": (friction.coulomb if friction else 0.0, (n,)),
+            "plant": (inputs.plant_parameters, (2 * n + 1,)), "params": (params, (library.parameter_count,)),
+            "q": (q0, (n,)), "v": (v0, (n,)), "state": (state0 if state0.size else 0.0, (max(1, library.state_size),)),
         }
-        self._arrays = {k: (None if a is None else np.ascontiguousarray(a, dtype=float).copy())
-                        for k, a in self._arrays.items()}
+        self._arrays = {name: None if array is None else _c_array(name, array, shape)
+                        for name, (array, shape) in given.items()}
         pointers = {k: (None if a is None else a.ctypes.data) for k, a in self._arrays.items()}
         record = self.record
         self._struct = _Run(
@@ -228,3 +241,11 @@ class NativeRun:
         fault = self._library.run(self._struct, end)
         return fault, self._struct.fault_detail
 
+
+
+def _c_array(name: str, array, shape: tuple[int, ...]) -> np.ndarray:
+    """``array`` as a C-contiguous float64 copy of exactly ``shape`` (broadcast if it can be)."""
+    try:
+        return np.array(np.broadcast_to(np.asarray(array, dtype=float), shape), dtype=float, order="C")
+    except ValueError:
+        raise FdoPinError(name, f"the native loop reads shape {shape}, got {np.shape(array)}") from None

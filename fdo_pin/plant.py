@@ -6,11 +6,12 @@ the control period (zero-order hold); the plant takes ``substeps`` steps of size
 External torques are a piecewise-constant table (:class:`ExternalTable`), sampled at the start of
 each substep and held over it, so an edge on a substep boundary is exact.
 
-Three plants sit behind one contract (:class:`Plant`: advance the true robot one control period
-under a held torque): :class:`PinocchioPlant` here (the reference), the native C loop
-(:mod:`fdo_pin.native`) and MuJoCo (:mod:`fdo_pin.mujoco_plant`). All of them take their inputs
-from one preparation, :func:`prepare_run` (reference, sensor noise, external table, friction, true-
-model parameters), so they see bit-identical inputs.
+Two Python plants sit behind one contract (:class:`Plant`: advance the true robot one control
+period under a held torque): :class:`PinocchioPlant` here (the reference) and MuJoCo
+(:mod:`fdo_pin.mujoco_plant`); the native plant (:mod:`fdo_pin.native`) replaces the whole loop
+with one compiled call and runs the same schemes in C, with the solver constants below written into
+its glue header. All of them take their inputs from one preparation, :func:`prepare_run` (reference,
+sensor noise, external table, friction, true-model parameters), so they see bit-identical inputs.
 
 Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q̇) − C q̇ − G`` with
 ``D(q̇) = η_v q̇ + μ_c tanh(q̇/v_s)``:
@@ -36,8 +37,8 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
   slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
   explicit reference (``python benchmarks/friction_accuracy.py``, README), the largest change of a
-  reported figure is 0.20 % on the Section 7 arm (dt = 3 ms), 0.19 % on UR5, 0.16 % on Panda,
-  0.002 % on z1 and 0.004 % on xarm7.
+  reported figure is 0.25 % on the Section 7 arm (dt = 3 ms), 0.58 % on UR5, 0.08 % on Panda,
+  0.002 % on z1 and 0.006 % on xarm7.
 * ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
   ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 """
@@ -52,6 +53,7 @@ import numpy as np
 import pinocchio as pin
 
 from .disturbances import Friction
+from .errors import FdoPinError
 from .robot import Robot
 
 FRICTION_SCHEMES = ("imex", "explicit", "auto")  # index = the native loop's scheme code (auto is resolved first)
@@ -65,6 +67,9 @@ MIN_NEWTON_FRACTION = 0.125  # a Newton step cut below this fraction gives way t
 SCALAR_MAX_ITERATIONS = 100
 SCALAR_TOLERANCE = 1e-15  # rad/s, the sweep's scalar roots
 IMEX_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
+SOLVER_CONSTANTS = {name: globals()[name] for name in (  # what the native loop is compiled with (native_glue.h)
+    "NEWTON_TOLERANCE", "NEWTON_MAX_ITERATIONS", "LINE_SEARCH_HALVINGS", "MIN_NEWTON_FRACTION", "SCALAR_MAX_ITERATIONS",
+    "SCALAR_TOLERANCE", "IMEX_GAMMA")}
 CONFIGURATION_SAMPLES = 20  # points of the reference at which the substeps are sized
 
 
@@ -230,6 +235,8 @@ def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction
         jacobian = mass_matrix + np.diag(h * (viscous + coulomb / smoothing * (1.0 - slope**2)))
         step = -np.linalg.solve(jacobian, residual)
         largest = float(np.max(np.abs(step)))
+        if not math.isfinite(largest):  # a non-finite velocity or mass matrix: no iteration can mend it
+            break
         if largest <= NEWTON_TOLERANCE:  # converged: a line search would only see rounding
             return x + step
         far, descent = largest > smoothing, float(residual @ step)
@@ -289,17 +296,18 @@ class PinocchioPlant:
     """The reference plant: Pinocchio's ABA (and CRBA for implicit friction) on the true model."""
 
     robot: Robot  # the true robot (see Mismatch.apply)
+    substeps: int
+    scheme: str  # one of FRICTION_SCHEMES but auto (resolved by integration)
+    dt: float  # s, the control period
     friction: Friction | None = None
     external: ExternalTable | None = None
-    substeps: int = 1
-    scheme: str = "imex"
-    dt: float = 1e-3
     _data: pin.Data = field(init=False, repr=False)
     _continuous: bool = field(init=False, repr=False)
 
     @staticmethod
     def for_run(true_robot: Robot, inputs: RunInputs) -> "PinocchioPlant":
-        return PinocchioPlant(true_robot, inputs.friction, inputs.external, inputs.substeps, inputs.scheme, inputs.dt)
+        """The plant of one run: the true robot with the prepared friction, external torques and integration."""
+        return PinocchioPlant(true_robot, inputs.substeps, inputs.scheme, inputs.dt, inputs.friction, inputs.external)
 
     def __post_init__(self) -> None:
         self._data = self.robot.model.createData()
@@ -383,7 +391,7 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     between stages so that the recorded q̇ = 5.1 rad/s while q moved at 0.018 rad/s):
     ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
     by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
-    this moves no reported figure by more than 0.2 % on the Section 7 arm, UR5, Panda, z1 and xarm7.
+    this moves no reported figure by more than 0.6 % on the Section 7 arm, UR5, Panda, z1 and xarm7.
     """
     if friction is None:
         return 1
@@ -396,9 +404,11 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
 def integration(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,
                 scheme: str = "auto", substeps: int | None = None) -> tuple[str, int]:
     """``(scheme, substeps)`` for a run whose configurations include ``configurations`` ((m, n), rad):
-    ``auto`` takes ``explicit`` RK4 where its substeps are no more than the split scheme's (friction
-    not stiff: fourth order, no splitting error, no Newton), else ``split``; ``substeps`` (from the
-    scenario) overrides the automatic count."""
+    ``auto`` takes ``explicit`` RK4 where its substeps are no more than the ``imex`` scheme's
+    (friction not stiff: fourth order, no Newton), else ``imex``; ``substeps`` (from the scenario)
+    overrides the automatic count. An unknown ``scheme`` raises :class:`fdo_pin.errors.FdoPinError`."""
+    if scheme not in FRICTION_SCHEMES:
+        raise FdoPinError("friction_scheme", f"{scheme!r} is not one of {', '.join(FRICTION_SCHEMES)}")
     if scheme == "auto":
         explicit = explicit_substeps(robot, friction, configurations, dt)
         scheme = "explicit" if explicit <= imex_substeps(robot, friction, configurations, dt) else "imex"

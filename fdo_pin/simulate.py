@@ -50,7 +50,20 @@ PLANT_SIGNALS = ("q", "v", "q_ref", "v_ref", "a_ref", "tau", "td")  # then the c
 
 
 class RunStopped(Exception):
-    """The run was stopped by a non-finite measurement or torque."""
+    """The run was stopped: a non-finite measurement or torque, a step fault status, or an implicit
+    friction solve that did not converge."""
+
+
+def plant_friction_scheme(plant: str, requested: str = "auto") -> str:
+    """The friction scheme ``plant`` integrates with: MuJoCo's RK4 takes friction explicitly
+    (:mod:`fdo_pin.mujoco_plant`), so it runs ``explicit`` and refuses ``imex``; the native and
+    pinocchio plants run what is requested (:func:`fdo_pin.plant.integration`)."""
+    if plant == "mujoco":
+        if requested == "imex":
+            raise FdoPinError("friction_scheme", "the mujoco plant integrates friction explicitly (its RK4); "
+                                                 "imex runs on the native and pinocchio plants")
+        return "explicit"
+    return requested
 
 
 @dataclass
@@ -268,14 +281,13 @@ def simulate(
 
     ``step_function`` and ``backend`` choose the controller step of the Python plants (the native
     plant always runs the compiled step; ``controller`` must then have been built with
-    ``function_name=controller_prefix(...)``). ``friction_scheme`` is ``auto``, ``split`` (implicit
-    friction) or ``explicit`` (:func:`fdo_pin.plant.integration`). Returns the wall time (s). Raises :class:`RunStopped` on
-    a non-finite state or torque, after every sink has been ended with the reason.
+    ``function_name=controller_prefix(...)``). ``friction_scheme`` is ``auto``, ``imex`` (implicit
+    friction) or ``explicit`` (:func:`fdo_pin.plant.integration`; :func:`plant_friction_scheme`).
+    Returns the wall time (s). Raises :class:`RunStopped` (see there), after every sink has been
+    ended with the reason.
     """
     true_robot = scenario.mismatch.apply(nominal)
-    if plant == "mujoco":
-        friction_scheme = "explicit"  # MuJoCo's RK4 (fdo_pin.mujoco_plant)
-    inputs = prepare_run(true_robot, scenario, friction_scheme)
+    inputs = prepare_run(true_robot, scenario, plant_friction_scheme(plant, friction_scheme))
     params = controller.layout.pack(values)
     q0, v0 = scenario.q0.astype(float).copy(), scenario.v0.astype(float).copy()
     state0 = controller.initial_state(v0, values)

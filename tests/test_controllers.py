@@ -101,6 +101,13 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     assert controller.observer.rule_base.kind == "per-joint"
 
 
+@pytest.mark.parametrize("name", ["fdo-ntsmc", "pd", "ndo-ntsmc", "computed-torque"])
+def test_an_unknown_rule_base_is_refused_for_every_controller(name):
+    """Not only where an FDO would read it: `--rule-base fancy` with pd must not be silently ignored."""
+    with pytest.raises(FdoPinError, match="^fancy: unknown rule base; choose from full-state, per-joint$"):
+        build_controller(load_robot(PAPER_URDF), name, "fancy")
+
+
 def test_feng_pd_and_computed_torque_laws_by_hand():
     robot = load_robot(PAPER_URDF)
     rng = np.random.default_rng(2)
@@ -628,3 +635,7 @@ def test_the_switching_function_and_the_regularized_power():
     for value in (-0.7, 0.0, 0.3, 2.5):
         assert power(value, 1 / 3, 0.5) == pytest.approx([value * (value**2 + 0.25) ** (-1 / 3)], rel=1e-14)
         assert power(value, 1 / 3, 0.0) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
+    for value in (0.0, 1e-170, -3e-160, 0.4):  # δ whose square underflows: the exact power, finite
+        assert power(value, 1 / 3, 1e-200) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
+    assert power(0.0, 1 / 3, 1e-150).tolist() == [0.0]  # the smallest smooth δ: (0 + 1e-300)^(-1/3) is finite
+    assert power(2e-150, 1 / 3, 1e-150) == pytest.approx([2e-150 * 5e-300 ** (-1 / 3)], rel=1e-14)

@@ -59,14 +59,51 @@ def test_a_narrower_operating_range_narrows_the_fuzzy_sets():
 @pytest.mark.parametrize(
     "table, message",
     [
-        ({"position_lower": -10.0}, "within the joint limits"),
-        ({"position_lower": 1.0, "position_upper": 0.5}, "position_lower < position_upper"),
-        ({"velocity_max": 0.0}, "must be positive"),
-        ({"velocity_max": [1.0, 2.0]}, "needs 1 or 6 numbers"),
-        ({"velocity_max": float("nan")}, "must be finite"),
-        ({"speed": 1.0}, "unknown key"),
+        ({"position_lower": -10.0}, "positions must lie within the joint limits"),
+        ({"position_lower": -2 * math.pi - 1e-6}, "positions must lie within the joint limits"),  # UR5: ±2π
+        ({"position_upper": 2 * math.pi + 1e-6}, "positions must lie within the joint limits"),
+        ({"position_lower": 1.0, "position_upper": 0.5}, "needs position_lower < position_upper on every joint"),
+        ({"position_lower": 0.5, "position_upper": 0.5}, "needs position_lower < position_upper on every joint"),
+        ({"velocity_max": 0.0}, "velocity_max must be positive"),
+        ({"velocity_max": [1.0, 2.0]}, "velocity_max needs 1 or 6 numbers"),
+        ({"velocity_max": "fast"}, "velocity_max needs 1 or 6 numbers, got 'fast'"),
+        ({"velocity_max": float("nan")}, "velocity_max must be finite"),
+        ({"speed": 1.0}, r"unknown key\(s\) \['speed'\]"),
     ],
 )
-def test_a_bad_operating_range_is_refused_in_one_line(table, message):
-    with pytest.raises(FdoPinError, match=message):
+def test_a_bad_operating_range_is_refused_in_one_line_naming_the_config(table, message):
+    with pytest.raises(FdoPinError, match=f"^cfg.toml: \\[operating_range\\] {message}"):
         operating_range(load_robot("ur5"), table, "cfg.toml")
+
+
+def test_the_operating_range_may_reach_the_joint_limits_exactly():
+    robot = load_robot("ur5")
+    lower, upper = robot.position_range()
+    where = operating_range(robot, {"position_lower": lower.tolist(), "position_upper": upper.tolist()}, "cfg")
+    assert np.array_equal(where.position_lower, lower) and np.array_equal(where.position_upper, upper)
+
+
+def _authority_by_hand(robot, effort_nm, samples=400):
+    import pinocchio as pin
+
+    rng, data, largest = np.random.default_rng(7), robot.model.createData(), np.zeros(robot.dof)
+    lower, upper = robot.position_range()
+    for _ in range(samples):
+        mass_matrix = pin.crba(robot.model, data, rng.uniform(lower, upper))
+        mass_matrix = np.triu(mass_matrix) + np.triu(mass_matrix, 1).T
+        largest = np.maximum(largest, np.abs(np.linalg.inv(mass_matrix)) @ effort_nm)
+    return largest
+
+
+def test_the_authority_of_each_joint_is_its_own_and_unlimited_joints_count_1000_nm():
+    """Per joint (not the largest of all), from the effort limits: UR5's authority is within −30 %
+    … +10 % of the largest Σ_j |M0⁻¹_ij| τ_max,j over 400 other samples (64 in the design point), and its
+    wrist's is 3× its shoulder's (2476 vs 739 rad/s²). A joint without an effort limit counts as
+    1000 N·m (double_pendulum declares effort 0)."""
+    robot = load_robot("ur5")
+    authority, by_hand = design_point(robot, 1e-3).acceleration_authority, _authority_by_hand(robot, robot.effort_limit)
+    assert np.all(authority <= 1.1 * by_hand) and np.all(authority >= 0.7 * by_hand)
+    assert authority[5] > 3 * authority[1]
+    pendulum = load_robot("double_pendulum")
+    authority, by_hand = design_point(pendulum, 1e-3).acceleration_authority, _authority_by_hand(pendulum, np.full(2, 1e3))
+    assert np.all(authority <= 1.1 * by_hand) and np.all(authority >= 0.7 * by_hand)

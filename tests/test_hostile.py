@@ -151,7 +151,7 @@ def test_an_absurd_duration_is_refused_before_anything_is_allocated(capfd, durat
 @pytest.mark.parametrize("setting, message", [
     ("dt = 1e-9", "scenario dt = 1e-09 s is below 1e-06 s"),
     ("dt = 5e-324", "is below 1e-06 s"),
-    ("substeps = 1e9", "10,001 samples × 1,000,000,000 RK4 substeps = 1e+13 plant substeps, more than the 1e+10"),
+    ("substeps = 1e9", "10,001 samples × 1,000,000,000 substeps = 1e+13 plant substeps, more than the 1e+10"),
     ("substeps = 1e300", "plant substeps, more than the 1e+10"),
 ])
 def test_an_absurd_dt_or_substeps_is_refused_up_front(capfd, tmp_path, setting, message):

@@ -13,6 +13,8 @@ from fdo_pin.codegen import controller_prefix
 from fdo_pin.compile import compiled_controller
 from fdo_pin.config import override_scenario
 from fdo_pin.controllers import build_controller
+from fdo_pin.disturbances import Friction
+from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.gains import controller_values
 from fdo_pin.plant import Mismatch
@@ -118,3 +120,30 @@ def test_the_native_run_is_a_function_of_its_arguments_and_reports_progress():
         records.append(memory)
         assert seen == [(250, 1001), (500, 1001), (750, 1001), (1000, 1001), (1001, 1001)]
     assert np.array_equal(records[0].signals["tau"], records[1].signals["tau"])
+
+
+def test_the_native_loop_refuses_a_controller_named_otherwise_and_arrays_of_the_wrong_size():
+    """The C loop reads fixed sizes through raw pointers: a controller whose C symbols are not the
+    loop's, or an input array that does not broadcast to the size read, is refused by name (a
+    scalar friction coefficient is broadcast to every joint, as numpy does in the Python plant)."""
+    from fdo_pin.native import NativeRun, native_library
+    from fdo_pin.plant import prepare_run
+
+    robot = load_robot(PAPER_URDF)
+    with pytest.raises(FdoPinError, match="controller: the native plant needs it built with "
+                                          "function_name='paper_2dof_pd'"):
+        native_library(robot, build_controller(robot, "pd"))
+    controller = _controller(robot, "pd")
+    scenario = replace(make_scenario(robot, "paper"), duration=0.01)
+    inputs = prepare_run(robot, scenario)
+    params = controller.layout.pack(controller_values(robot, controller, scenario.dt))
+    library = native_library(robot, controller)
+    with pytest.raises(FdoPinError, match=r"params: the native loop reads shape \(\d+,\), got \(3,\)"):
+        NativeRun(library, np.zeros(3), inputs, scenario.q0, scenario.v0, np.zeros(0))
+    scalar = replace(inputs, friction=Friction(np.array(0.1), np.array(0.0)))
+    vector = replace(inputs, friction=Friction(np.full(2, 0.1), np.zeros(2)))
+    runs = [NativeRun(library, params, given, scenario.q0, scenario.v0, np.zeros(0)) for given in (scalar, vector)]
+    for native in runs:
+        assert native.advance(inputs.times.size) == (0, 0)
+    assert np.array_equal(runs[0].record.tau, runs[1].record.tau)
+    assert np.isfinite(runs[0].record.tau).all()

@@ -8,11 +8,14 @@ from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
+import pytest
 from conftest import PAPER_URDF
 
 from fdo_pin.disturbances import Friction, SquareWave, Step
+from fdo_pin.errors import FdoPinError
 from fdo_pin.plant import (
     ExternalTable,
+    FrictionSolveFailed,
     Mismatch,
     PinocchioPlant,
     explicit_substeps,
@@ -35,7 +38,7 @@ def _energy(robot, q, v):
 
 def test_rk4_conserves_energy_without_friction_or_torque():
     robot = load_robot("ur5")
-    plant = PinocchioPlant(robot, substeps=2, scheme="explicit")
+    plant = PinocchioPlant(robot, substeps=2, scheme="explicit", dt=1e-3)
     q, v = np.array([0.3, -1.0, 1.2, 0.1, 0.4, 0.0]), np.zeros(6)
     start = _energy(robot, q, v)
     for k in range(1000):
@@ -104,3 +107,18 @@ def test_sensor_noise_is_drawn_per_sample_q_then_v_from_its_seed():
     rng = np.random.default_rng(4)
     expected = np.array([[rng.normal(0.0, 3e-6, 2), rng.normal(0.0, 7e-4, 2)] for _ in range(scenario.steps + 1)])
     assert np.array_equal(noise, expected)
+
+
+def test_implicit_friction_gives_up_at_once_on_a_non_finite_velocity():
+    """A NaN can never converge: the solve says so (the run stops on the friction fault) instead of
+    iterating 60 Newton steps of NaN; the C loop returns its friction fault the same way."""
+    friction = Friction(np.array([0.5]), np.array([2.0]))
+    with pytest.raises(FrictionSolveFailed):
+        implicit_friction(np.eye(1), np.array([np.nan]), 1e-3, friction)
+
+
+def test_an_unknown_friction_scheme_is_refused_naming_it():
+    robot = load_robot(PAPER_URDF)
+    with pytest.raises(FdoPinError, match="friction_scheme: 'split' is not one of imex, explicit, auto"):
+        integration(robot, None, np.zeros((1, 2)), 1e-3, "split")
+    assert integration(robot, None, np.zeros((1, 2)), 1e-3, "explicit") == ("explicit", 1)

@@ -116,3 +116,22 @@ def test_the_controller_sees_the_quantized_and_noisy_measurement(plant):
     again, _ = _pd_first_torque(robot, replace(base, noise=SensorNoise(1e-3, 1e-2, seed=4)), plant)
     assert np.array_equal(noisy, again) and not np.allclose(noisy, clean)
     assert np.all(np.abs(noisy - clean) <= 6 * (kp * 1e-3 + kd * 1e-2))  # within 6 σ of the noise's effect
+
+
+def test_mujoco_runs_friction_explicitly_and_the_run_size_check_counts_its_substeps():
+    """MuJoCo integrates friction in its own RK4: asking it for imex is refused, and the up-front
+    size check counts the explicit substeps it will take (10⁴ per 10 ms period on z1), not the imex
+    count the native plant would (z1 `stress` stretched to 10⁴ s: accepted for imex, refused for MuJoCo)."""
+    from fdo_pin.config import check_run_size
+    from fdo_pin.errors import FdoPinError
+    from fdo_pin.simulate import plant_friction_scheme
+
+    assert [plant_friction_scheme(p) for p in ("native", "pinocchio", "mujoco")] == ["auto", "auto", "explicit"]
+    assert plant_friction_scheme("native", "imex") == "imex"
+    with pytest.raises(FdoPinError, match="friction_scheme: the mujoco plant integrates friction explicitly"):
+        plant_friction_scheme("mujoco", "imex")
+    robot = load_robot("z1")
+    scenario = replace(make_scenario(robot, "stress"), duration=1e4, dt=0.01)
+    check_run_size(robot, scenario, "--duration", plant_friction_scheme("native"))
+    with pytest.raises(FdoPinError, match=r"--duration: 1,000,001 samples × 10,\d{3} substeps = 1.\d+e\+10 plant"):
+        check_run_size(robot, scenario, "--duration", plant_friction_scheme("mujoco"))

@@ -10,6 +10,7 @@ from dataclasses import dataclass, replace
 
 from ..dynamics import CheckedFunction, TreeModel, check_function_name
 from ..errors import FdoPinError
+from ..fuzzy import RULE_BASES
 from ..observers import OBSERVERS
 from ..parameters import Parameter
 from ..robot import Robot, require_robot
@@ -60,6 +61,8 @@ def build_controller(
     """
     require_robot(robot)
     spec = controller_spec(name)
+    if rule_base is not None and rule_base not in RULE_BASES:  # refused for every controller, not only the FDO's
+        raise FdoPinError(rule_base, f"unknown rule base; choose from {', '.join(RULE_BASES)}")
     if function_name is not None:
         check_function_name(function_name, f"function_name {function_name!r}")
     observer = OBSERVERS[spec.observer].for_robot(robot.dof, rule_base) if spec.observer else None

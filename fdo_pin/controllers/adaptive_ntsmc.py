@@ -38,6 +38,7 @@ LINEAR_TORQUE_FRACTION = 0.5  # ... half of the joint's effort limit
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
 ERROR_NORM_LIMIT_RAD = 1.0
+SMALLEST_DELTA_RAD_S = 1e-150  # δ below this is the exact power: δ² (and x² + δ²) must not underflow to 0
 SURFACE = Signal("s", "rad", "sliding surface s (eq. 16, D17)", "s", "sliding_surface")
 
 
@@ -47,14 +48,15 @@ def switching(s: ca.SX, phi: ca.SX) -> ca.SX:
 
 
 def regularized_power(x: ca.SX, exponent: ca.SX, delta: ca.SX) -> ca.SX:
-    """``x (x² + δ²)^{(a−1)/2}`` where δ > 0 (smooth), ``x^[a] = sgn(x)|x|^a`` where δ = 0 (exact).
+    """``x (x² + δ²)^{(a−1)/2}`` where δ ≥ :data:`SMALLEST_DELTA_RAD_S` (smooth), ``x^[a] = sgn(x)|x|^a``
+    below (exact: δ = 0, and any δ whose square underflows, where the two forms agree anyway).
 
-    Both forms are finite for every finite x: the smooth one because x² + δ² ≥ δ² > 0, the exact
-    one because a = 2 − p/q > 0. (Writing the exact case as ``x (x²)^{(a−1)/2}`` would give
-    ``1e-200 · 0^{−1/3} = inf`` once x² underflows.)
+    Both forms are finite for every finite x: the smooth one because x² + δ² ≥ δ² ≥ 1e-300, the
+    exact one because a = 2 − p/q > 0. (Writing the exact case as ``x (x²)^{(a−1)/2}`` would give
+    ``1e-200 · 0^{−1/3} = inf`` once x² underflows; so would the smooth one with δ = 1e-200.)
     """
     smooth = x * (x**2 + delta**2) ** ((exponent - 1) / 2)
-    return ca.if_else(delta > 0, smooth, signed_power(x, exponent))
+    return ca.if_else(delta >= SMALLEST_DELTA_RAD_S, smooth, signed_power(x, exponent))
 
 
 class AdaptiveNTSMC(Law):
