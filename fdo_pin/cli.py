@@ -44,16 +44,16 @@ def _parse_lock(text: str) -> tuple[str, float]:
     try:
         number = float(value) if sep else 0.0
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--lock {text!r}: expected NAME or NAME=VALUE") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME or NAME=VALUE") from None
     if not math.isfinite(number):
-        raise argparse.ArgumentTypeError(f"--lock {text!r}: value must be finite")
+        raise argparse.ArgumentTypeError(f"{text!r}: value must be finite")
     return name, number
 
 
 def _parse_chain(text: str) -> tuple[str, str]:
     base, sep, tip = text.partition(":")
     if not (sep and base and tip):
-        raise argparse.ArgumentTypeError(f"--chain {text!r}: expected BASE_LINK:TIP_LINK")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected BASE_LINK:TIP_LINK")
     return base, tip
 
 
@@ -199,10 +199,12 @@ class _Runner:
         from .compile import step_for_backend
         from .controllers import build_controller
         from .experiment import run
+        from .gains import controller_values
 
         args, plant = self.args, self.plant
         controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
                                       function_name=controller_prefix(robot, controller_name))
+        values = controller_values(robot, controller, scenario.dt, overrides, source, where)  # before any file
         step, backend = None, "compiled"
         if plant != "native":  # the native loop runs the compiled step itself
             step, backend, note = step_for_backend(robot, controller, args.backend)
@@ -212,10 +214,14 @@ class _Runner:
             self._notes.append(f"{args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
                                "filled the disk)")
         log = no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)
-        with log, _progress(f"{robot.name} {controller_name}") as progress:
-            outcome = run(robot, controller_name, scenario, overrides, source, sinks=log.sinks,
-                          step_function=step, backend=backend, controller=controller, where=where, plant=plant,
-                          progress=progress)
+        try:
+            with log, _progress(f"{robot.name} {controller_name}") as progress:
+                outcome = run(robot, controller_name, scenario, sinks=log.sinks, step_function=step,
+                              backend=backend, controller=controller, plant=plant, progress=progress, values=values)
+        except RunStopped as stopped:  # what `--json` prints then: which run, why, and its log
+            stopped.document = {"robot": robot.name, "controller": controller_name, "scenario": scenario.name,
+                                "stopped": str(stopped), "log": log.paths(), "plant": plant, "backend": backend}
+            raise
         if log.problem:
             self.failed = True
             self._notes.append(f"{log.mcap_path}: {log.problem}")
@@ -332,6 +338,22 @@ def _format_check(robot: str, controller: str, results) -> str:
     return "\n".join(lines)
 
 
+def _refuse_bad_battery_input(args, robot: Robot, controllers: list[str], tasks, config, where) -> None:
+    """What is wrong for every task is bad input (exit 2), not 13 failed tasks: an unknown rule
+    base, a config's gains refused at the battery's shortest control period (a gain refused there,
+    say a non-finite one or an FDO with h·σ ≥ 2, is refused at every longer one), an unusable
+    ``--log-dir``. Gains refused only at a task's longer period fail that task."""
+    from .controllers import build_controller
+    from .gains import controller_values
+    from .runlog.commands import require_log_folder
+
+    shortest = min(task.scenario(robot).dt for task in tasks)
+    for name in controllers:
+        controller_values(robot, build_controller(robot, name, args.rule_base), shortest, config.controller,
+                          config.path or "config", where)
+    require_log_folder(args)
+
+
 def command_check(args: argparse.Namespace) -> int:
     """Run the robustness battery (fdo_pin.check) on an arm; exit 1 when any task fails."""
     from dataclasses import asdict
@@ -354,6 +376,7 @@ def command_check(args: argparse.Namespace) -> int:
     where = config.range_for(robot)
     args.no_log = args.log_dir is None
     run_one = _Runner(args)
+    _refuse_bad_battery_input(args, robot, controllers, tasks, config, where)
 
     def run(robot, controller_name, scenario):
         return run_one(robot, controller_name, scenario, config.controller, config.path or "config", where)
@@ -404,7 +427,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineArgumentParser(prog="fdo-pin", description=__doc__.splitlines()[0])
+    parser = OneLineArgumentParser(prog="fdo-pin", description="Point fdo-pin at the URDF of an arm: a robust "
+                                   "trajectory-tracking controller (FDO-NTSMC), its simulation, a log of every run "
+                                   "and its C code.")
     parser.add_argument("--version", action="version", version=f"fdo-pin {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineArgumentParser)
 
@@ -487,6 +512,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except RunStopped as stopped:  # the run diverged: its log is closed and marked as stopped
         print(f"fdo-pin: run stopped: {stopped}", file=sys.stderr)
+        if getattr(args, "json", False):  # still one strict JSON document on stdout
+            emit(True, getattr(stopped, "document", {"stopped": str(stopped)}), "")
         return EXIT_FAILED
     except KeyboardInterrupt:
         print("fdo-pin: interrupted", file=sys.stderr)

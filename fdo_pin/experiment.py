@@ -40,6 +40,7 @@ def run(
     plant: str | None = None,
     friction_scheme: str = "auto",
     progress: Progress | None = None,
+    values: dict | None = None,
 ) -> RunOutcome:
     """Simulate one controller on one scenario and summarize it from the record.
 
@@ -47,14 +48,18 @@ def run(
     ``plant``, ``friction_scheme`` and ``progress`` go to :func:`fdo_pin.simulate.simulate`.
     ``plant=None`` is ``native`` where a C compiler exists (else ``pinocchio``), or ``pinocchio``
     when a ``step_function`` is given (the native loop runs its own compiled step); for the native
-    plant the controller is built with its C symbol prefix (if not given).
+    plant the controller is built with its C symbol prefix (if not given). ``values`` are gains
+    already checked by :func:`fdo_pin.gains.controller_values` for this controller and period (a
+    caller that must refuse bad gains before it creates anything); else they are made here from
+    ``overrides`` and ``source``.
     """
     if plant is None:
         plant = "pinocchio" if step_function is not None else choose_plant("native")[0]
     if controller is None:
         prefix = controller_prefix(robot, controller_name) if plant == "native" else None
         controller = build_controller(robot, controller_name, rule_base, function_name=prefix)
-    values = controller_values(robot, controller, scenario.dt, overrides, source, where)
+    if values is None:
+        values = controller_values(robot, controller, scenario.dt, overrides, source, where)
     memory = MemorySink(scenario.steps + 1, robot.dof)
     wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend, plant,
                     friction_scheme, progress)

@@ -84,3 +84,23 @@ def test_check_cli_refuses_an_unknown_task_in_one_line(capfd):
     assert main(["check", "paper_2dof", "--task", "juggle"]) == 2
     _, err = capfd.readouterr()
     assert err.strip().splitlines() == [err.strip()] and "juggle: unknown task" in err
+
+
+@pytest.mark.parametrize("make_args, message", [
+    (lambda tmp: ["--config", _config(tmp, "[controller]\nk = nan\n")], "nan.toml: parameter 'k' is NaN"),
+    (lambda tmp: ["--config", _config(tmp, "[controller]\nkk = 3\n")], "nan.toml: [controller] unknown parameter 'kk'"),
+    (lambda tmp: ["--rule-base", "bogus"], "bogus: unknown rule base; choose from full-state, per-joint"),
+    (lambda tmp: ["--log-dir", "/proc/fdo-pin-logs"], "/proc/fdo-pin-logs: cannot create the folder"),
+])
+def test_check_refuses_input_that_is_wrong_for_every_task_before_running_any(capfd, tmp_path, make_args, message):
+    """Bad input is exit 2 in one line, not 13 failed tasks (exit 1)."""
+    status = main(["check", "paper_2dof", *make_args(tmp_path), "--json"])
+    out, err = capfd.readouterr()
+    assert (status, out) == (2, "") and len(err.splitlines()) == 1
+    assert err.startswith("fdo-pin: ") and message in err
+
+
+def _config(folder, text):
+    path = folder / "nan.toml"
+    path.write_text(text)
+    return str(path)

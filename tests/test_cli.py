@@ -159,6 +159,22 @@ def test_a_diverging_run_stops_with_one_line_and_status_1(capfd, tmp_path):
                              "--log-dir", str(tmp_path / "logs"))
     assert status == 1 and err.startswith("fdo-pin: run stopped: ") and len(err.strip().splitlines()) == 1
     assert len(list((tmp_path / "logs").glob("*.mcap"))) == 1  # the log of the stopped run is kept
+    status, out, err = run_cli(capfd, "sim", "--controller", "pd", "--duration", "2", "--config", str(config),
+                               "--log-dir", str(tmp_path / "logs"), "--json")
+    document = strict_loads(out)  # --json: still one strict document, saying why and where the log is
+    assert status == 1 and err.startswith("fdo-pin: run stopped: ") and len(err.strip().splitlines()) == 1
+    assert document["stopped"] == err.strip().removeprefix("fdo-pin: run stopped: ")
+    assert (document["robot"], document["controller"], document["scenario"]) == ("paper_2dof", "pd", "paper")
+    assert document["log"]["mcap"] in {str(p) for p in (tmp_path / "logs").glob("*.mcap")}
+
+
+def test_refused_gains_create_no_log_folder(capfd, tmp_path):
+    """The gains are checked before the log is opened: a refusal leaves nothing, not even the folder."""
+    config = tmp_path / "nan.toml"
+    config.write_text("[controller]\nk = nan\n")
+    status, out, err = run_cli(capfd, "sim", "--config", str(config), "--log-dir", str(tmp_path / "fresh" / "a"))
+    assert (status, out) == (2, "") and err == f"fdo-pin: {config}: parameter 'k' is NaN\n"
+    assert not (tmp_path / "fresh").exists()
 
 
 def test_every_subcommand_prints_strict_json(capfd, tmp_path, monkeypatch):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..errors import FdoPinError
 from ..output import EXIT_FAILED, EXIT_OK, add_json_argument, emit
-from .log_files import RunLog, no_run_log, open_run_log
+from .log_files import RunLog, _folder_problem, no_run_log, open_run_log
 from .reader import COMPLETE, read_run_log
 from .replay import mcap_to_rrd, open_viewer, print_notes
 from .report import comparison_table, log_summary
@@ -29,6 +29,14 @@ def add_log_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-dir", type=Path, default=DEFAULT_LOG_DIR, metavar="DIR",
                         help="folder for each run's .mcap record and .rrd view (default: logs)")
     parser.add_argument("--no-log", action="store_true", help="do not write run logs")
+
+
+def require_log_folder(args: argparse.Namespace) -> None:
+    """Refuse (``FdoPinError``) a ``--log-dir`` that cannot be created or used, before any run;
+    nothing to check with ``--no-log``."""
+    problem = None if args.no_log else _folder_problem(Path(args.log_dir))
+    if problem:
+        raise FdoPinError(args.log_dir, problem)
 
 
 def run_log_for(args: argparse.Namespace, robot_name: str, controller: str) -> RunLog:
