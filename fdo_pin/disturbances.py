@@ -25,6 +25,7 @@ class Friction:
     smoothing_velocity: float = SMOOTHING_VELOCITY_RAD_S
 
     def torque(self, v: np.ndarray) -> np.ndarray:
+        """``D(q̇) = η_v q̇ + μ_c tanh(q̇/v_s)`` (N·m) at joint velocities ``v`` (rad/s), D7."""
         return self.viscous * v + self.coulomb * np.tanh(v / self.smoothing_velocity)
 
     def stiffness(self) -> np.ndarray:
@@ -40,10 +41,12 @@ class SquareWave:
     start: float  # s
 
     def torque(self, t: float) -> np.ndarray:
+        """The amplitude (N·m) while on at time ``t`` (s), else zero."""
         on = t >= self.start and (t - self.start) % self.period < self.duty * self.period
         return self.amplitude if on else np.zeros_like(self.amplitude)
 
     def edges(self, duration: float) -> list[float]:
+        """The times (s) up to ``duration`` at which the wave switches on or off."""
         out, t = [], self.start
         while t <= duration:
             out += [t, t + self.duty * self.period]
@@ -58,7 +61,9 @@ class Step:
     duration: float  # s
 
     def torque(self, t: float) -> np.ndarray:
+        """The amplitude (N·m) on ``[start, start + duration)``, else zero."""
         return self.amplitude if self.start <= t < self.start + self.duration else np.zeros_like(self.amplitude)
 
     def edges(self, duration: float) -> list[float]:
+        """The step's start and end times (s) up to ``duration``."""
         return [e for e in (self.start, self.start + self.duration) if e <= duration]

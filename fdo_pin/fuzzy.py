@@ -109,9 +109,10 @@ def default_sets(
     """Centres and widths following each joint's range (D12 scaled; equations.md §8).
 
     Position sets are spread evenly from the low to the high end of the range the joint will visit,
-    velocity sets from −v_max to +v_max; widths are 0.8 × the spacing between centres. For the
-    paper's sin(0.2πt) and 3 sets this gives D12's centres (−1, 0, 1 rad; ±0.63 rad/s) and widths
-    (0.8 rad, 0.5 rad/s).
+    velocity sets from −v_max to +v_max; widths are 0.8 × the spacing between centres. A range of
+    ±1 rad and 0.63 rad/s with 3 sets gives D12's centres (−1, 0, 1 rad; ±0.63 rad/s) and widths
+    (0.8 rad, 0.5 rad/s); the design point never asks for speeds below π rad/s
+    (:data:`fdo_pin.design.SPEED_SPAN_RAD_S`), so the paper's arm takes D12's sets from its sidecar.
     """
     middle = 0.5 * (position_low + position_high)
     half_span = np.maximum(0.5 * (position_high - position_low), MIN_POSITION_HALF_SPAN_RAD)

@@ -85,6 +85,8 @@ class MujocoPlant:
 
     @staticmethod
     def for_run(true_robot: Robot, inputs: RunInputs) -> "MujocoPlant":
+        """The plant of one run: the true robot loaded into MuJoCo with the prepared friction,
+        external torques and substeps (explicit friction: :func:`fdo_pin.simulate.plant_friction_scheme`)."""
         return MujocoPlant(true_robot, inputs.friction, inputs.external, inputs.substeps, inputs.dt)
 
     def __post_init__(self) -> None:

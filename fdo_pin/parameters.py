@@ -36,6 +36,7 @@ class Parameter:
             raise ValueError(f"parameter {self.name!r}: unknown constraint {self.constraint!r}")
 
     def length(self, dof: int) -> int:
+        """Floats this parameter takes in the params vector: ``dof`` if per joint, else its size."""
         return dof if self.per_joint else self.size
 
 
@@ -65,6 +66,7 @@ class ParameterLayout:
 
     @property
     def size(self) -> int:
+        """Floats of the whole params vector."""
         return sum(p.length(self.dof) for p in self.parameters)
 
     def offsets(self) -> dict[str, slice]:

@@ -87,13 +87,20 @@ class RunInfo:
 
 
 class Sink(Protocol):
-    def begin(self, info: RunInfo) -> None: ...
+    """Where a run's samples go (memory, MCAP, rerun): begin, chunks of samples, end."""
+
+    def begin(self, info: RunInfo) -> None:
+        """Before the first sample: what the run is and which signals it records."""
+        ...
 
     def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
         """Consecutive samples: times (B,) s and each signal (B, n)."""
         ...
 
-    def end(self, status: str) -> None: ...
+    def end(self, status: str) -> None:
+        """After the last sample (always, also when the run stopped): ``complete``, ``stopped: …`` or
+        ``incomplete: …``."""
+        ...
 
 
 @dataclass

@@ -8,13 +8,16 @@ Torque form of (22) with the nominal model (the observer adds ``−M0 Ω``, D13)
           − ε/(1 + c‖e‖₁) sw(s) − (k + c‖e‖₁) s] + C0 q̇ + G0``
 
 * the adaptive exponential reaching law (20) with ``‖e‖₁ = Σ|e_i|`` (D14), applied on the ë
-  channel (D15); the adaptive gain is bounded: ‖e‖₁ enters (20) clipped at ``error_norm_limit``;
+  channel (D15); the adaptive gain is bounded: ‖e‖₁ enters (20) clipped at ``error_norm_limit``
+  (a departure from (20) as printed, inactive while ‖e‖₁ < 1 rad, e.g. at the paper's 0.2 rad start);
 * ``sw(s) = sgn(s)`` as printed, or ``sat(s/φ)`` when the boundary layer φ > 0 (equations.md §7);
 * ``ė^[2−p/q]`` exactly as printed, or regularized ``ė (ė² + δ²)^{(1−p/q)/2}`` when δ > 0 (§7);
   the printed power is non-Lipschitz at ė = 0 and chatters under a zero-order hold.
 
 Feedforward ``M0 q̈_d + C0 q̇ + G0``; feedback ``−M0 [equivalent + reaching]``.
-Units: e in rad; α in rad^{g/h−1}; β in (rad/s)^{p/q}/rad; ε in rad/s²; k in s⁻²; c in s⁻²/rad.
+Units: e in rad; α in rad^{g/h−1}; β in (rad/s)^{p/q}/rad; ε in rad/s²; k in s⁻²; c in s⁻²/rad as
+it enters ``k + c‖e‖₁`` (in ``ε/(1 + c‖e‖₁)`` the same number acts in 1/rad: eq. 20 as printed
+uses one c for both, so its units do not balance; fdo-pin keeps the paper's single c).
 Defaults for an arbitrary robot: see :meth:`AdaptiveNTSMC.default_values`.
 """
 

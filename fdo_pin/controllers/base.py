@@ -27,7 +27,7 @@ Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0
 nothing for PD) and a feedback part; the observer's estimate enters the feedforward as ``−M0 Ω``
 (eq. 22 torque form, D13, D20, D22). The torque is then limited **along the feedback's direction**
 (:func:`directional_saturation`), and the observer advances with that applied torque:
-``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0)``, so its estimate stays consistent under saturation.
+``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0 − D̂)``, so its estimate stays consistent under saturation.
 """
 
 from __future__ import annotations
@@ -48,13 +48,13 @@ from ..observers.base import OMEGA, Observer, ObserverInputs
 STEP_INPUTS = ("q", "v", "q_ref", "v_ref", "a_ref", "state", "params")
 STEP_OUTPUTS = ("tau", "state_next", "diagnostics", "status")
 STATUS_OK, STATUS_BAD_INPUT, STATUS_BAD_COMMAND = 0, 1, 2
+INPUT_BOUND = 1e8  # rad, rad/s, rad/s²: beyond this an input is a fault; within it no term overflows
 STATUS_TEXT = {
     STATUS_OK: "ok",
-    STATUS_BAD_INPUT: "a measured state or reference is not finite or exceeds 1e8 "
+    STATUS_BAD_INPUT: f"a measured state or reference is not finite or exceeds {INPUT_BOUND:g} "
                       "(or the controller state is not finite, or a parameter is NaN)",
     STATUS_BAD_COMMAND: "the torque command is not finite",
 }
-INPUT_BOUND = 1e8  # rad, rad/s, rad/s²: beyond this an input is a fault; within it no term overflows
 BASELINE_NATURAL_FREQUENCY_RAD_S = 20.0  # PD and computed torque: ω = 20 rad/s, critically damped
 
 TAU_COMMAND = Signal("tau_command", "N·m", "torque command before saturation", "τ_cmd", "torque_command")
@@ -213,6 +213,8 @@ class Controller:
         return np.asarray(self.initial(v0, self.layout.pack(values))).reshape(-1)
 
     def default_values(self, design: DesignPoint) -> dict[str, np.ndarray]:
+        """Every parameter's default at ``design``: the shared ones (control period h in s, effort
+        limits in N·m, the declared friction fed forward), then the law's and the observer's."""
         values = {"control_period": np.array([design.control_period]), "effort_limit": design.effort_limit.copy(),
                   "friction_viscous": design.viscous_friction.copy(), "friction_coulomb": design.coulomb_friction.copy()}
         values.update(self.law.default_values(design))

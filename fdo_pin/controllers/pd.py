@@ -1,7 +1,9 @@
 """Conventional PD (D22): ``τ = −k_P e − k_D ė [+ G0]`` (the observer adds ``−M0 Ω`` for FDO-PD).
 
 No gravity compensation, as in the paper ("conventional PD"); ``gravity_compensation = 1`` adds
-``+G0`` (the ``pd_gravity`` variant) as the feedforward. k_P in N·m/rad, k_D in N·m·s/rad.
+``+G0`` (the ``pd_gravity`` variant) as the feedforward. FDO-PD leaves the nominal model
+(``C0 q̇ + G0`` and the declared friction ``D̂``) to the PD feedback, as D22 does: its FDO estimates
+only what the nominal model does not explain. k_P in N·m/rad, k_D in N·m·s/rad.
 Defaults for an arbitrary robot put each joint at a natural frequency ω = 20 rad/s, critically
 damped, on its inertia scale.
 """

@@ -37,7 +37,7 @@ class ObserverInputs:
 
 @dataclass(frozen=True)
 class StateBlock:
-    """A named block of the observer state: ``size`` values (``rows × dof``, column-major)."""
+    """A named block of the observer state: ``rows × dof`` values, column-major (one column per joint)."""
 
     name: str
     rows: int  # values per joint
@@ -65,6 +65,7 @@ class Observer(abc.ABC):
         """The layout of the state vector, in order."""
 
     def state_size(self, dof: int) -> int:
+        """Floats of the state vector for ``dof`` joints: Σ rows × dof over the blocks."""
         return sum(block.rows for block in self.state_blocks()) * dof
 
     @abc.abstractmethod

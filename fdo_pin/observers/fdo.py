@@ -45,7 +45,7 @@ from ..signals import Signal
 from .base import OMEGA, Observer, ObserverInputs, StateBlock
 
 SIGMA_TIMES_PERIOD = 0.5  # default σh
-ETA_TIMES_PERIOD_SQUARED = 1.0  # default h²η: with σh = 0.5 the loop's poles have |λ| ≤ 0.71 for every ξ
+ETA_TIMES_PERIOD_SQUARED = 1.0  # default h²η: with σh = 0.5 the loop is stable for every ξ (|λ| < 1)
 WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)", "‖ŵ‖",
                      "weight_norm")
 
@@ -81,8 +81,11 @@ class FuzzyDisturbanceObserver(Observer):
         """Gains sized to the control period h: σ = 0.5/h, η = 1/h² (500 s⁻¹ and 10⁶ s⁻² at 1 kHz).
 
         With σh = 0.5 and h²η = 1 the discrete loop (module docstring) has x = 0.5 and
-        y = ‖ξ‖² ≤ 1 < 3: stable for every state, its poles at |λ| = 0.71 per sample. The sets span
-        the operating range, and m_w = 2√R × the joint's acceleration authority, so that ŵ can
+        y = ‖ξ‖² ≤ 1 < 3: stable for every state. Its poles are complex at |λ| = √0.5 = 0.71 per
+        sample where ‖ξ‖² > 0.086; below, one is real and slower (0.77 at ‖ξ‖² = 0.08, 0.975 at the
+        full-state floor 1/81), and the default sets put ‖ξ‖² near 0.07–0.085, so the weights adapt
+        over tens of samples, not a few. The sets span the operating range, and
+        m_w = max(100, 2√R × the joint's acceleration authority) rad/s², so that ŵ can
         express the largest acceleration the actuators (or a disturbance as large) can cause
         anywhere in the range, coupling included (|Ω_i| ≤ ‖ŵ_i‖ since ‖ξ‖ ≤ 1; the paper's
         m_w = 100 would clip a light wrist's estimate). The paper's arm uses the paper's σ = 250,

@@ -30,7 +30,10 @@ class NonlinearDisturbanceObserver(Observer):
         return (StateBlock("z", 1, "rad/s²", "NDO state z, T̂_d = z + L q̇ (D21)"),)
 
     def default_values(self, design) -> dict[str, np.ndarray]:
-        """L = 65 s⁻¹, matched to the FDO's equivalent bandwidth L_eq ≈ 64 s⁻¹ (equations.md §5)."""
+        """L = 65 s⁻¹ on every arm: matched to the FDO's equivalent bandwidth L_eq ≈ 64 s⁻¹ at the
+        paper's σ = 250 s⁻¹, η = 2·10⁵ s⁻² (equations.md §5). Not to the default FDO of other arms
+        (σ = 0.5/h, η = 1/h²: L_eq = (1/σ + σ/(η‖ξ‖²))⁻¹ ≈ 110–130 s⁻¹ at 1 kHz), so on those the
+        NDO-based controllers compare at about half the FDO's bandwidth; set ``ndo_gain`` to match."""
         return {"ndo_gain": np.full(design.dof, GAIN_1_PER_S)}
 
     def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
