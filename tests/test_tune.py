@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from test_output import strict_loads
 
-from fdo_pin.campaigns.tune import STABILITY_CAPS, Evaluation, search_space, tuned_toml
+from fdo_pin.campaigns.tune import STABILITY_CAPS, Evaluation, gain_table, search_space, tuned_toml
 from fdo_pin.cli import main
 from fdo_pin.config import load_config
 from fdo_pin.controllers import build_controller
 from fdo_pin.gains import controller_values
+from fdo_pin.parameters import Parameter, ParameterLayout
 from fdo_pin.robot import load_robot
 
 
@@ -63,10 +64,21 @@ def test_the_tuned_file_gives_back_exactly_the_tuned_gains(tmp_path):
     tuned["exp_q"] = np.array([5.0])
     tuned["effort_limit"][0] = math.inf
     path = tmp_path / "tuned.toml"
-    path.write_text(tuned_toml("ntsmc", tuned, ["a comment"]))
+    path.write_text(tuned_toml("ntsmc", controller.layout, tuned, ["a comment"]))
     config = load_config(path)
     again = controller_values(robot, controller, 1e-3, config.controller, path)
     assert all(np.array_equal(again[name], tuned[name]) for name in tuned)
+
+
+def test_integers_in_the_tuned_file_are_the_odd_parameters_not_a_name_prefix():
+    layout = ParameterLayout((Parameter("n", "-", "an odd count", constraint="odd"),
+                              Parameter("exp_rate", "1/s", "a positive rate"),
+                              Parameter("k", "-", "a gain", per_joint=True)), 2)
+    table = gain_table({"control_period": np.array([1e-3]), "n": np.array([5.0]), "exp_rate": np.array([3.0]),
+                        "k": np.array([1.0, 2.0])}, layout)
+    assert table == {"n": 5, "exp_rate": 3.0, "k": [1.0, 2.0]}
+    assert isinstance(table["n"], int) and isinstance(table["exp_rate"], float)
+    assert "n = 5\nexp_rate = 3.0\n" in tuned_toml("x", layout, {"n": np.array([5.0]), "exp_rate": np.array([3.0])}, [])
 
 
 def test_tune_on_the_paper_arm_beats_the_paper_gains_on_held_out_seeds(tmp_path, capfd):

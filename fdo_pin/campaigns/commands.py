@@ -42,9 +42,10 @@ _positive_int, _seed = _integer_at_least(1), _integer_at_least(0)
 
 
 def _campaign(args: argparse.Namespace, controllers: list[str], scenario: str):
-    """``(robot, specs, config, start values per controller)``: the robot loaded, the plant chosen,
-    and the config's gains, operating range and scenario settings checked against every controller
-    here, so that a bad input is one line (exit 2) and not N failed runs."""
+    """``(robot, specs, start values)``: the robot loaded, one :class:`RunSpec` and the checked
+    starting gains per controller (in the order of ``controllers``), the plant chosen, and the
+    config's gains, operating range and scenario settings checked against every controller here, so
+    that a bad input is one line (exit 2) and not N failed runs."""
     from ..compile import BACKENDS
     from ..config import load_config
     from ..controllers import build_controller, controller_spec
@@ -139,9 +140,10 @@ def command_tune(args: argparse.Namespace) -> int:
                         f"J = p95 over seeds {seeds[0]}..{seeds[-1]} of the worst-joint max |e| after 1 s (rad) + "
                         f"{args.chatter_weight:g} rad x p95 of max_i HF torque RMS_i / effort limit_i",
                         "every gain but the control period; use with --config (sim, check, sweep, tune, codegen)"]
-            write_new(args.output, tuned_toml(args.controller, result.best_values, comments))
+            write_new(args.output, tuned_toml(args.controller, controller.layout, result.best_values, comments))
             if not result.interrupted:
-                start_eval, tuned_eval, result.interrupted = held_out(client, spec, result.best_values, held_seeds,
+                start_eval, tuned_eval, result.interrupted = held_out(client, spec, controller.layout,
+                                                                      result.best_values, held_seeds,
                                                                       args.chatter_weight)
                 better = tuned_eval.rejected is None and (start_eval.rejected is not None
                                                           or tuned_eval.objective < start_eval.objective)

@@ -54,12 +54,16 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import FdoPinError
 from .cluster import run_rows
 from .work import FAILED, RunSpec
+
+if TYPE_CHECKING:
+    from ..parameters import ParameterLayout
 
 CHATTER_WEIGHT_RAD = 1.0
 SATURATION_LIMIT = 0.1  # a run whose commands exceed the limits in more than 10 % of its samples rejects its trial
@@ -130,14 +134,16 @@ def propose(trial, space: Sequence[Dimension], start: Mapping[str, np.ndarray]) 
     return values
 
 
-def gain_table(values: Mapping[str, np.ndarray]) -> dict[str, list[float] | float]:
+def gain_table(values: Mapping[str, np.ndarray], layout: ParameterLayout) -> dict[str, list[float] | float]:
     """Every gain but the control period (which the scenario sets), as TOML-ready numbers: a
-    one-value parameter as a number, odd exponents as integers."""
+    one-value parameter as a number, a parameter of ``layout`` whose constraint is ``odd`` (an odd
+    exponent) as integers."""
+    odd = {parameter.name for parameter in layout.parameters if parameter.constraint == "odd"}
     table = {}
     for name, array in values.items():
         if name == "control_period":
             continue
-        numbers = [int(v) if name.startswith("exp_") else float(v) for v in np.asarray(array).reshape(-1)]
+        numbers = [int(v) if name in odd else float(v) for v in np.asarray(array).reshape(-1)]
         table[name] = numbers[0] if len(numbers) == 1 else numbers
     return table
 
@@ -218,7 +224,8 @@ def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], s
                 if result.invalid > MAX_INVALID_PER_TRIAL * trials:
                     raise FdoPinError("tune", f"the controller refused {result.invalid} proposals ({refused.problem})")
                 continue
-            proposals.append((trial, values, replace(spec, overrides={spec.controller: gain_table(values)})))
+            overrides = {spec.controller: gain_table(values, controller.layout)}
+            proposals.append((trial, values, replace(spec, overrides=overrides)))
             asked += 1
         tasks = [(trial_spec, seed) for _, _, trial_spec in proposals for seed in seeds]
         rows: list[list[dict]] = [[] for _ in proposals]
@@ -243,11 +250,11 @@ def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], s
     return result
 
 
-def held_out(client, spec: RunSpec, tuned: Mapping[str, np.ndarray], seeds: Sequence[int],
+def held_out(client, spec: RunSpec, layout: ParameterLayout, tuned: Mapping[str, np.ndarray], seeds: Sequence[int],
              weight: float) -> tuple[Evaluation, Evaluation, bool]:
-    """The starting gains (``spec`` as given) and the ``tuned`` gains on ``seeds``, run together:
-    ``(start, tuned, interrupted)``."""
-    specs = (spec, replace(spec, overrides={spec.controller: gain_table(tuned)}))
+    """The starting gains (``spec`` as given) and the ``tuned`` gains (of the controller's ``layout``)
+    on ``seeds``, run together: ``(start, tuned, interrupted)``."""
+    specs = (spec, replace(spec, overrides={spec.controller: gain_table(tuned, layout)}))
     rows: list[list[dict]] = [[], []]
     tasks = [(one, seed) for one in specs for seed in seeds]
     interrupted = run_rows(client, tasks, lambda task, row: rows[task // len(seeds)].append(row), "held-out")
@@ -260,12 +267,14 @@ def _toml_number(value: float | int) -> str:
     return "inf" if value == math.inf else repr(float(value))  # repr: the shortest text that reads back exactly
 
 
-def tuned_toml(controller_name: str, values: Mapping[str, np.ndarray], comments: Sequence[str]) -> str:
-    """A ``--config`` file whose ``[controller.<name>]`` table holds every gain of ``values`` but the
-    control period (:func:`gain_table`), after ``comments`` (one ``#`` line each): ``sim``, ``check``,
-    ``sweep``, ``tune`` and ``codegen`` read it and get exactly these gains."""
+def tuned_toml(controller_name: str, layout: ParameterLayout, values: Mapping[str, np.ndarray],
+               comments: Sequence[str]) -> str:
+    """A ``--config`` file whose ``[controller.<name>]`` table holds every gain of ``values`` (of the
+    controller's ``layout``) but the control period (:func:`gain_table`), after ``comments`` (one
+    ``#`` line each): ``sim``, ``check``, ``sweep``, ``tune`` and ``codegen`` read it and get exactly
+    these gains."""
     lines = [f"# {line}" for line in comments] + ["", f"[controller.{controller_name}]"]
-    for name, value in gain_table(values).items():
+    for name, value in gain_table(values, layout).items():
         text = "[" + ", ".join(map(_toml_number, value)) + "]" if isinstance(value, list) else _toml_number(value)
         lines.append(f"{name} = {text}")
     return "\n".join(lines) + "\n"
