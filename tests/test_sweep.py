@@ -83,6 +83,10 @@ def test_rows_are_written_as_they_come_and_never_over_a_file(tmp_path, suffix):
     assert len(table) == 1 and list(table[0]) == list(ROW_COLUMNS)
     with pytest.raises(FileExistsError):
         RowWriter(path)
+    kept = RowWriter(tmp_path / f"kept{suffix}")  # a sweep that fails: a file with rows stays, an empty one goes
+    kept.write(row)
+    assert not kept.abandon() and (tmp_path / f"kept{suffix}").exists()
+    assert RowWriter(tmp_path / f"empty{suffix}").abandon() and not (tmp_path / f"empty{suffix}").exists()
 
 
 def test_sweep_on_an_embedded_cluster_writes_rows_plots_and_strict_json(tmp_path, capfd):
@@ -116,6 +120,19 @@ def test_sweep_refuses_bad_input_before_starting_a_cluster(tmp_path, capfd, monk
         out, err = capfd.readouterr()
         assert out == "" and message in err and len(err.strip().splitlines()) == 1
     assert taken.read_text() == "x"
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_bad_cluster_options_leave_no_out_file(tmp_path, capfd, monkeypatch, suffix):
+    monkeypatch.setattr("fdo_pin.campaigns.cluster.CONNECT_TIMEOUT_S", 0.5)
+    out = tmp_path / f"rows{suffix}"
+    for args, message in ((["--workers", "1"], "fdo-pin: --workers: sizes the embedded cluster"),
+                          ([], "fdo-pin: tcp://127.0.0.1:9: cannot reach the Dask scheduler")):
+        assert main(["sweep", "paper_2dof", "--runs", "2", *args, "--scheduler", "tcp://127.0.0.1:9",
+                     "--out", str(out)]) == 2
+        stdout, stderr = capfd.readouterr()
+        assert stdout == "" and stderr.startswith(message) and len(stderr.splitlines()) == 1
+        assert list(tmp_path.iterdir()) == []  # no header-only file that would refuse the rerun
 
 
 def _free_port() -> int:

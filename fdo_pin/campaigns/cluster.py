@@ -42,15 +42,23 @@ def _distributed():
     return distributed
 
 
+def check_cluster_options(scheduler: str | None, workers: int | None) -> None:
+    """Refuse, in one line, what :func:`dask_client` would: the ``campaigns`` extra missing, or
+    ``--workers`` with a ``--scheduler``. Called before anything is run or written."""
+    _distributed()
+    if scheduler is not None and workers is not None:
+        raise FdoPinError("--workers", "sizes the embedded cluster; a --scheduler's cluster has its own workers")
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator:
     """A ``distributed.Client`` on ``scheduler`` (``tcp://HOST:PORT``), or on an embedded
     ``LocalCluster`` of ``workers`` processes (default: one per core) with one thread each and no
-    dashboard; closed (and the local cluster stopped) on exit."""
+    dashboard; closed (and the local cluster stopped) on exit. The options are checked first
+    (:func:`check_cluster_options`); an unreachable scheduler is one line."""
+    check_cluster_options(scheduler, workers)
     distributed = _distributed()
     if scheduler is not None:
-        if workers is not None:
-            raise FdoPinError("--workers", "sizes the embedded cluster; a --scheduler's cluster has its own workers")
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError, ValueError) as error:

@@ -79,21 +79,25 @@ def _campaign(args: argparse.Namespace, controllers: list[str], scenario: str):
 
 def command_sweep(args: argparse.Namespace) -> int:
     """N random runs per controller on Dask; the statistics of each figure and every failure."""
-    from .cluster import dask_client, worker_count
+    from .cluster import check_cluster_options, dask_client, worker_count
     from .sweep import RowWriter, check_out_path, check_plot_folder, format_sweep, sweep, sweep_document, write_plots
 
+    check_cluster_options(args.scheduler, args.workers)
     check_out_path(args.out)
     if args.png is not None:
         check_plot_folder(args.png)
     controllers = list(dict.fromkeys(args.controller or ["fdo-ntsmc"]))
     robot, specs, _ = _campaign(args, controllers, "random")
     seeds = list(range(args.first_seed, args.first_seed + args.runs))
-    writer = RowWriter(args.out) if args.out is not None else None
-    try:
-        with dask_client(args.scheduler, args.workers) as client:
-            workers = worker_count(client)
+    with dask_client(args.scheduler, args.workers) as client:  # connected before --out is created
+        workers = worker_count(client)
+        writer = RowWriter(args.out) if args.out is not None else None
+        try:
             rows, interrupted, wall = sweep(client, specs, seeds, writer)
-    finally:
+        except BaseException:
+            if writer is not None and writer.abandon():
+                print(f"fdo-pin: note: removed {args.out} (the sweep stopped before its first row)", file=sys.stderr)
+            raise
         if writer is not None:
             writer.close()
     document = sweep_document(robot.name, specs, seeds, rows, interrupted, wall, workers, args.out, args.scheduler)
@@ -109,10 +113,11 @@ def command_sweep(args: argparse.Namespace) -> int:
 def command_tune(args: argparse.Namespace) -> int:
     """Search the controller's gains with Optuna on Dask; write the best; compare on held-out seeds."""
     from ..controllers import build_controller
-    from .cluster import dask_client, worker_count
+    from .cluster import check_cluster_options, dask_client, worker_count
     from .tune import (HELD_OUT_FIRST_SEED, SATURATION_LIMIT, changed_gains, format_tune, held_out, search,
                        search_space, tuned_toml, write_new)
 
+    check_cluster_options(args.scheduler, args.workers)
     if args.output.exists():
         raise FdoPinError(args.output, "already exists; choose another file (nothing is overwritten)")
     if not args.output.parent.is_dir():

@@ -13,6 +13,7 @@ a row group every :data:`PARQUET_ROW_GROUP` runs), so an interrupted sweep keeps
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import time
 from collections.abc import Mapping, Sequence
@@ -62,6 +63,8 @@ class RowWriter:
     the rows arrive; :meth:`close` finishes the file (a Parquet file is readable only after it)."""
 
     def __init__(self, path: Path) -> None:
+        self.path = path
+        self.written = 0  # rows handed to write()
         self._pending: list[dict] = []
         self._handle = self._csv = self._parquet = None
         if path.suffix == ".csv":
@@ -79,6 +82,7 @@ class RowWriter:
 
     def write(self, row: Mapping) -> None:
         """Append one row (CSV: flushed now; Parquet: with the next row group)."""
+        self.written += 1
         if self._csv is not None:
             self._csv.writerow({name: row[name] for name in ROW_COLUMNS})
             self._handle.flush()
@@ -101,6 +105,16 @@ class RowWriter:
             self._flush()
             self._parquet.close()
         self._handle.close()
+
+    def abandon(self) -> bool:
+        """Close after a failure; remove the file when it holds no row (nothing half-written is
+        left). True when it was removed."""
+        with contextlib.suppress(Exception):
+            self.close()
+        if self.written:
+            return False
+        self.path.unlink(missing_ok=True)
+        return True
 
 
 def sweep(client, specs: Sequence[RunSpec], seeds: Sequence[int],
