@@ -23,6 +23,7 @@ from test_output import strict_loads
 from fdo_pin.campaigns.sweep import RowWriter, statistics, summarize
 from fdo_pin.campaigns.work import ROW_COLUMNS, RobotSource, RunSpec, run_row
 from fdo_pin.cli import main
+from fdo_pin.errors import FdoPinError
 from fdo_pin.robot import load_robot
 
 DASK = Path(sys.executable).parent / "dask"
@@ -81,7 +82,7 @@ def test_rows_are_written_as_they_come_and_never_over_a_file(tmp_path, suffix):
     writer.close()
     table = pq.read_table(path).to_pylist() if suffix == ".parquet" else list(csv.DictReader(path.open()))
     assert len(table) == 1 and list(table[0]) == list(ROW_COLUMNS)
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FdoPinError, match="already exists"):
         RowWriter(path)
     kept = RowWriter(tmp_path / f"kept{suffix}")  # a sweep that fails: a file with rows stays, an empty one goes
     kept.write(row)

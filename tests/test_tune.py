@@ -4,6 +4,7 @@ search on the paper arm whose gains beat the paper's on held-out seeds."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -79,6 +80,29 @@ def test_integers_in_the_tuned_file_are_the_odd_parameters_not_a_name_prefix():
     assert table == {"n": 5, "exp_rate": 3.0, "k": [1.0, 2.0]}
     assert isinstance(table["n"], int) and isinstance(table["exp_rate"], float)
     assert "n = 5\nexp_rate = 3.0\n" in tuned_toml("x", layout, {"n": np.array([5.0]), "exp_rate": np.array([3.0])}, [])
+
+
+def _search_must_not_run(*_, **__):
+    raise AssertionError("a trial was run for bad input")
+
+
+@pytest.mark.parametrize("case", ["a read-only system folder", "a file in the path", "no folder", "a file there"])
+def test_tune_refuses_an_output_it_cannot_create_before_any_trial(tmp_path, capfd, monkeypatch, case):
+    monkeypatch.setattr("fdo_pin.campaigns.cluster.dask_client", _search_must_not_run)
+    monkeypatch.setattr("fdo_pin.campaigns.tune.search", _search_must_not_run)
+    (tmp_path / "afile").write_text("x")
+    output, message = {"a read-only system folder": ("/sys/fdo-pin-tuned.toml", "cannot be written ("),
+                       "a file in the path": (tmp_path / "afile" / "t.toml", f"no folder {tmp_path / 'afile'}"),
+                       "no folder": (tmp_path / "none" / "t.toml", f"no folder {tmp_path / 'none'}"),
+                       "a file there": (tmp_path / "afile", "already exists")}[case]
+    if case == "a read-only system folder" and not Path("/sys").is_dir():
+        pytest.skip("no /sys")
+    assert main(["tune", "paper_2dof", "-o", str(output), "--trials", "1", "--runs-per-trial", "1", "--held-out", "1",
+                 "--workers", "1", "--json"]) == 2
+    stdout, stderr = capfd.readouterr()
+    assert stdout == "" and stderr.startswith(f"fdo-pin: {output}: {message}") and len(stderr.splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"] and (tmp_path / "afile").read_text() == "x"
+    assert not Path("/sys/fdo-pin-tuned.toml").exists()
 
 
 def test_tune_on_the_paper_arm_beats_the_paper_gains_on_held_out_seeds(tmp_path, capfd):

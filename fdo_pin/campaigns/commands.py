@@ -114,14 +114,12 @@ def command_tune(args: argparse.Namespace) -> int:
     """Search the controller's gains with Optuna on Dask; write the best; compare on held-out seeds."""
     from ..controllers import build_controller
     from .cluster import check_cluster_options, dask_client, worker_count
+    from .sweep import check_new_file
     from .tune import (HELD_OUT_FIRST_SEED, SATURATION_LIMIT, changed_gains, format_tune, held_out, search,
                        search_space, tuned_toml, write_new)
 
     check_cluster_options(args.scheduler, args.workers)
-    if args.output.exists():
-        raise FdoPinError(args.output, "already exists; choose another file (nothing is overwritten)")
-    if not args.output.parent.is_dir():
-        raise FdoPinError(args.output, f"no folder {args.output.parent}")
+    check_new_file(args.output)
     if not (math.isfinite(args.chatter_weight) and args.chatter_weight >= 0):
         raise FdoPinError("--chatter-weight", f"must be a finite number ≥ 0 (rad), got {args.chatter_weight!r}")
     if args.runs_per_trial > HELD_OUT_FIRST_SEED:

@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import os
+import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -46,16 +49,54 @@ def statistics(values: Sequence[float]) -> dict[str, float | None]:
 
 
 def check_out_path(path: Path | None) -> None:
-    """Refuse an ``--out`` that exists (nothing is overwritten), has an unknown suffix, or whose
-    folder does not exist; checked before any run."""
+    """Refuse an ``--out`` with an unknown suffix, or one :func:`check_new_file` refuses; checked
+    before any run."""
     if path is None:
         return
     if path.suffix not in OUT_SUFFIXES:
         raise FdoPinError(path, f"--out must end in {' or '.join(OUT_SUFFIXES)}")
-    if path.exists():
-        raise FdoPinError(path, "already exists; choose another file (nothing is overwritten)")
-    if not path.parent.is_dir():
-        raise FdoPinError(path, f"no folder {path.parent}")
+    check_new_file(path)
+
+
+ALREADY_EXISTS = "already exists; choose another file (nothing is overwritten)"
+_PROBE_PREFIX = ".fdo-pin-probe-"
+
+
+def _probe(folder: Path, make_folder: bool = False) -> None:
+    """Create and remove a file (or a folder) of a fresh temporary name in ``folder`` (exclusive
+    creation): the OSError of a folder that cannot take one. Permission bits do not stop root; a
+    read-only mount or ``/sys`` does, and the probe sees both."""
+    if make_folder:
+        os.rmdir(tempfile.mkdtemp(prefix=_PROBE_PREFIX, dir=folder))
+        return
+    descriptor, name = tempfile.mkstemp(prefix=_PROBE_PREFIX, dir=folder)
+    os.close(descriptor)
+    os.unlink(name)
+
+
+def check_new_file(path: Path) -> None:
+    """Refuse, in one line, a file to be written that exists (nothing is overwritten), whose folder
+    does not exist or is not a folder, or in whose folder no file can be created (probed); nothing
+    is left. Checked before any run, so that bad output costs no campaign."""
+    try:
+        if path.is_symlink() or path.exists():
+            raise FdoPinError(path, ALREADY_EXISTS)
+        if not path.parent.is_dir():
+            raise FdoPinError(path, f"no folder {path.parent}")
+        _probe(path.parent)
+    except OSError as error:
+        raise FdoPinError(path, f"cannot be written ({error.strerror or error})") from None
+
+
+def create_new(path: Path, mode: str = "x", **options) -> IO:
+    """``path`` opened with exclusive creation (``mode`` ``"x"`` or ``"xb"``, ``options`` to
+    ``open``); a one-line :class:`FdoPinError` when it exists or cannot be created."""
+    try:
+        return path.open(mode, **options)
+    except FileExistsError:
+        raise FdoPinError(path, ALREADY_EXISTS) from None
+    except OSError as error:
+        raise FdoPinError(path, f"cannot be written ({error.strerror or error})") from None
 
 
 class RowWriter:
@@ -68,7 +109,7 @@ class RowWriter:
         self._pending: list[dict] = []
         self._handle = self._csv = self._parquet = None
         if path.suffix == ".csv":
-            self._handle = path.open("x", newline="")
+            self._handle = create_new(path, "x", newline="")
             self._csv = csv.DictWriter(self._handle, fieldnames=ROW_COLUMNS)
             self._csv.writeheader()
         else:
@@ -77,7 +118,7 @@ class RowWriter:
 
             self._schema = pa.schema([(name, pa.string() if name in ("controller", "status", "message", "worker")
                                        else pa.int64() if name == "seed" else pa.float64()) for name in ROW_COLUMNS])
-            self._handle = path.open("xb")
+            self._handle = create_new(path, "xb")
             self._parquet = pq.ParquetWriter(self._handle, self._schema)
 
     def write(self, row: Mapping) -> None:

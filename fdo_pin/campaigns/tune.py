@@ -58,8 +58,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import FdoPinError
+from ..errors import FdoPinError, OutputError
 from .cluster import run_rows
+from .sweep import create_new
 from .work import FAILED, RunSpec
 
 if TYPE_CHECKING:
@@ -281,14 +282,15 @@ def tuned_toml(controller_name: str, layout: ParameterLayout, values: Mapping[st
 
 
 def write_new(path: Path, text: str) -> None:
-    """Write ``text`` to ``path``, which must not exist (nothing is ever overwritten)."""
+    """Write ``text`` to ``path``, which must not exist (nothing is ever overwritten,
+    :func:`~fdo_pin.campaigns.sweep.create_new`); a write that fails (a full disk) leaves nothing."""
+    handle = create_new(path)
     try:
-        with path.open("x") as handle:
+        with handle:
             handle.write(text)
-    except FileExistsError:
-        raise FdoPinError(path, "already exists; choose another file (nothing is overwritten)") from None
     except OSError as error:
-        raise FdoPinError(path, f"cannot be written ({error.strerror or error})") from None
+        path.unlink(missing_ok=True)
+        raise OutputError(path, f"cannot be written ({error.strerror or error}); nothing was left") from None
 
 
 def changed_gains(space: Sequence[Dimension], start: Mapping[str, np.ndarray],
