@@ -89,10 +89,7 @@ def _shifted_memberships(x: ca.SX, centres: ca.SX, width: ca.SX) -> ca.SX:
     """``exp(−(d_s − min_s d_s))``, ``d_s = ((x − c_s)/b)²``: the input's Gaussian memberships divided by
     the largest of them, so the best-matching set is exactly 1 however far x is from every set."""
     distances = ((x - centres) / width) ** 2
-    closest = distances[0]
-    for s in range(1, distances.numel()):
-        closest = ca.fmin(closest, distances[s])
-    return ca.exp(closest - distances)
+    return ca.exp(ca.mmin(distances) - distances)
 
 
 def _normalized_product(memberships: list[ca.SX]) -> ca.SX:

@@ -28,7 +28,6 @@ SQUARED_ERROR = Signal("squared_error", "rad²", "the squared tracking error e²
 class SquaredErrorPD(Law):
     """``τ = M0 (q̈_d − k e − 2√k ė) + C0 q̇ + G0`` (k in s⁻²), publishing e² per joint."""
 
-    name = "squared-error-pd"
     diagnostics = (SQUARED_ERROR,)
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
@@ -47,7 +46,7 @@ class SquaredErrorPD(Law):
 @pytest.fixture
 def registered(monkeypatch):
     """The one registry line: the tiny law with the FDO."""
-    monkeypatch.setitem(REGISTRY, "tiny-fdo", ControllerSpec(SquaredErrorPD(), "fdo", "a tiny law with the FDO"))
+    monkeypatch.setitem(REGISTRY, "tiny-fdo", ControllerSpec(SquaredErrorPD(), "fdo"))
 
 
 def test_a_tiny_law_with_the_fdo_reaches_sim_the_logs_report_and_the_c_header(registered, tmp_path, capfd):

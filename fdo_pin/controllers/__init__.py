@@ -23,22 +23,20 @@ from .pd import PD
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """A registry entry: the law, the observer's name (or None) and one line saying what it is."""
+    """A registry entry: the law and the observer's name (or None)."""
 
     law: Law
     observer: str | None
-    description: str
 
 
 REGISTRY: dict[str, ControllerSpec] = {
-    "fdo-ntsmc": ControllerSpec(AdaptiveNTSMC(), "fdo", "the proposed law (eqs. 16–22) with the FDO"),
-    "ntsmc": ControllerSpec(AdaptiveNTSMC(), None, "the proposed law without an observer"),
-    "fdo-pd": ControllerSpec(PD(), "fdo", "PD with the FDO (D22)"),
-    "ndo-ntsmc": ControllerSpec(FengNTSMC(), "ndo", "Feng-type NTSMC with the NDO (D17–D21)"),
-    "ndo-adaptive-ntsmc": ControllerSpec(AdaptiveNTSMC(), "ndo",
-                                         "ablation: the proposed law with the NDO in place of the FDO"),
-    "pd": ControllerSpec(PD(), None, "conventional PD (D22 without observer)"),
-    "computed-torque": ControllerSpec(ComputedTorque(), None, "computed torque on the nominal model"),
+    "fdo-ntsmc": ControllerSpec(AdaptiveNTSMC(), "fdo"),  # the proposed law (eqs. 16–22) with the FDO
+    "ntsmc": ControllerSpec(AdaptiveNTSMC(), None),  # the proposed law without an observer
+    "fdo-pd": ControllerSpec(PD(), "fdo"),  # PD with the FDO (D22)
+    "ndo-ntsmc": ControllerSpec(FengNTSMC(), "ndo"),  # Feng-type NTSMC with the NDO (D17–D21)
+    "ndo-adaptive-ntsmc": ControllerSpec(AdaptiveNTSMC(), "ndo"),  # ablation: the proposed law, the NDO for the FDO
+    "pd": ControllerSpec(PD(), None),  # conventional PD (D22 without observer)
+    "computed-torque": ControllerSpec(ComputedTorque(), None),  # computed torque on the nominal model
 }
 
 

@@ -41,6 +41,7 @@ LINEAR_TORQUE_FRACTION = 0.5  # ... half of the joint's effort limit
 DAMPING_RATIO = 1.0
 REGULARIZATION_RAD_S = 1.0  # δ: the ė power is linear below about 1 rad/s, the joint speeds that matter
 ERROR_NORM_LIMIT_RAD = 1.0
+EXP_P, EXP_Q = 5.0, 3.0  # p/q = 5/3 as for the paper's arm (D24)
 SMALLEST_DELTA_RAD_S = 1e-150  # δ below this is the exact power: δ² (and x² + δ²) must not underflow to 0
 SURFACE = Signal("s", "rad", "sliding surface s (eq. 16, D17)", "s", "sliding_surface")
 
@@ -63,7 +64,6 @@ def regularized_power(x: ca.SX, exponent: ca.SX, delta: ca.SX) -> ca.SX:
 
 
 class AdaptiveNTSMC(Law):
-    name = "adaptive-ntsmc"
     diagnostics = (SURFACE,)
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
@@ -103,7 +103,7 @@ class AdaptiveNTSMC(Law):
           ‖e‖₁ is clipped at 1 rad in (20).
         """
         n, inertia = design.dof, design.inertia_scale
-        p_over_q = 5.0 / 3.0
+        p_over_q = EXP_P / EXP_Q
         stiffness_cap = LINEAR_TORQUE_FRACTION * design.effort_limit / (inertia * LINEAR_ERROR_RAD)  # s⁻²
         omega = np.minimum(BANDWIDTH_TIMES_PERIOD / design.control_period, np.sqrt(stiffness_cap))
         stiffness, damping = omega**2, 2 * DAMPING_RATIO * omega
@@ -112,7 +112,7 @@ class AdaptiveNTSMC(Law):
         beta = damping * p_over_q / delta ** (1 - p_over_q)  # slope of β (q/p) ė (ė² + δ²)^{(1−p/q)/2} at 0 = D
         return {
             "alpha": np.full(n, 3.0), "beta": beta,
-            "exp_g": np.array([7.0]), "exp_h": np.array([3.0]), "exp_p": np.array([5.0]), "exp_q": np.array([3.0]),
+            "exp_g": np.array([7.0]), "exp_h": np.array([3.0]), "exp_p": np.array([EXP_P]), "exp_q": np.array([EXP_Q]),
             "epsilon": epsilon, "k": stiffness / 2, "c": np.array([5.0]),
             "error_norm_limit": np.array([ERROR_NORM_LIMIT_RAD]),
             "phi": 2 * epsilon / stiffness, "delta": np.full(n, delta),

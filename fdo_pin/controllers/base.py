@@ -116,11 +116,11 @@ class LawTorque:
 class Law(abc.ABC):
     """A control law: its parameters and their defaults, its diagnostics, its torque.
 
-    A subclass sets ``name`` (and ``diagnostics`` if it publishes signals), lists its parameters,
-    derives defaults from a :class:`DesignPoint`, and writes its equations in :meth:`torque`.
+    A subclass sets ``diagnostics`` if it publishes signals, lists its parameters, derives defaults
+    from a :class:`DesignPoint`, and writes its equations in :meth:`torque`; its name is its
+    registry key (:data:`fdo_pin.controllers.REGISTRY`).
     """
 
-    name: str
     diagnostics: tuple[Signal, ...] = ()
 
     @abc.abstractmethod
@@ -158,10 +158,7 @@ def directional_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX) ->
         (limit - ca.sign(feedback) * feedforward) / ca.fmax(ca.fabs(feedback), 1e-300),
         np.inf,
     )
-    scale = allowed[0]
-    for i in range(1, allowed.numel()):
-        scale = ca.fmin(scale, allowed[i])
-    return saturate(feedforward + ca.fmax(0, ca.fmin(1, scale)) * feedback, limit)
+    return saturate(feedforward + ca.fmax(0, ca.fmin(1, ca.mmin(allowed))) * feedback, limit)
 
 
 def all_finite(x: ca.SX) -> ca.SX:

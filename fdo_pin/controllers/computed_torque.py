@@ -15,7 +15,6 @@ from .base import BASELINE_NATURAL_FREQUENCY_RAD_S, DesignPoint, Law, LawInputs,
 
 
 class ComputedTorque(Law):
-    name = "computed-torque"
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
         return (

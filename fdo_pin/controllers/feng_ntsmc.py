@@ -34,15 +34,7 @@ GAMMA_WITHOUT_LIMIT_NM = 5.0
 KAPPA_LIMIT = 1e6  # ‖u2‖ ≤ 10⁶ Γ: far beyond any actuator limit, so the saturated torque is unchanged
 
 
-def _max_abs(x: ca.SX) -> ca.SX:
-    largest = ca.fabs(x[0])
-    for i in range(1, x.numel()):
-        largest = ca.fmax(largest, ca.fabs(x[i]))
-    return largest
-
-
 class FengNTSMC(Law):
-    name = "feng-ntsmc"
     diagnostics = (SURFACE,)
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
@@ -72,7 +64,7 @@ class FengNTSMC(Law):
         u1 = -ca.mtimes(mass_matrix, signed_power(e_dot, 2 - ratio) / p["c1"]) / ratio
         inverse = ca.horzcat(*[tree_solve(inputs.tree, mass_matrix, ca.SX.eye(n)[:, j]) for j in range(n)])
         a_matrix = ca.mtimes(ca.diag(p["c1"] * ca.fabs(e_dot) ** (ratio - 1)), inverse)
-        s_scale, a_scale = _max_abs(surface), _max_abs(a_matrix)
+        s_scale, a_scale = ca.mmax(ca.fabs(surface)), ca.mmax(ca.fabs(a_matrix))
         s_unit = surface / ca.fmax(s_scale, 1e-300)
         a_unit = a_matrix / ca.fmax(a_scale, 1e-300)
         w = ca.mtimes(a_unit.T, s_unit)  # w/(max|s| max|A|): same direction, no underflow

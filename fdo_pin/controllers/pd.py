@@ -17,7 +17,6 @@ from .base import BASELINE_NATURAL_FREQUENCY_RAD_S, DesignPoint, Law, LawInputs,
 
 
 class PD(Law):
-    name = "pd"
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
         return (

@@ -4,8 +4,8 @@ An observer estimates the lumped disturbance ``T_d`` of eq. 4 (rad/s²,
 ``q̈ = f(x) + b(x) u + T_d``) from the measured state and the nominal model. Its state is
 explicit: the controller Function takes it in and returns the next one, advanced over the control
 period h (parameter ``control_period``) by the observer's own discretization (each observer's
-docstring states it). A subclass sets ``name``, declares its parameters, state blocks and
-diagnostics, and writes its equations in :meth:`Observer.estimate` and :meth:`Observer.step`.
+docstring states it). A subclass declares its parameters, state blocks and diagnostics (its name
+is its key in :data:`fdo_pin.observers.OBSERVERS`), and writes its equations in :meth:`Observer.estimate` and :meth:`Observer.step`.
 """
 
 from __future__ import annotations
@@ -48,7 +48,6 @@ class StateBlock:
 class Observer(abc.ABC):
     """A disturbance observer: ``estimate`` gives Ω (rad/s²), ``step`` the next state."""
 
-    name: str
     diagnostics: tuple[Signal, ...] = (OMEGA,)  # Ω first; subclasses append their own
 
     @classmethod

@@ -51,7 +51,6 @@ WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ 
 
 
 class FuzzyDisturbanceObserver(Observer):
-    name = "fdo"
     diagnostics = (OMEGA, WEIGHT_NORM)
 
     def __init__(self, rule_base: RuleBase) -> None:

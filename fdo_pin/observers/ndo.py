@@ -21,7 +21,6 @@ GAIN_1_PER_S = 65.0
 
 
 class NonlinearDisturbanceObserver(Observer):
-    name = "ndo"
 
     def parameters(self, dof: int) -> tuple[Parameter, ...]:
         return (Parameter("ndo_gain", "1/s", "observer gain L (D21)", per_joint=True),)
