@@ -123,6 +123,32 @@ def test_sweep_refuses_bad_input_before_starting_a_cluster(tmp_path, capfd, monk
     assert taken.read_text() == "x"
 
 
+def _cluster_must_not_start(*_, **__):
+    raise AssertionError("a cluster was started for bad input")
+
+
+@pytest.mark.parametrize("case", ["a read-only system folder", "a file in the path", "a file", "no matplotlib"])
+def test_sweep_refuses_an_unusable_png_folder_before_any_run(tmp_path, capfd, monkeypatch, case):
+    monkeypatch.setattr("fdo_pin.campaigns.cluster.dask_client", _cluster_must_not_start)
+    (tmp_path / "afile").write_text("x")
+    png, message = {"a read-only system folder": ("/sys/fdo-pin-plots", "cannot create the folder ("),
+                    "a file in the path": (tmp_path / "afile" / "plots",
+                                           f"cannot create the folder: {tmp_path / 'afile'} is not a folder"),
+                    "a file": (tmp_path / "afile", "is not a folder"),
+                    "no matplotlib": (tmp_path / "png", "writing plots needs matplotlib")}[case]
+    if case == "a read-only system folder" and not Path("/sys").is_dir():
+        pytest.skip("no /sys")
+    if case == "no matplotlib":
+        monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises ImportError
+    out = tmp_path / "rows.csv"
+    assert main(["sweep", "paper_2dof", "--runs", "1", "--workers", "1", "--png", str(png), "--json",
+                 "--out", str(out)]) == 2
+    stdout, stderr = capfd.readouterr()
+    assert stdout == "" and stderr.startswith(f"fdo-pin: {png}: {message}") and len(stderr.splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"] and (tmp_path / "afile").read_text() == "x"
+    assert not Path("/sys/fdo-pin-plots").exists()
+
+
 @pytest.mark.parametrize("suffix", [".csv", ".parquet"])
 def test_bad_cluster_options_leave_no_out_file(tmp_path, capfd, monkeypatch, suffix):
     monkeypatch.setattr("fdo_pin.campaigns.cluster.CONNECT_TIMEOUT_S", 0.5)

@@ -235,26 +235,47 @@ def format_sweep(document: Mapping) -> str:
 
 
 def check_plot_folder(folder: Path) -> list[Path]:
-    """The PNG paths of :func:`write_plots` in ``folder``; refuses a folder that is a file or that
-    already holds one of them."""
-    if folder.exists() and not folder.is_dir():
-        raise FdoPinError(folder, "is not a folder")
+    """The PNG paths of :func:`write_plots` in ``folder``, checked before any run (nothing is
+    created): matplotlib (the ``plot`` extra) is there; ``folder`` is a folder that holds none of
+    them and takes a new file, or can be created (its nearest existing ancestor is a folder that
+    takes a new folder). It mirrors :func:`fdo_pin.runlog.figures._output_paths`, which creates the
+    folder as it checks: a campaign refused later (a bad config) must not leave one behind."""
+    from ..runlog.figures import _pyplot
+
+    _pyplot(folder)
     paths = [folder / f"sweep_{column}.png" for column, _, _ in SUMMARY_FIGURES]
-    taken = [path.name for path in paths if path.exists()]
-    if taken:
-        raise FdoPinError(folder, f"already holds {', '.join(taken)}; choose another folder")
+    problem = "cannot be used"
+    try:
+        ancestor = next((p for p in [folder, *folder.parents] if p.is_symlink() or p.exists()), Path.cwd())
+        if not ancestor.is_dir():
+            raise FdoPinError(folder, "is not a folder" if ancestor == folder
+                              else f"cannot create the folder: {ancestor} is not a folder")
+        if ancestor != folder:
+            problem = "cannot create the folder"
+            _probe(ancestor, make_folder=True)
+            return paths
+        taken = [path.name for path in paths if path.is_symlink() or path.exists()]
+        if taken:
+            raise FdoPinError(folder, f"already holds {', '.join(taken)}; choose another folder")
+        problem = "cannot be written"
+        _probe(folder)
+    except OSError as error:
+        raise FdoPinError(folder, f"{problem} ({error.strerror or error})") from None
     return paths
 
 
 def write_plots(rows: Sequence[Mapping], controllers: Sequence[str], robot: str, folder: Path) -> list[Path]:
     """One PNG per summary figure in ``folder`` (``sweep_<figure>.png``): the distribution of the figure
     over the runs that did not fail, one histogram per controller on log-spaced bins (the ``plot``
-    extra). Refuses a file that exists, before drawing any."""
+    extra). Refuses a file that exists, before drawing any (:func:`check_plot_folder`)."""
     from ..runlog.figures import _pyplot
 
     pyplot = _pyplot(folder)
     paths = check_plot_folder(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise FdoPinError(folder, f"cannot create the folder ({error.strerror or error})") from None
     for path, (column, label, unit) in zip(paths, SUMMARY_FIGURES):
         figure, axis = pyplot.subplots(figsize=(7, 4))
         samples = {name: np.array([r[column] for r in rows if r["controller"] == name and r["status"] != FAILED])
