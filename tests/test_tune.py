@@ -36,7 +36,7 @@ def test_the_space_spans_a_decade_each_way_per_joint_within_the_observer_stabili
     assert math.isclose(k.low, start["k"][2] / 10) and math.isclose(k.high, start["k"][2] * 10)
     h = start["control_period"][0]
     assert space["sigma[0]"].high == pytest.approx(STABILITY_CAPS["sigma"][0] / h)  # h·σ ≤ 1 < 2
-    assert space["eta[0]"].high == pytest.approx(STABILITY_CAPS["eta"][0] / h**2)  # h²η ≤ 2 ≤ 4 − 2hσ
+    assert space["eta[0]"].high == pytest.approx(STABILITY_CAPS["eta"][0] / h**2)  # h²η ≤ 1.9 < 2 ≤ 4 − 2hσ
     assert (space["exp_g"].low, space["exp_g"].high, space["exp_h"].low, space["exp_h"].high) == (3, 11, 1, 7)
     assert space["exp_g"].odd and not k.odd
     _, paper, paper_start = _start("paper_2dof", "fdo-ntsmc")  # the paper's sgn law: φ = δ = 0 stay as printed

@@ -26,8 +26,8 @@ every parameter the controller exposes, one dimension per joint where it is per 
 
 A positive (or non-negative) gain d is searched log-uniformly in ``[d/10, 10 d]``, capped where the
 observer's own stability rule bounds it (:data:`STABILITY_CAPS`, with h the control period: the FDO
-refuses hσ ≥ 2 and is stable for every fuzzy state when h²η < 4 − 2hσ, so hσ ≤ 1 and h²η ≤ 2
-keep it stable everywhere; the NDO refuses hL ≥ 2, and hL ≤ 1 is its dead-beat bound). An odd
+refuses hσ ≥ 2 and is stable for every fuzzy state when h²η < 4 − 2hσ, so hσ ≤ 1 and h²η ≤ 1.9
+keep it strictly stable everywhere (h²η ≤ 2 would touch the Jury boundary at hσ = 1, ‖ξ‖² = 1); the NDO refuses hL ≥ 2, and hL ≤ 1 is its dead-beat bound). An odd
 exponent d is an odd integer in ``[d − 4, d + 4]`` (≥ 1). Every proposal is checked by the
 controller's own rules (:meth:`fdo_pin.controllers.base.Controller.check`: e.g. 1 < p/q < 2 and
 g/h > p/q); one they refuse is told to Optuna as failed without being run, and does not count as a trial.
@@ -75,7 +75,7 @@ SIGMA0 = 0.05  # CMA-ES's initial step, as a fraction of each dimension's (norma
 REJECTED_OBJECTIVE = 1e6  # rad: what a rejected trial is told to the sampler (worse than any real J)
 FIXED_PARAMETERS = ("control_period", "effort_limit", "friction_viscous", "friction_coulomb", "fuzzy_centres",
                     "fuzzy_widths")
-STABILITY_CAPS = {"sigma": (1.0, 1), "eta": (2.0, 2), "ndo_gain": (1.0, 1)}  # name -> (c, k): value ≤ c / h^k
+STABILITY_CAPS = {"sigma": (1.0, 1), "eta": (1.9, 2), "ndo_gain": (1.0, 1)}  # name -> (c, k): value ≤ c / h^k
 MAX_INVALID_PER_TRIAL = 200  # proposals the controller refuses before the search gives up
 
 
