@@ -157,7 +157,6 @@ def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, caps
     cases = {
         cut(path, offsets[0] + 10, tmp_path): "before its first complete chunk",
         cut(path, offsets[1] + 10, tmp_path): "before its first complete chunk",  # the latched chunk only
-        cut(path, offsets[2], tmp_path): "before the 1 s",
         cut(path, 20, tmp_path): "not a readable MCAP",
         tmp_path / "missing.mcap": "no such file",
     }
@@ -167,6 +166,23 @@ def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, caps
         assert cli(["report", str(log)]) == 2
         error = capsys.readouterr().err
         assert error.count("\n") == 1 and problem in error and str(log) in error
+
+
+def test_a_log_cut_before_1_s_is_reported_with_the_figures_it_has(runs, tmp_path, capsys):
+    outcome, path = runs["fdo-ntsmc"]
+    truncated = cut(path, chunk_offsets(path)[2], tmp_path)  # the first 250 samples: t = 0 to 0.249 s
+    assert cli(["report", str(truncated), "--json"]) == 1  # reported as truncated, not refused
+    captured = capsys.readouterr()
+    [summary] = json.loads(captured.out)
+    assert summary["truncated"] is True and summary["status"] == TRUNCATED
+    assert summary["recovered_until_s"] == pytest.approx(0.249)
+    for key in ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms",
+                "disturbance_estimation_rms", "disturbance_rms"):
+        assert summary[key] == [None, None], key  # the figures from 1 s on: no sample there
+    assert summary["torque_total_variation"] == [0.0, 0.0]
+    assert summary["saturated_fraction"] == float(np.mean(np.any(
+        np.abs(outcome.record.signals["tau_command"][:250]) > 100.0, axis=1)))
+    assert captured.err == f"fdo-pin: {truncated}: truncated log (no end record); what is read ends at t = 0.249 s\n"
 
 
 KILLED_RUN = """

@@ -13,8 +13,7 @@ import math
 
 import numpy as np
 
-from ..errors import FdoPinError
-from ..metrics import SETTLED_AFTER_S, summarize
+from ..metrics import summarize
 from .reader import RunRecord
 
 # summary field -> unit, in table order
@@ -33,13 +32,11 @@ FIGURE_UNITS = {
 def log_summary(record: RunRecord) -> dict:
     """The ``sim --json`` object of the run in ``record``, recomputed from the log.
 
-    Raises :class:`~fdo_pin.errors.FdoPinError` when the log holds no sample after 1 s (the
-    figures start there).
+    A figure whose window holds no sample is ``None``, as ``sim`` gives it: every figure but the
+    torque's total variation and the saturated fraction for a run (or what a log kept of it) that
+    ends before 1 s.
     """
     run = record.run
-    if record.recovered_until_s < SETTLED_AFTER_S - 1e-12:
-        raise FdoPinError(record.path, f"the log ends at {record.recovered_until_s:.3f} s, before the "
-                                       f"{SETTLED_AFTER_S:g} s after which the figures are computed")
     figures = summarize(
         record.t, record.signals, dt=run["dt"], duration=run["duration"], edges=run["edges"],
         rms_start=run["rms_start"], rms_samples=run["rms_samples"],
