@@ -7,8 +7,11 @@ chunk (CRC, compression) is skipped and reading goes on after it; damaged framin
 is skipped to the next chunk record. Either way the samples lost are named as time spans
 (:attr:`RunRecord.lost_spans_s`), and :attr:`RunRecord.notes` says in one line each what was lost, as
 for a truncated file, so that every command that reads logs can say so. The metadata records'
-checksums are verified (:mod:`fdo_pin.runlog.integrity`). The signals are exactly the float64
-values the simulator produced.
+checksums are verified (:mod:`fdo_pin.runlog.integrity`), and the run record's fields checked
+(:func:`~fdo_pin.runlog.schema.check_run_metadata`) and against the samples (as many values per sample
+as joints; sample k at k·dt, none past the duration, none missing but to damage), since a checksum
+catches a flipped bit but not an edit sealed again, nor anything in a log written before the
+checksums. The signals are exactly the float64 values the simulator produced.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from .schema import (
     RUN_METADATA,
     STATUS_METADATA,
     TRACKING_ERROR,
+    check_run_metadata,
     signal_topics,
 )
 
@@ -161,7 +165,8 @@ def read_run_log(path: Path) -> RunRecord:
     """Read the run log at ``path`` (see the module docstring).
 
     Raises :class:`~fdo_pin.errors.FdoPinError` for a missing file, a file that is not an fdo-pin
-    MCAP run log, or one cut short before its first complete chunk.
+    MCAP run log, one cut short before its first complete chunk, or one whose metadata is corrupted
+    (see the module docstring).
     """
     if not isinstance(path, (str, os.PathLike)):
         raise FdoPinError(f"path {path!r:.60}", "is not a run log path")
@@ -170,6 +175,7 @@ def read_run_log(path: Path) -> RunRecord:
     if RUN_METADATA not in contents.metadata:
         raise FdoPinError(path, f"no {RUN_METADATA} metadata: not an fdo-pin run log")
     run, sealed = verified_metadata(contents.metadata[RUN_METADATA], RUN_METADATA, path)
+    check_run_metadata(run, path)
     if not any(contents.messages.get(channel) for channel, topic in contents.topics.items()
                if topic == JOINT_STATES_TOPIC):
         raise FdoPinError(path, "the log ends before its first complete chunk: no samples to read")
@@ -188,13 +194,20 @@ def read_run_log(path: Path) -> RunRecord:
     counts = {values.shape[0] for values in signals.values()} | {s.size for s in stamps}
     if len(counts) != 1 or not all(np.array_equal(stamps[0], other) for other in stamps[1:]):
         raise FdoPinError(path, "the topics do not hold the same samples")
+    widths = sorted({values.shape[1] for values in signals.values()})
+    if widths != [len(run["joints"])]:
+        raise FdoPinError(path, f"the topics hold {' or '.join(map(str, widths))} value(s) per sample, but metadata "
+                                f"{RUN_METADATA!r} names {len(run['joints'])} joint(s): the log is corrupted")
     status = TRUNCATED
     if STATUS_METADATA in contents.metadata:
         values, status_sealed = verified_metadata(contents.metadata[STATUS_METADATA], STATUS_METADATA, path)
-        status, sealed = str(values["status"]), sealed and status_sealed
+        if not isinstance(values.get("status"), str) or not values["status"]:
+            raise FdoPinError(path, f"metadata {STATUS_METADATA!r} has no status string (got "
+                                    f"{values.get('status')!r:.60}): the log is corrupted")
+        status, sealed = values["status"], sealed and status_sealed
     notes = [] if sealed else [f"{path}: its metadata has no checksums (a log written before fdo-pin sealed "
                                "them): the settings its figures use are not verified"]
-    lost_spans = _lost_spans(stamps[0], float(run["dt"]))
+    lost_spans = _checked_lost_spans(stamps[0], run, contents.damaged > 0, path)
     if contents.damaged:
         lost = ", ".join(f"t = {first:.3f} to {last:.3f} s" for first, last in lost_spans)
         notes.append(f"{path}: {contents.damaged} damaged chunk(s) or record(s) skipped; "
@@ -212,6 +225,31 @@ def read_run_log(path: Path) -> RunRecord:
         lost_spans_s=lost_spans,
         notes=tuple(notes),
     )
+
+
+def _checked_lost_spans(stamps_ns: np.ndarray, run: dict[str, object], damaged: bool,
+                        path: Path) -> tuple[tuple[float, float], ...]:
+    """:func:`_lost_spans`, after checking that the samples are where the metadata's ``dt`` and
+    ``duration`` put them: sample k at k·dt (to 1/1000 of dt), in order, none after the end, and
+    none missing unless a damaged chunk was skipped."""
+    dt, duration = float(run["dt"]), float(run["duration"])
+    dt_ns = dt * 1e9
+    index = np.rint(stamps_ns / dt_ns)
+    on_grid = (not np.any(np.abs(stamps_ns - index * dt_ns) > 1e-3 * dt_ns + 1) and np.all(np.diff(index) >= 1)
+               and 0 <= index[0] and index[-1] <= duration / dt + 1)
+    spans = _lost_spans(stamps_ns, dt) if on_grid else ()
+    if not on_grid or (spans and not damaged):
+        raise FdoPinError(path, f"metadata {RUN_METADATA!r}: 'dt' ({dt:g} s) and 'duration' ({duration:g} s) do "
+                                f"not match the samples' times ({_times(stamps_ns)}): the log is corrupted")
+    return spans
+
+
+def _times(stamps_ns: np.ndarray) -> str:
+    """The samples' times in a few words (for a refusal)."""
+    if stamps_ns.size == 1:
+        return f"one sample, at t = {stamps_ns[0] / 1e9:g} s"
+    return (f"{stamps_ns.size} samples from t = {stamps_ns[0] / 1e9:g} to {stamps_ns[-1] / 1e9:g} s, the first two "
+            f"{(stamps_ns[1] - stamps_ns[0]) / 1e9:g} s apart")
 
 
 def _lost_spans(stamps_ns: np.ndarray, dt: float) -> tuple[tuple[float, float], ...]:

@@ -45,7 +45,14 @@ def mcap_to_rrd(mcap_path: Path, rrd_path: Path) -> RunRecord:
     with tempfile.TemporaryDirectory(prefix="fdo-pin-replay-") as folder:  # the logged robot, for the camera
         copy = Path(folder) / Path(str(run["urdf_path"])).name
         copy.write_bytes(urdf)
-        robot = load_robot(copy, lock=dict(run["locked"]))
+        try:
+            robot = load_robot(copy, lock=dict(run["locked"]))
+        except FdoPinError as error:  # named after the log, not the temporary copy
+            raise FdoPinError(mcap_path, f"its URDF attachment {copy.name!r} with the logged locked joints is "
+                                         f"refused: {error.problem}") from None
+        if list(robot.joint_names) != run["joints"]:
+            raise FdoPinError(mcap_path, f"its URDF attachment {copy.name!r} has the joints {list(robot.joint_names)}"
+                                         f", its metadata names {run['joints']}: the log is corrupted")
         view = RobotView.of_robot(robot, urdf_dir=Path(str(run["urdf_path"])).parent)
     view = dataclasses.replace(view, name=str(run["robot"]))
     _check_room(rrd_path)

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import __version__
+from ..errors import FdoPinError
 
 if TYPE_CHECKING:  # the log reads the run's description; it never imports the simulator or a controller
     from ..simulate import RunInfo
@@ -49,6 +50,7 @@ TRACKING_ERROR = "tracking_error"  # the one logged quantity that is not a simul
 
 RUN_METADATA = "fdo_pin.run"
 STATUS_METADATA = "fdo_pin.status"
+TAU_COMMAND = "tau_command"  # the signal every controller declares; saturated_fraction is computed from it
 
 
 @dataclass(frozen=True)
@@ -179,3 +181,92 @@ def run_metadata(info: RunInfo) -> dict[str, object]:
         "rms_samples": scenario.rms_samples,
         "effort_limit": robot.effort_limit,
     }
+
+
+MAX_RMS_SAMPLES = 10**6  # bound on the interpolated RMS window a log may ask for (the paper's: 641)
+DIAGNOSTIC_FIELDS = ("name", "unit", "doc", "label", "topic")  # fdo_pin.signals.Signal, as run_metadata writes it
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite(value: object) -> bool:
+    return _is_number(value) and np.isfinite(value)
+
+
+def check_run_metadata(values: dict[str, object], source: object) -> None:
+    """Refuse, in one line naming ``source`` and the field, a decoded :data:`RUN_METADATA` record that
+    lacks a field the reader, ``report`` or ``replay`` uses, or holds one of the wrong kind: a
+    non-string name, ``dt`` that is not a finite number of seconds of at least 1 ns (the stamps'
+    resolution), a ``duration`` that is not finite and positive, ``edges`` that are not finite
+    numbers, ``rms_start`` / ``rms_samples`` out of range, an ``effort_limit`` that does not give one
+    positive limit (inf: none) per joint, malformed ``locked``, ``parameters`` or ``diagnostics``
+    (which must declare :data:`TAU_COMMAND` and no name or topic twice, nor a plant signal's).
+
+    A record that passed its checksum can still fail here: the checksum is no secret, and a log
+    written before fdo-pin sealed its metadata has none.
+    """
+
+    def refuse(key: str, problem: str) -> None:
+        got = repr(values[key])
+        got = got if len(got) <= 60 else got[:56] + " ..."
+        raise FdoPinError(source, f"metadata {RUN_METADATA!r}: {key!r} {problem} (got {got}); the log is corrupted")
+
+    required = ("fdo_pin_version", "robot", "urdf_path", "urdf_attachment", "joints", "locked", "controller",
+                "parameters", "diagnostics", "scenario", "dt", "duration", "edges", "rms_start", "rms_samples",
+                "effort_limit")
+    missing = [key for key in required if key not in values]
+    if missing:
+        raise FdoPinError(source, f"metadata {RUN_METADATA!r} has no {', '.join(map(repr, missing))}: the log is "
+                                  "corrupted or not an fdo-pin run log")
+    for key in ("fdo_pin_version", "robot", "urdf_path", "urdf_attachment", "controller", "scenario"):
+        if not isinstance(values[key], str) or not values[key]:
+            refuse(key, "must be a non-empty string")
+    joints = values["joints"]
+    if (not isinstance(joints, list) or not joints or not all(isinstance(j, str) and j for j in joints)
+            or len(set(joints)) != len(joints)):
+        refuse("joints", "must be a list of distinct joint names")
+    if not _finite(values["dt"]) or values["dt"] < 1e-9:
+        refuse("dt", "must be a finite number of seconds, at least 1 ns")
+    if not _finite(values["duration"]) or values["duration"] <= 0:
+        refuse("duration", "must be a finite positive number of seconds")
+    if not isinstance(values["edges"], list) or not all(_finite(edge) for edge in values["edges"]):
+        refuse("edges", "must be a list of finite times (s)")
+    if not _finite(values["rms_start"]) or values["rms_start"] < 0:
+        refuse("rms_start", "must be a finite time (s), not negative")
+    samples = values["rms_samples"]
+    if samples is not None and (not isinstance(samples, int) or isinstance(samples, bool)
+                                or not 1 <= samples <= MAX_RMS_SAMPLES):
+        refuse("rms_samples", f"must be null or a whole number from 1 to {MAX_RMS_SAMPLES}")
+    limits = values["effort_limit"]
+    if (not isinstance(limits, list) or len(limits) != len(joints)
+            or not all(_is_number(limit) and limit > 0 for limit in limits)):
+        refuse("effort_limit", f"must give one positive limit (or Infinity) for each of the {len(joints)} joints")
+    locked = values["locked"]
+    if not isinstance(locked, dict) or not all(isinstance(name, str) and _finite(value) for name, value in locked.items()):
+        refuse("locked", "must map joint names to finite positions")
+    parameters = values["parameters"]
+    if not isinstance(parameters, dict) or not all(
+            isinstance(name, str) and isinstance(value, list) and all(_is_number(v) for v in value)
+            for name, value in parameters.items()):
+        refuse("parameters", "must map parameter names to lists of numbers")
+    _check_diagnostics(values["diagnostics"], refuse)
+
+
+def _check_diagnostics(diagnostics: object, refuse) -> None:
+    """The ``diagnostics`` list of :func:`run_metadata` (see :func:`check_run_metadata`)."""
+    if not isinstance(diagnostics, list) or not all(
+            isinstance(d, dict) and all(isinstance(d.get(key), str) and d[key] for key in ("name", "topic"))
+            and all(isinstance(d.get(key), str) for key in DIAGNOSTIC_FIELDS) for d in diagnostics):
+        refuse("diagnostics", f"must be a list of signals, each with the strings {', '.join(DIAGNOSTIC_FIELDS)}")
+    names = [d["name"] for d in diagnostics]
+    topics = [d["topic"] for d in diagnostics]
+    plant_names = {name for names_ in JOINT_STATE_TOPICS.values() for name in names_ if name} | {
+        t.signal for t in PLANT_TOPICS}
+    plant_topics = {t.topic.removeprefix("/controller/") for t in PLANT_TOPICS}
+    if len(set(names)) != len(names) or len(set(topics)) != len(topics) or plant_names & set(names) or (
+            plant_topics & set(topics)):
+        refuse("diagnostics", "must name each signal and topic once, none of them the plant's")
+    if TAU_COMMAND not in names:
+        refuse("diagnostics", f"must declare {TAU_COMMAND!r}, as every controller does")
