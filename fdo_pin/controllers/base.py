@@ -33,6 +33,7 @@ nothing for PD) and a feedback part; the observer's estimate enters the feedforw
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -51,7 +52,7 @@ STATUS_OK, STATUS_BAD_INPUT, STATUS_BAD_COMMAND = 0, 1, 2
 INPUT_BOUND = 1e8  # rad, rad/s, rad/s²: beyond this an input is a fault; within it no term overflows
 STATUS_TEXT = {
     STATUS_OK: "ok",
-    STATUS_BAD_INPUT: f"a measured state or reference is not finite or exceeds {INPUT_BOUND:g} "
+    STATUS_BAD_INPUT: f"a measured state or reference is not finite or exceeds 1e{math.log10(INPUT_BOUND):.0f} "
                       "(or the controller state is not finite, or a parameter is NaN)",
     STATUS_BAD_COMMAND: "the torque command is not finite",
 }
