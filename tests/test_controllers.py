@@ -636,6 +636,6 @@ def test_the_switching_function_and_the_regularized_power():
         assert power(value, 1 / 3, 0.5) == pytest.approx([value * (value**2 + 0.25) ** (-1 / 3)], rel=1e-14)
         assert power(value, 1 / 3, 0.0) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
     for value in (0.0, 1e-170, -3e-160, 0.4):  # δ whose square underflows: the exact power, finite
-        assert power(value, 1 / 3, 1e-200) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
+        assert power(value, 1 / 3, 1e-200) == pytest.approx([spow(value, 1 / 3)], rel=1e-14, abs=0)
     assert power(0.0, 1 / 3, 1e-150).tolist() == [0.0]  # the smallest smooth δ: (0 + 1e-300)^(-1/3) is finite
-    assert power(2e-150, 1 / 3, 1e-150) == pytest.approx([2e-150 * 5e-300 ** (-1 / 3)], rel=1e-14)
+    assert power(2e-150, 1 / 3, 1e-150) == pytest.approx([2e-150 * 5e-300 ** (-1 / 3)], rel=1e-14, abs=0)

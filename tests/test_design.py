@@ -60,8 +60,6 @@ def test_a_narrower_operating_range_narrows_the_fuzzy_sets():
     "table, message",
     [
         ({"position_lower": -10.0}, "positions must lie within the joint limits"),
-        ({"position_lower": -2 * math.pi - 1e-6}, "positions must lie within the joint limits"),  # UR5: ±2π
-        ({"position_upper": 2 * math.pi + 1e-6}, "positions must lie within the joint limits"),
         ({"position_lower": 1.0, "position_upper": 0.5}, "needs position_lower < position_upper on every joint"),
         ({"position_lower": 0.5, "position_upper": 0.5}, "needs position_lower < position_upper on every joint"),
         ({"velocity_max": 0.0}, "velocity_max must be positive"),
@@ -76,11 +74,14 @@ def test_a_bad_operating_range_is_refused_in_one_line_naming_the_config(table, m
         operating_range(load_robot("ur5"), table, "cfg.toml")
 
 
-def test_the_operating_range_may_reach_the_joint_limits_exactly():
+def test_the_operating_range_may_reach_the_joint_limits_exactly_and_not_a_micro_radian_beyond():
     robot = load_robot("ur5")
     lower, upper = robot.position_range()
     where = operating_range(robot, {"position_lower": lower.tolist(), "position_upper": upper.tolist()}, "cfg")
     assert np.array_equal(where.position_lower, lower) and np.array_equal(where.position_upper, upper)
+    for key, beyond in (("position_lower", lower - 1e-6), ("position_upper", upper + 1e-6)):
+        with pytest.raises(FdoPinError, match=r"^cfg: \[operating_range\] positions must lie within the joint limits"):
+            operating_range(robot, {key: beyond.tolist()}, "cfg")
 
 
 def _authority_by_hand(robot, effort_nm, samples=400):
