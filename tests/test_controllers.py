@@ -96,7 +96,8 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     # ω_i = min(0.3/h, (½ τ_max / (M0_ii · 3 mrad))^½): heavy joints are bounded by their actuator
     omega = np.minimum(300.0, np.sqrt(0.5 * robot.effort_limit / (inertia * 3e-3)))
     assert np.any(omega < 300.0) and np.any(omega == 300.0)
-    assert np.allclose(values["k"], 0.5 * omega**2) and np.allclose(values["phi"], 2 * values["epsilon"] / omega**2)
+    assert np.allclose(values["k"], 0.5 * omega**2, atol=0)
+    assert np.allclose(values["phi"], 2 * values["epsilon"] / omega**2, atol=0)  # φ down to 7e-4: no 1e-8 floor
     assert np.allclose(values["friction_coulomb"], robot.coulomb_friction)  # the declared friction, fed forward
     assert controller.observer.rule_base.kind == "per-joint"
 
@@ -130,14 +131,14 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
     tau, _, p = step("computed-torque", {"natural_frequency": [9.0, 13.0], "damping_ratio": [0.7, 1.3]})
     omega, zeta = np.array([9.0, 13.0]), np.array([0.7, 1.3])
     feedback = -mass_matrix @ (2 * zeta * omega * e_dot + omega**2 * e)
-    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit), rtol=1e-12)
+    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit), rtol=1e-12, atol=0)
     _, diagnostics, p = step("ndo-ntsmc")
     s, u1, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)  # the spectral norm for n = 2 (D18)
     estimate = np.zeros(2) + p["ndo_gain"] * v  # T̂ = z + L q̇ with the state z = 0 (D21)
     expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ estimate  # D20
-    assert np.allclose(diagnostics[:2], s, rtol=1e-12)
-    assert np.allclose(diagnostics[2:4], estimate, rtol=1e-12)
-    assert np.allclose(diagnostics[4:6], expected, rtol=1e-12)  # unsaturated command
+    assert np.allclose(diagnostics[:2], s, rtol=1e-12, atol=0)
+    assert np.allclose(diagnostics[2:4], estimate, rtol=1e-12, atol=0)
+    assert np.allclose(diagnostics[4:6], expected, rtol=1e-12, atol=0)  # unsaturated command
 
 
 def test_the_weight_projection_puts_every_column_back_on_its_bound():
@@ -170,7 +171,7 @@ def test_ndo_ntsmc_above_two_joints_uses_the_frobenius_norm_by_hand():
     state = np.zeros(6)  # z = 0: T̂ = L q̇
     _, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(p))
     expected = nle + mass_matrix @ a_ref + u1 + u2 - mass_matrix @ (p["ndo_gain"] * v)
-    assert np.allclose(np.asarray(diagnostics).ravel()[12:18], expected, rtol=1e-10)
+    assert np.allclose(np.asarray(diagnostics).ravel()[12:18], expected, rtol=1e-10, atol=0)
 
 
 def test_pd_gravity_compensation_adds_plus_g0():
@@ -182,7 +183,7 @@ def test_pd_gravity_compensation_adds_plus_g0():
     _, _, diagnostics, _ = controller.step(q, v, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(0),
                                            controller.layout.pack(values))
     expected = gravity - values["kp"] * q - values["kd"] * v
-    assert np.allclose(np.asarray(diagnostics).ravel(), expected, rtol=1e-12)
+    assert np.allclose(np.asarray(diagnostics).ravel(), expected, rtol=1e-12, atol=0)
 
 
 def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
@@ -522,11 +523,11 @@ def test_a_law_defined_in_a_test_composes_with_the_ndo_by_the_shared_mechanism()
     estimate = z + values["ndo_gain"] * v
     expected = 3.0 * (q_ref - q) + (v_ref - v) / 2 - mass_matrix @ estimate
     assert status[0] == 0 and np.all(np.abs(expected) < 40.0)  # within the 40 N·m limit of joint 1: unsaturated
-    assert np.allclose(tau, expected, rtol=1e-12)
+    assert np.allclose(tau, expected, rtol=1e-12, atol=0)
     acceleration = nominal_acceleration(robot, q, v, tau, declared_friction(values, v_ref))  # D̂ ≠ 0 by design
     _, expected_z = ndo_by_hand(values, z, v, acceleration)
-    assert np.allclose(z_next, expected_z, rtol=1e-12)
-    assert np.allclose(diagnostics, np.concatenate([q_ref - q, estimate, expected]), rtol=1e-12)
+    assert np.allclose(z_next, expected_z, rtol=1e-12, atol=0)
+    assert np.allclose(diagnostics, np.concatenate([q_ref - q, estimate, expected]), rtol=1e-12, atol=0)
 
 
 # ω_c,i = min(0.3/h, (½ τ_max,i / (M0_ii · 3 mrad))^½) at the design point by hand: joint 1's 40 N·m bounds it
@@ -560,7 +561,7 @@ def test_the_adaptive_defaults_set_the_linear_slope_for_any_damping_and_regulari
     values = AdaptiveNTSMC().default_values(design_by_hand())
     assert values["delta"].tolist() == [0.5, 0.5]
     slope = values["beta"] * 3 / 5 * 0.5 ** (1 - 5 / 3)
-    assert np.allclose(slope, 2 * 0.7 * BANDWIDTH_BY_HAND, rtol=1e-12)
+    assert np.allclose(slope, 2 * 0.7 * BANDWIDTH_BY_HAND, rtol=1e-12, atol=0)
 
 
 def _feng_step(robot, q, v):
@@ -583,7 +584,7 @@ def test_feng_u2_acts_when_one_joint_sits_exactly_on_its_reference(e, e_dot):
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
     _, u1, u2 = feng_by_hand(p, mass_matrix, q, v, 2)
     assert np.linalg.norm(u2) == pytest.approx(p["gamma"][0])  # A of rank one: ‖u2‖ = Γ
-    assert np.allclose(command, nle + u1 + u2, rtol=1e-12)
+    assert np.allclose(command, nle + u1 + u2, rtol=1e-12, atol=0)
 
 
 def test_feng_u2_is_unchanged_by_a_scale_that_underflows_a_plain_evaluation():
@@ -595,7 +596,7 @@ def test_feng_u2_is_unchanged_by_a_scale_that_underflows_a_plain_evaluation():
     command, p = _feng_step(robot, q, v)
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
     _, _, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)
-    assert np.allclose(command, nle + feng_u1(p, mass_matrix, v) + u2, rtol=1e-9)
+    assert np.allclose(command, nle + feng_u1(p, mass_matrix, v) + u2, rtol=1e-9, atol=0)
 
 
 def test_a_command_that_overflows_from_finite_inputs_is_a_fault_with_the_safe_zero_torque():
@@ -629,13 +630,14 @@ def test_the_switching_function_and_the_regularized_power():
     for value in (-2.0, -1e-310, 0.0, 3e-320, 5.0):  # φ = 0: sgn(s) exactly, even for subnormal s
         assert switch(value, 0.0).tolist() == [np.sign(value)]
     for value, expected in ((0.2, 0.4), (-0.1, -0.2), (1.0, 1.0), (-3.0, -1.0)):  # φ = 0.5: sat(s/φ)
-        assert switch(value, 0.5) == pytest.approx([expected], rel=1e-15)
+        assert switch(value, 0.5) == pytest.approx([expected], rel=1e-15, abs=0)
     x, exponent, delta = ca.SX.sym("x"), ca.SX.sym("a"), ca.SX.sym("d")
     power = numeric(regularized_power(x, exponent, delta), x, exponent, delta)
     for value in (-0.7, 0.0, 0.3, 2.5):
-        assert power(value, 1 / 3, 0.5) == pytest.approx([value * (value**2 + 0.25) ** (-1 / 3)], rel=1e-14)
-        assert power(value, 1 / 3, 0.0) == pytest.approx([spow(value, 1 / 3)], rel=1e-14)
+        assert power(value, 1 / 3, 0.5) == pytest.approx([value * (value**2 + 0.25) ** (-1 / 3)], rel=1e-14, abs=0)
+        assert power(value, 1 / 3, 0.0) == pytest.approx([spow(value, 1 / 3)], rel=1e-14, abs=0)
     for value in (0.0, 1e-170, -3e-160, 0.4):  # δ whose square underflows: the exact power, finite
         assert power(value, 1 / 3, 1e-200) == pytest.approx([spow(value, 1 / 3)], rel=1e-14, abs=0)
     assert power(0.0, 1 / 3, 1e-150).tolist() == [0.0]  # the smallest smooth δ: (0 + 1e-300)^(-1/3) is finite
-    assert power(2e-150, 1 / 3, 1e-150) == pytest.approx([2e-150 * 5e-300 ** (-1 / 3)], rel=1e-14, abs=0)
+    # the exponent (a − 1)/2 rounded as the law rounds it: −1/3 is one ulp off, 3.8e-14 relative at 5e-300
+    assert power(2e-150, 1 / 3, 1e-150) == pytest.approx([2e-150 * 5e-300 ** ((1 / 3 - 1) / 2)], rel=1e-14, abs=0)

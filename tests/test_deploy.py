@@ -39,7 +39,7 @@ def test_codegen_make_and_closed_loop_rms_matches_python(tmp_path, capfd):
     c_rms = np.array([float(x) for x in line.split()[1:]])
     robot = load_robot(PAPER_URDF)
     python_rms = np.array(run(robot, "fdo-ntsmc", make_scenario(robot, "paper")).summary["rms"])
-    assert np.allclose(c_rms, python_rms, rtol=0, atol=1e-9), (c_rms, python_rms)
+    assert np.allclose(c_rms, python_rms, rtol=1e-9, atol=0), (c_rms, python_rms)  # RMS of ~1e-7 rad: relative
     header = (out / "paper_2dof_fdo_ntsmc_step.h").read_text()
     assert "#define PAPER_2DOF_FDO_NTSMC_PARAM_EPSILON" in header and "PAPER_2DOF_FDO_NTSMC_DEFAULT_PARAMS {" in header
 

@@ -41,7 +41,7 @@ def test_full_state_basis_has_81_rules_each_column_normalized_and_equal():
     xi = _basis(rule_base, [0.3, -0.2], [0.1, 0.4], D12["fuzzy_centres"], D12["fuzzy_widths"])
     assert xi.shape == (81, 2)
     assert np.allclose(xi.sum(axis=0), 1.0)
-    assert np.allclose(xi[:, 0], xi[:, 1])
+    assert np.allclose(xi[:, 0], xi[:, 1], rtol=1e-14, atol=0)  # ξ down to 4e-6
     assert np.all(xi > 0)
 
 
@@ -54,7 +54,7 @@ def test_full_state_basis_equals_hand_computed_product_inference():
     firing = np.einsum("a,b,c,d->abcd", *memberships).reshape(-1)  # first input slowest
     expected = np.sort(firing / firing.sum())
     xi = _basis(rule_base, x[:2], x[2:], D12["fuzzy_centres"], D12["fuzzy_widths"])
-    assert np.allclose(np.sort(xi[:, 0]), expected, atol=1e-15)
+    assert np.allclose(np.sort(xi[:, 0]), expected, rtol=1e-12, atol=0)
 
 
 def test_per_joint_basis_uses_each_joints_own_state():
@@ -63,7 +63,7 @@ def test_per_joint_basis_uses_each_joints_own_state():
     xi = _basis(rule_base, [0.5, 0.5, -0.7], [0.1, 0.1, 0.9], sets["fuzzy_centres"], sets["fuzzy_widths"])
     assert xi.shape == (9, 3)
     assert np.allclose(xi.sum(axis=0), 1.0)
-    assert np.allclose(xi[:, 0], xi[:, 1])  # same (q_i, q̇_i)
+    assert np.allclose(xi[:, 0], xi[:, 1], rtol=1e-14, atol=0)  # same (q_i, q̇_i)
     assert not np.allclose(xi[:, 0], xi[:, 2])
 
 
@@ -115,8 +115,9 @@ def test_the_basis_is_finite_normalized_and_exact_wherever_the_plain_form_is(x, 
     rule_base = RuleBase("full-state", 2)
     x, widths = np.array(x), np.array(widths)
     xi = _basis(rule_base, x[:2], x[2:], D12["fuzzy_centres"], widths)
-    assert np.all(np.isfinite(xi)) and np.all(xi >= 0) and np.allclose(xi.sum(axis=0), 1.0, atol=1e-12)
+    assert np.all(np.isfinite(xi)) and np.all(xi >= 0) and np.allclose(xi.sum(axis=0), 1.0, rtol=0, atol=1e-12)
     memberships = np.exp(-(((x[:, None] - D12["fuzzy_centres"].reshape(4, 3)) / widths[:, None]) ** 2))
     firing = np.einsum("a,b,c,d->abcd", *memberships).reshape(-1)
     if firing.sum() > 1e-200:  # the plain form is representable: the shifted one equals it
-        assert np.allclose(np.sort(xi[:, 0]), np.sort(firing / firing.sum()), rtol=1e-9, atol=1e-12)
+        # ξ goes down to 1e-166, so no 1e-12 floor; underflow costs the plain form ≤ 2.2e-308 / 1e-200 < 1e-100
+        assert np.allclose(np.sort(xi[:, 0]), np.sort(firing / firing.sum()), rtol=1e-9, atol=1e-100)

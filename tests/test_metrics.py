@@ -40,7 +40,7 @@ def test_paper_rms_window_interpolates_641_samples():
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=10.0, edges=[],
                         rms_start=2.0, rms_samples=641, effort_limit=np.array([1.0, 1.0]))
     grid = np.linspace(2, 10, 641)
-    assert np.allclose(summary["rms"], [np.sqrt(np.mean(grid**2)), 2 * np.sqrt(np.mean(grid**2))], rtol=1e-13)
+    assert np.allclose(summary["rms"], [np.sqrt(np.mean(grid**2)), 2 * np.sqrt(np.mean(grid**2))], rtol=1e-13, atol=0)
     assert summary["disturbance_estimation_rms"] is None
 
 
@@ -69,7 +69,7 @@ def test_the_settled_and_edge_windows_take_times_that_are_the_instant_up_to_roun
                         rms_samples=None, effort_limit=np.ones(2))
     assert summary["max_abs_error_after_1s"] == [0.9, 0.5]
     assert summary["max_abs_error_steady"] == [0.9, 0.4]
-    assert np.allclose(summary["rms"], np.sqrt(np.mean(error[2:] ** 2, axis=0)), rtol=1e-14)  # every sample from 1 s
+    assert np.allclose(summary["rms"], np.sqrt(np.mean(error[2:] ** 2, axis=0)), rtol=1e-14, atol=0)  # all from 1 s
     assert sorted(summary) == FIGURES and summary["disturbance_rms"] is None
 
 
@@ -87,7 +87,7 @@ def test_chatter_is_measured_against_a_three_sample_average_at_a_10_ms_period():
     chatter = np.sqrt((200 * (4 / 3) ** 2 + (2 / 3) ** 2) / 201)  # the 201 samples from 1 s to 3 s
     assert np.allclose(summary["torque_hf_rms"], [chatter, 0.0, 0.0], rtol=1e-12, atol=1e-12)
     assert summary["saturated_fraction"] == 0.0  # a command exactly at its limit is not beyond it
-    assert np.allclose(summary["max_abs_error_after_1s"], 0.01, rtol=1e-9)  # e = q − q_ref
+    assert np.allclose(summary["max_abs_error_after_1s"], 0.01, rtol=1e-9, atol=0)  # e = q − q_ref
 
 
 def test_the_estimation_error_leaves_out_the_first_second_and_the_200_ms_after_each_edge():
@@ -96,8 +96,8 @@ def test_the_estimation_error_leaves_out_the_first_second_and_the_200_ms_after_e
     omega = np.where(t < 1.0, -5.0, np.where((t >= 2.0) & (t < 2.2), 0.0, 0.9))[:, None] * np.ones((1, 2))
     summary = summarize(t, _signals(t, np.zeros_like(td), np.zeros_like(td), td=td, omega=omega), dt=1e-3, duration=3.0,
                         edges=[2.0], rms_start=1.0, rms_samples=None, effort_limit=np.ones(2))
-    assert np.allclose(summary["disturbance_estimation_rms"], 0.1, rtol=1e-12)
-    assert np.allclose(summary["disturbance_rms"], 1.0, rtol=1e-12)
+    assert np.allclose(summary["disturbance_estimation_rms"], 0.1, rtol=1e-12, atol=0)
+    assert np.allclose(summary["disturbance_rms"], 1.0, rtol=1e-12, atol=0)
 
 
 def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
@@ -105,4 +105,4 @@ def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
     error = np.stack([3 * t, -t], axis=1)
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=2.0, edges=[], rms_start=2.0,
                         rms_samples=641, effort_limit=np.ones(2))
-    assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12)  # 641 samples, all at t = 2 s
+    assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12, atol=0)  # 641 samples, all at t = 2 s

@@ -58,7 +58,7 @@ def test_a_tiny_law_with_the_fdo_reaches_sim_the_logs_report_and_the_c_header(re
 
     record = read_run_log(summary["log"]["mcap"])  # the MCAP: a topic of its own, with its values
     error = record.signals["q"] - record.signals["q_ref"]
-    assert np.allclose(record.signals["squared_error"][1:], error[1:] ** 2, rtol=1e-12, atol=1e-18)
+    assert np.allclose(record.signals["squared_error"][1:], error[1:] ** 2, rtol=1e-12, atol=0)  # e² down to 1e-18
     messages = decoded(record.path)["/controller/squared_error"]
     assert list(messages[10][3].position) == record.signals["squared_error"][10].tolist()
 

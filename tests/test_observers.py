@@ -91,7 +91,8 @@ def test_the_ndo_step_by_itself_is_forward_euler_of_d21():
     estimate, z_next = _observer_by_itself(NonlinearDisturbanceObserver(), values)(
         z, np.zeros(2), v, np.ones(2), -v, acceleration)  # the references play no part in D21
     expected_estimate, expected_z = ndo_by_hand(values, z, v, acceleration)
-    assert np.allclose(estimate, expected_estimate, rtol=1e-15) and np.allclose(z_next, expected_z, rtol=1e-14)
+    assert np.allclose(estimate, expected_estimate, rtol=1e-15, atol=0)
+    assert np.allclose(z_next, expected_z, rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("on_reference", [0.0, 1.0])  # Ξ(q, q̇) as eq. 6 prints it, or Ξ(q_ref, q̇_ref)
@@ -112,10 +113,11 @@ def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_an
     varsigma, _, weights_next, expected_omega = fdo_weights(values, "per-joint", q, v, q_ref, v_ref, mu, weights)
     norms = np.linalg.norm(weights_next, axis=0)
     assert norms[0] < 0.5 and norms[1] == pytest.approx(0.5, rel=1e-12)  # one column inside, one projected
-    assert np.allclose(omega, expected_omega, rtol=1e-12)
-    assert np.allclose(state_next[:2], fdo_mu_next(values, mu, varsigma, acceleration, expected_omega), rtol=1e-12)
-    assert np.allclose(state_next[2:], weights_next.reshape(-1, order="F"), rtol=1e-12)
-    assert np.allclose(weight_norm, norms, rtol=1e-12)
+    assert np.allclose(omega, expected_omega, rtol=1e-12, atol=0)
+    mu_next = fdo_mu_next(values, mu, varsigma, acceleration, expected_omega)
+    assert np.allclose(state_next[:2], mu_next, rtol=1e-12, atol=0)
+    assert np.allclose(state_next[2:], weights_next.reshape(-1, order="F"), rtol=1e-12, atol=0)  # ŵ ~ 2e-4
+    assert np.allclose(weight_norm, norms, rtol=1e-12, atol=0)
 
 
 def test_default_observer_gains_follow_the_design_point_by_hand():

@@ -52,7 +52,7 @@ def test_locking_a_joint_uses_its_value():
     q_free[2] = 0.7
     g_locked = pin.computeGeneralizedGravity(locked.model, locked.model.createData(), q_locked)
     g_free = pin.computeGeneralizedGravity(free.model, free.model.createData(), q_free)
-    assert np.allclose(g_locked, np.delete(g_free, 2), atol=1e-12)
+    assert np.allclose(g_locked, np.delete(g_free, 2), rtol=0, atol=1e-12)  # N·m, up to 55
 
 
 def test_continuous_joints_are_one_angle_each_mapped_to_cos_sin():

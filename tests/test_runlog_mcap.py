@@ -188,7 +188,7 @@ def test_robot_description_and_tf_are_the_robot_for_foxglove(ur5_log):
         pin.framesForwardKinematics(model, data, robot.pinocchio_q(q[k]))
         for link in edges:
             assert np.allclose(pose(link).homogeneous, data.oMf[model.getFrameId(link, pin.BODY)].homogeneous,
-                               atol=1e-12), link
+                               rtol=0, atol=1e-12), link
 
 
 def test_rerun_mcap_convert_shows_the_transforms_and_named_controller_series(ur5_log, tmp_path):

@@ -56,14 +56,14 @@ def runs(robot, tmp_path_factory):
 
 
 def assert_same_summary(from_log: dict, printed: dict) -> None:
-    """Every ``sim --json`` field equal; numbers to 1e-12."""
+    """Every ``sim --json`` field equal; numbers to 1e-12 relative (RMS errors are ~1e-7 rad: no absolute floor)."""
     for key in SUMMARY_KEYS:
         logged, simulated = from_log[key], printed[key]
         if isinstance(simulated, list) and simulated and isinstance(simulated[0], float):
             assert len(logged) == len(simulated), key
-            assert all(math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12) for a, b in zip(logged, simulated)), key
+            assert all(math.isclose(a, b, rel_tol=1e-12, abs_tol=0) for a, b in zip(logged, simulated)), key
         elif isinstance(simulated, float):
-            assert math.isclose(logged, simulated, rel_tol=1e-12, abs_tol=1e-12), key
+            assert math.isclose(logged, simulated, rel_tol=1e-12, abs_tol=0), key
         else:
             assert logged == simulated, key
 

@@ -113,7 +113,7 @@ def test_robot_follows_q_and_ghost_follows_q_ref(paper):
         quaternions = np.array([row[0] for row in temporal_column(transforms, "Transform3D:quaternion")])
         angle = outcome.record.signals[signal][:, 1]  # joint2 turns about -y
         expected = np.stack([0 * angle, -np.sin(angle / 2), 0 * angle, np.cos(angle / 2)], axis=1)
-        assert np.allclose(quaternions, expected, atol=1e-6)
+        assert np.allclose(quaternions, expected, rtol=0, atol=1e-6)
         assert set(sum(temporal_column(transforms, "Transform3D:child_frame"), [])) == {child}
 
 

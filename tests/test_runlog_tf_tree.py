@@ -36,7 +36,7 @@ def test_quaternion_product_is_rotation_composition():
     rng = np.random.default_rng(0)
     p, q = (pin.Quaternion(*rng.normal(size=4)).normalized() for _ in range(2))
     product = quaternion_product(p.coeffs(), q.coeffs())
-    assert np.allclose(rotation(product), p.matrix() @ q.matrix(), atol=1e-14)
+    assert np.allclose(rotation(product), p.matrix() @ q.matrix(), rtol=0, atol=1e-14)
 
 
 @pytest.mark.parametrize("name", ["ur5", "panda", "kinova", "baxter_left_arm", "tree"])
@@ -47,13 +47,13 @@ def test_every_link_pose_equals_pinocchio_forward_kinematics(name, write_urdf):
     q = np.array([robot.sample_configuration(rng) for _ in range(4)])
     translations, rotations = tree.moving(q)
     assert translations.shape == (4, robot.dof, 3) and rotations.shape == (4, robot.dof, 4)
-    assert np.allclose(np.linalg.norm(rotations, axis=-1), 1.0, atol=1e-14)
+    assert np.allclose(np.linalg.norm(rotations, axis=-1), 1.0, rtol=0, atol=1e-14)
     model, data = robot.model, robot.model.createData()
     for k in range(4):
         pin.framesForwardKinematics(model, data, robot.pinocchio_q(q[k]))
         poses = link_poses(tree, translations[k], rotations[k])
         for link, pose in poses.items():
             expected = data.oMf[model.getFrameId(link, pin.BODY)]
-            assert np.allclose(pose.homogeneous, expected.homogeneous, atol=1e-12), (name, link)
+            assert np.allclose(pose.homogeneous, expected.homogeneous, rtol=0, atol=1e-12), (name, link)
     links = {*tree.static_children, *tree.children}
     assert len(links) == len(tree.static_children) + robot.dof  # each link has one parent edge
