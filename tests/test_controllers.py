@@ -50,7 +50,8 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     switch = np.clip(s / p["phi"], -1, 1) if np.all(p["phi"] > 0) else np.sign(s)
     reaching = p["epsilon"] / (1 + p["c"] * norm) * switch + (p["k"] + p["c"] * norm) * s
     varsigma, _, weights_next, omega = fdo_weights(p, kind, q, v, q_ref, v_ref, mu, weights)
-    feedforward, feedback = mass_matrix @ (a_ref - omega) + nle, -mass_matrix @ (equivalent + reaching)
+    # the model feedforward is kept whole; the law's feedback and the compensation −M0 Ω scale together
+    feedforward, feedback = mass_matrix @ a_ref + nle, -mass_matrix @ (equivalent + reaching + omega)
     tau_command = feedforward + feedback
     tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
     mu_next = fdo_mu_next(p, mu, varsigma, nominal_acceleration(robot, q, v, tau, friction), omega)

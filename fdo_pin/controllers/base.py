@@ -24,9 +24,10 @@ robot declares (URDF ``<dynamics>`` or sidecar: parameters ``friction_viscous``,
 (D7's v_s = 0.01 rad/s): known friction is fed forward along the planned motion, where the measured
 speed would make its sign chatter, and the observer estimates only what the model does not know.
 Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0 q̇ + G0 + D̂``, or
-nothing for PD) and a feedback part; the observer's estimate enters the feedforward as ``−M0 Ω``
-(eq. 22 torque form, D13, D20, D22). The torque is then limited **along the feedback's direction**
-(:func:`directional_saturation`), and the observer advances with that applied torque:
+nothing for PD) and a feedback part; the observer's compensation ``−M0 Ω`` (eq. 22 torque form,
+D13, D20, D22) joins the feedback: together they are the *correction*. The torque is then limited
+**along the correction's direction** (:func:`directional_saturation`: the model feedforward whole,
+the correction scaled as one vector), and the observer advances with that applied torque:
 ``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0 − D̂)``, so its estimate stays consistent under saturation.
 """
 
@@ -150,9 +151,12 @@ def directional_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX) ->
 
     Clipping each joint of ``M0 a`` separately bends the acceleration the arm gets away from the
     one the law asked for (M0 couples the joints): on Panda that turned a 0.1 rad start error
-    into divergence. Scaling the feedback as a whole keeps its direction; the feedforward (model
-    and disturbance compensation) is kept whole. Joint i allows ``λ ≤ (L_i − sgn(fb_i) ff_i)/|fb_i|``;
-    a joint whose feedforward alone exceeds its limit constrains nothing and is clipped.
+    into divergence. Scaling ``τ_fb`` (the law's feedback and the observer's compensation, see
+    :func:`build_step`) as a whole keeps its direction; the model feedforward is kept whole. With
+    the compensation kept whole instead, an estimate swinging with Coulomb friction (±2000 rad/s²
+    on Talos's wrist) held a 3 N·m joint in saturation and left the feedback no authority: 4 of 60
+    random Talos runs diverged, none now. Joint i allows ``λ ≤ (L_i − sgn(fb_i) ff_i)/|fb_i|``; a
+    joint whose feedforward alone exceeds its limit constrains nothing and is clipped.
     """
     allowed = ca.if_else(
         ca.logic_and(ca.fabs(feedforward) <= limit, feedback != 0),
@@ -244,14 +248,14 @@ def build_step(
     nonlinear_effects = rnea(tree, q, v, zeros) + friction  # C0 q̇ + G0 + D̂(q̇_ref)
     law_torque = law.torque(LawInputs(q, v, q_ref, v_ref, a_ref, q - q_ref, v - v_ref, mass_matrix,
                                       nonlinear_effects, gravity, tree, p))
-    feedforward, signals = law_torque.feedforward, dict(law_torque.signals)
+    feedforward, correction, signals = law_torque.feedforward, law_torque.feedback, dict(law_torque.signals)
     state_next = state
     if observer is not None:
         dt = p["control_period"]
         omega = observer.estimate(state, ObserverInputs(q, v, q_ref, v_ref, zeros, dt, p))
-        feedforward = feedforward - ca.mtimes(mass_matrix, omega)
-    tau_command = feedforward + law_torque.feedback
-    tau = directional_saturation(feedforward, law_torque.feedback, p["effort_limit"])
+        correction = correction - ca.mtimes(mass_matrix, omega)  # −M0 Ω (D13), scaled with the feedback
+    tau_command = feedforward + correction
+    tau = directional_saturation(feedforward, correction, p["effort_limit"])
     if observer is not None:
         nominal_acceleration = tree_solve(tree, mass_matrix, tau - nonlinear_effects)  # f0 + b0 u (eq. 4)
         state_next, observer_signals = observer.step(state, ObserverInputs(q, v, q_ref, v_ref, nominal_acceleration,
