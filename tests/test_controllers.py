@@ -66,6 +66,8 @@ def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scena
     values = controller_values(robot, controller, 1e-3)
     kind = controller.observer.rule_base.kind
     rng = np.random.default_rng(5)
+    # friction fed forward (neither arm declares any): D̂(q̇_ref) enters the torque and the observer's model
+    values["friction_viscous"], values["friction_coulomb"] = rng.uniform(0.1, 2.0, (2, robot.dof))
     n, rules = robot.dof, controller.observer.rule_base.rules
     for _ in range(5):
         q, v = robot.sample_configuration(rng), rng.normal(size=n)
@@ -99,8 +101,17 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     assert np.any(omega < 300.0) and np.any(omega == 300.0)
     assert np.allclose(values["k"], 0.5 * omega**2, atol=0)
     assert np.allclose(values["phi"], 2 * values["epsilon"] / omega**2, atol=0)  # φ down to 7e-4: no 1e-8 floor
-    assert np.allclose(values["friction_coulomb"], robot.coulomb_friction)  # the declared friction, fed forward
     assert controller.observer.rule_base.kind == "per-joint"
+
+
+def test_the_declared_friction_is_fed_forward_by_default_and_the_paper_arm_feeds_none():
+    xarm7 = load_robot("xarm7")  # declares 10 … 2 N·m·s/rad and 1 N·m on every joint (Panda declares none)
+    values = controller_values(xarm7, build_controller(xarm7, "fdo-ntsmc"), 1e-3)
+    assert values["friction_viscous"].tolist() == [10.0, 10.0, 5.0, 5.0, 5.0, 2.0, 2.0]
+    assert values["friction_coulomb"].tolist() == [1.0] * 7
+    paper = load_robot(PAPER_URDF)
+    values = controller_values(paper, build_controller(paper, "fdo-ntsmc"), 1e-3)
+    assert values["friction_viscous"].tolist() == [0.0, 0.0] and values["friction_coulomb"].tolist() == [0.0, 0.0]
 
 
 @pytest.mark.parametrize("name", ["fdo-ntsmc", "pd", "ndo-ntsmc", "computed-torque"])
