@@ -123,6 +123,13 @@ def command_table() -> list[dict]:
     return rows
 
 
+SPEEDUP_TARGET = 50  # native / pinocchio, issue 9
+
+
+def _verdict(value: float, target: float) -> str:
+    return "met" if value >= target else "NOT met"
+
+
 def main() -> None:
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     rows = plant_table()
@@ -131,9 +138,9 @@ def main() -> None:
     print_table(rows)
     for label, target in TARGETS.items():
         row = next(r for r in rows if r["robot"] == label)
-        ratio = float(row["native ×RT"])
-        print(f"- {label}: native {ratio:.0f}× real time (target ≥ {target:g}×: {'met' if ratio >= target else 'NOT met'}); "
-              f"{row['native / pinocchio speed']}× the pinocchio plant (target ≥ 50×)")
+        ratio, speedup = float(row["native ×RT"]), float(row["native / pinocchio speed"])
+        print(f"- {label}: native {ratio:.0f}× real time (target ≥ {target:g}×: {_verdict(ratio, target)}); "
+              f"{speedup:.0f}× the pinocchio plant (target ≥ {SPEEDUP_TARGET}×: {_verdict(speedup, SPEEDUP_TARGET)})")
     print()
     print("## `fdo-pin sim NAME --scenario stress --no-log`, wall time of the command (s)")
     print_table(command_table())
