@@ -79,3 +79,21 @@ def design_by_hand():
                        effort_limit=np.array([40.0, np.inf]), viscous_friction=np.array([0.5, 0.0]),
                        coulomb_friction=np.array([0.3, 0.1]), control_period=2e-3, position_low=np.array([-1.0, 0.2]),
                        position_high=np.array([1.0, 1.4]), speed_max=np.array([0.5, 0.05]))
+
+
+@pytest.fixture(scope="module")
+def paper_pd_log(tmp_path_factory) -> Path:
+    """A 2 s paper-arm PD run's MCAP (no .rrd; 8 chunks: the latched one, then 250 samples each),
+    one per test module, for tests that read, copy or damage a real log."""
+    import dataclasses
+
+    from fdo_pin.experiment import run
+    from fdo_pin.robot import load_robot
+    from fdo_pin.runlog import open_run_log
+    from fdo_pin.scenarios import make_scenario
+
+    robot = load_robot("paper_2dof")
+    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=2.0)
+    with open_run_log(tmp_path_factory.mktemp("log"), robot.name, "pd", rrd=False) as opened:
+        run(robot, "pd", scenario, sinks=opened.sinks)
+    return opened.mcap_path

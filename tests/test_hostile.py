@@ -8,7 +8,6 @@ tests mount a small tmpfs and skip, saying why, where that is not allowed.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import subprocess
@@ -30,7 +29,7 @@ from fdo_pin.runlog import log_files, mcap_log, open_run_log
 from fdo_pin.runlog.reader import read_run_log
 from fdo_pin.scenarios import make_scenario
 
-from conftest import PAPER_URDF, joint, link, robot_xml
+from conftest import joint, link, robot_xml
 from test_runlog_report import chunk_offsets, cut
 
 TWO_LINK = robot_xml(joint("j1", "base", "l1"), link("l1"), joint("j2", "l1", "l2", axis="0 1 0"), link("l2"))
@@ -60,13 +59,8 @@ def fdo_pin_process(*args: str, prelude: str = "", **kwargs) -> subprocess.Compl
 
 
 @pytest.fixture(scope="module")
-def log(tmp_path_factory) -> Path:
-    """A 2 s paper-arm PD run's MCAP (8 chunks: the latched one, then 250 samples each)."""
-    robot = load_robot("paper_2dof")
-    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=2.0)
-    with open_run_log(tmp_path_factory.mktemp("log"), robot.name, "pd", rrd=False) as opened:
-        run(robot, "pd", scenario, sinks=opened.sinks)
-    return opened.mcap_path
+def log(paper_pd_log) -> Path:
+    return paper_pd_log
 
 
 @pytest.fixture

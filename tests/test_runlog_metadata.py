@@ -25,7 +25,7 @@ from mcap.records import Metadata
 
 from fdo_pin.cli import main
 from fdo_pin.controllers import build_controller
-from fdo_pin.experiment import run, run_summary
+from fdo_pin.experiment import run_summary
 from fdo_pin.gains import controller_values
 from fdo_pin.output import plain
 from fdo_pin.robot import load_robot
@@ -46,13 +46,8 @@ def cli(capfd, *args: object) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def log(tmp_path_factory) -> Path:
-    """A 2 s paper-arm PD run's MCAP."""
-    robot = load_robot("paper_2dof")
-    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=2.0)
-    with open_run_log(tmp_path_factory.mktemp("log"), robot.name, "pd", rrd=False) as opened:
-        run(robot, "pd", scenario, sinks=opened.sinks)
-    return opened.mcap_path
+def log(paper_pd_log) -> Path:
+    return paper_pd_log
 
 
 def metadata_values(path: Path, name: str) -> dict[str, object]:
