@@ -34,8 +34,8 @@ from .codegen import write_casadi, c_identifier, controller_prefix, describe_gen
 from .compile import cache_key, cached_library, find_compiler
 from .controllers import Controller
 from .dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba
-from .plant import FRICTION_SCHEMES, SOLVER_CONSTANTS, RunInputs, Trace
 from .errors import FdoPinError
+from .plant import FRICTION_SCHEMES, SOLVER_CONSTANTS, RunInputs, Trace
 from .robot import Robot
 from .spatial import SX, Inertia
 
@@ -240,7 +240,6 @@ class NativeRun:
         """Run samples ``done .. end − 1``; ``(fault, detail)``, fault 0 if none (see native_loop.c)."""
         fault = self._library.run(self._struct, end)
         return fault, self._struct.fault_detail
-
 
 
 def _c_array(name: str, array, shape: tuple[int, ...]) -> np.ndarray:
