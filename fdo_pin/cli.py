@@ -295,12 +295,12 @@ def command_sim(args: argparse.Namespace) -> int:
         raise FdoPinError("--seed", f"draws the random scenario; {args.scenario!r} is fixed")
     robot = _load(args, args.target or str(DEFAULT_TARGET))
     scenario = make_scenario(robot, args.scenario, seed=0 if args.seed is None else args.seed)
-    settings = dict(config.scenario)
+    scenario = override_scenario(scenario, config.scenario, config.path)  # checked even where --duration wins
     if args.duration is not None:
-        settings["duration"] = args.duration
-    scenario = override_scenario(scenario, settings, config.path or "--duration")
+        scenario = override_scenario(scenario, {"duration": args.duration}, "--duration")
     runner = _Runner(args)
-    check_run_size(robot, scenario, config.path or "--duration", plant_friction_scheme(runner.plant))
+    size_source = "--duration" if args.duration is not None or config.path is None else config.path
+    check_run_size(robot, scenario, size_source, plant_friction_scheme(runner.plant))
     outcome = runner(robot, args.controller, scenario, config.controller, config.path or "config",
                      config.range_for(robot))
     emit(args.json, outcome.summary, lambda: _format_summary(outcome.summary))

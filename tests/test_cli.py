@@ -129,6 +129,7 @@ def test_sim_table_output(capfd):
         ([], "[controller]\nsigma = nan\n", "NaN"),
         ([], "[scenario]\ndt = 0\n", "dt must be positive"),
         ([], "[scenario]\nduration = nan\n", "finite number"),
+        (["--duration", "1"], "[scenario]\nduration = -2\n", "run.toml: scenario duration must be positive"),  # not hidden
         ([], "[controller]\nfoo = 1\n", "unknown parameter"),
         ([], "[plant]\nx = 1\n", "unknown section"),
         (["--backend", "gpu"], None, "unknown backend"),
