@@ -292,7 +292,7 @@ def _parse_urdf_xml(path: Path) -> ElementTree.Element:
         raise FdoPinError(path, "URDF has no <link> elements")
     if links > MAX_LINKS:
         raise FdoPinError(path, f"{links} links, more than the {MAX_LINKS} fdo-pin builds (Pinocchio's URDF builder "
-                                "takes time quadratic in the links: 40,000 take 34 s)")
+                                "takes time quadratic in the links: 40,000 take about 20 s)")
     return root
 
 
