@@ -447,3 +447,56 @@ def test_a_campaign_runs_on_the_configs_drive_with_gains_designed_for_it():
     assert row["status"] == "ok" and row["max_abs_error_after_1s"] == max(direct["max_abs_error_after_1s"])
     ideal = run_row(replace(spec, hardware={}), 0)
     assert ideal["max_abs_error_after_1s"] != row["max_abs_error_after_1s"]
+
+
+def test_runs_go_in_batches_of_one_spec_about_four_per_worker_and_at_most_32():
+    from fdo_pin.campaigns.cluster import batches
+
+    one, two = RunSpec(PAPER_SOURCE, "fdo-ntsmc"), RunSpec(PAPER_SOURCE, "pd")
+    # 20 runs on 2 workers: ceil(20 / (4 × 2)) = 3 per batch
+    assert batches([(one, seed) for seed in range(20)], 2) == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11],
+                                                               [12, 13, 14], [15, 16, 17], [18, 19]]
+    # a batch never mixes specs: 3 of one, 3 of the other, in task order
+    assert batches([(one, 0), (one, 1), (one, 2), (two, 0), (two, 1), (two, 2)], 1) == [[0, 1], [2], [3, 4], [5]]
+    assert [len(batch) for batch in batches([(one, seed) for seed in range(10_000)], 2)] == [32] * 312 + [16]
+    assert batches([(one, 0), (one, 1)], 8) == [[0], [1]]
+
+
+KILLING_RUN = """\
+import os
+
+if "FDO_PIN_TEST_KILL_SEED" in os.environ:  # the workers: the run of that seed kills its process
+    import fdo_pin.campaigns.work as work
+
+    _run_row, _seed = work.run_row, int(os.environ["FDO_PIN_TEST_KILL_SEED"])
+
+    def run_row(spec, seed):
+        if seed == _seed:
+            os._exit(1)
+        return _run_row(spec, seed)
+
+    run_row.__qualname__ = "run_row"
+    run_row.__module__ = "fdo_pin.campaigns.work"
+    work.run_row = run_row
+"""
+
+
+@pytest.mark.slow
+def test_a_run_that_kills_its_worker_fails_alone_and_its_batch_mates_come_back(tmp_path):
+    folder = tmp_path / "killing"
+    folder.mkdir()
+    (folder / "sitecustomize.py").write_text(KILLING_RUN)
+    # Dask gives a task up at the first death, and each worker holds only the task it runs (no bystander dies)
+    environment = {**os.environ, "FDO_PIN_TEST_KILL_SEED": "4", "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
+                   "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0",
+                   "PYTHONPATH": os.pathsep.join([str(folder), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    out = tmp_path / "rows.csv"
+    result = subprocess.run([sys.executable, "-m", "fdo_pin", "sweep", "paper_2dof", "--runs", "24", "--workers", "2",
+                             "--tolerance", "1", "--out", str(out), "--json"], capture_output=True, text=True,
+                            env=environment, timeout=SAFETY_TIMEOUT_S)
+    assert result.returncode == 1, result.stderr  # a run failed
+    rows = {int(row["seed"]): row for row in csv.DictReader(out.open())}
+    assert sorted(rows) == list(range(24))  # 24 runs in batches of 3: seed 4 shares its batch with 3 and 5
+    assert [seed for seed, row in rows.items() if row["status"] != "ok"] == [4]
+    assert rows[4]["message"].startswith("task lost: KilledWorker")
+    assert json.loads(result.stdout)["controllers"][0]["failed"] == 1

@@ -7,14 +7,17 @@
   else: the robot travels with the task, :class:`~fdo_pin.campaigns.work.RobotSource`). Every
   scheduler problem is one line within a bounded time: unreachable, silent
   (:data:`CONNECT_TIMEOUT_S`), no worker (:data:`WORKER_WAIT_S`), or lost mid-campaign.
-* :func:`run_rows`: one Dask task per run; each spec is scattered to every worker once and tasks
-  carry only their seed. Failure semantics:
+* :func:`run_rows`: runs in batches of seeds, one Dask task each (:func:`batches`) carrying its
+  spec (a few kB; never scattered data, which is lost with the last worker holding it); a worker
+  publishes each row as it finishes, so rows arrive one by one. Failure semantics:
 
-  - a lost worker costs only the tasks it held: the scheduler reschedules them on the others
-    (``distributed.scheduler.allowed-failures`` times, default 3), and their rows come back;
+  - a lost worker costs only the batches it held: the scheduler reschedules them on the others
+    (``distributed.scheduler.allowed-failures`` times, default 3), and their rows come back (a row
+    that arrived before its worker died is kept, never handed over twice);
   - a run that raises is a row with ``status = "failed"``, its seed and its message
-    (:func:`~fdo_pin.campaigns.work.run_row`); a task Dask itself gives up on (a worker killed by
-    the same task more than allowed) is recorded the same way, never dropped;
+    (:func:`~fdo_pin.campaigns.work.run_row`); a batch Dask itself gives up on (a worker killed by
+    the same task more than allowed) is split into one task per run left, and a single run Dask
+    gives up on is recorded the same way, never dropped;
   - Ctrl-C (or SIGTERM, :func:`interruptible`) cancels what is left, and so does a scheduler lost
     for :data:`CONNECT_TIMEOUT_S` or left without workers for :data:`WORKER_WAIT_S`; the rows
     finished so far have already been handed to ``on_row``.
@@ -24,20 +27,25 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
+import queue
 import signal
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from urllib.parse import urlsplit
 
 from ..errors import FdoPinError
-from .work import RunSpec, failed_row, run_row
+from .work import RunSpec, failed_row, run_batch
 
 CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer within this is refused (and one lost for this long)
 WORKER_WAIT_S = 30.0  # a scheduler without a worker for this long: refused at the start, a stop later
 POLL_S = 0.5  # how often run_rows looks at the scheduler while no row arrives
+MAX_BATCH = 32  # runs per Dask task at most (:func:`batches`)
+BATCHES_PER_WORKER = 4  # batches per worker at least, while that keeps one run per batch or more
 INTERRUPTED = "interrupted"  # run_rows' stop reason for Ctrl-C or SIGTERM
 LOST_SCHEDULER = "lost the connection to the Dask scheduler"
 INSTALL_HINT = "pip install 'fdo-pin[campaigns]' (from a source tree: pip install -e '.[campaigns]')"
@@ -216,27 +224,56 @@ def worker_count(client) -> int:
     return len(client.scheduler_info()["workers"])
 
 
+def batches(tasks: Sequence[tuple[RunSpec, int]], workers: int) -> list[list[int]]:
+    """The task indexes of ``tasks`` grouped into batches: consecutive tasks of one spec, at most
+    :data:`MAX_BATCH` each and about :data:`BATCHES_PER_WORKER` batches per worker, so that every
+    worker stays busy to the end while the scheduler handles far fewer tasks than runs."""
+    size = max(1, min(MAX_BATCH, math.ceil(len(tasks) / (BATCHES_PER_WORKER * max(1, workers)))))
+    groups: list[list[int]] = []
+    for index, (spec, _) in enumerate(tasks):
+        if groups and len(groups[-1]) < size and tasks[groups[-1][0]][0] is spec:
+            groups[-1].append(index)
+        else:
+            groups.append([index])
+    return groups
+
+
 def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int, dict], None],
              label: str) -> str | None:
     """Run every ``(spec, seed)`` of ``tasks`` on the cluster and hand each row to
-    ``on_row(task index, row)`` as it arrives (in completion order), with a progress bar on stderr
-    when it is a terminal. Returns why it stopped before every row came back (:data:`INTERRUPTED`
-    for Ctrl-C or SIGTERM, else one line about the scheduler; the rows handed over so far are all
-    there is), or None."""
+    ``on_row(task index, row)`` once, as it arrives (in completion order), with a progress bar on
+    stderr when it is a terminal. Runs go in :func:`batches`; each row is published by the worker as
+    it finishes (:func:`~fdo_pin.campaigns.work.run_batch`) and comes back again with its batch's
+    result, whichever is first counts. A batch Dask gives up on is split into one task per run not
+    yet handed over, so that only the run that kills its worker becomes a failed row. Returns why it
+    stopped before every row came back (:data:`INTERRUPTED` for Ctrl-C or SIGTERM, else one line
+    about the scheduler; the rows handed over so far are all there is), or None."""
     from distributed import wait
     from tqdm import tqdm
 
-    specs: dict[int, object] = {}
+    topic = f"fdo-pin-rows-{uuid.uuid4().hex}"
+    arrived: queue.SimpleQueue = queue.SimpleQueue()
     futures: dict = {}
+    handed: set[int] = set()
     try:
-        for spec, _ in tasks:
-            if id(spec) not in specs:
-                specs[id(spec)] = client.scatter(spec, broadcast=True, hash=False)
-        futures = {client.submit(run_row, specs[id(spec)], seed, pure=False): index
-                   for index, (spec, seed) in enumerate(tasks)}
-        pending = set(futures)
-        with tqdm(total=len(futures), desc=label, unit="run", file=sys.stderr, disable=not sys.stderr.isatty(),
+        client.subscribe_topic(topic, lambda event: arrived.put(event[1]))
+
+        def submit(indexes: list[int]):
+            future = client.submit(run_batch, tasks[indexes[0]][0], [tasks[i][1] for i in indexes], indexes, topic,
+                                   pure=False)
+            futures[future] = indexes
+            return future
+
+        pending = {submit(indexes) for indexes in batches(tasks, worker_count(client))}
+        with tqdm(total=len(tasks), desc=label, unit="run", file=sys.stderr, disable=not sys.stderr.isatty(),
                   leave=False) as bar:
+
+            def hand(index: int, row: dict) -> None:
+                if index not in handed:
+                    handed.add(index)
+                    on_row(index, row)
+                    bar.update()
+
             health = _Health(client)
             while pending:
                 try:
@@ -246,19 +283,30 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
                 except Exception:  # every future cancelled: the client lost its scheduler
                     _cancel(client, pending)
                     return LOST_SCHEDULER
+                before = len(handed)
+                with contextlib.suppress(queue.Empty):
+                    while True:
+                        index, row = arrived.get_nowait()
+                        hand(index, row)
                 for future in done:
-                    index = futures[future]
+                    indexes = futures.pop(future)
                     if future.cancelled():  # by the client itself, when it lost its scheduler
                         _cancel(client, pending)
                         return LOST_SCHEDULER
                     try:
-                        row = future.result()
+                        rows = future.result()
                     except Exception as error:  # Dask gave the task up (KilledWorker, a lost connection)
-                        row = failed_row(*tasks[index], f"task lost: {type(error).__name__}: {error}")
+                        left = [index for index in indexes if index not in handed]
+                        if len(left) > 1:
+                            pending |= {submit([index]) for index in left}
+                        else:
+                            for index in left:
+                                hand(index, failed_row(*tasks[index], f"task lost: {type(error).__name__}: {error}"))
+                    else:
+                        for index, row in zip(indexes, rows):
+                            hand(index, row)
                     future.release()
-                    on_row(index, row)
-                    bar.update()
-                problem = health.problem(bool(done))
+                problem = health.problem(len(handed) > before)
                 if problem:
                     _cancel(client, pending)
                     return problem
@@ -267,6 +315,9 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
         return INTERRUPTED
     except (OSError, TimeoutError) as error:  # the scheduler went while submitting
         return f"{LOST_SCHEDULER} ({type(error).__name__})"
+    finally:
+        with contextlib.suppress(Exception):
+            client.unsubscribe_topic(topic)
     return None
 
 

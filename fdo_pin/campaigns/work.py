@@ -5,7 +5,9 @@ URDF given by path as its own bytes and its sidecar's, so a worker needs no shar
 controller's name; the ``[controller]`` gain table; the scenario) and an integer seed. It returns
 :func:`run_row`'s dict of :data:`ROW_COLUMNS`: the seed, what the random scenario drew, and the
 worst-joint figures of the run. A worker process loads the robot, builds the controller and loads
-its compiled native loop once (:func:`prepared`), however many runs it is given.
+its compiled native loop once (:func:`prepared`), however many runs it is given. Runs travel in
+batches (:func:`run_batch`): one task runs several seeds and publishes each row as it finishes, so a
+batch costs the scheduler one task while its rows still arrive one by one.
 
 Figures of a row (worst joint = the largest over the joints):
 
@@ -32,7 +34,7 @@ import hashlib
 import math
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -141,12 +143,8 @@ def build_scenario(spec: RunSpec, robot: Robot, seed: int):
 
 
 def _worker_address() -> str:
-    try:
-        from distributed import get_worker
-
-        return get_worker().address
-    except (ImportError, ValueError):  # not inside a Dask worker
-        return "local"
+    worker = _current_worker()
+    return "local" if worker is None else worker.address
 
 
 def figures(robot: Robot, summary: Mapping) -> dict[str, float]:
@@ -224,3 +222,26 @@ def run_row(spec: RunSpec, seed: int) -> dict:
         row.update(status=FAILED, message=f"{type(error).__name__}: {error}")
     row["wall_time_s"] = time.perf_counter() - started
     return row
+
+
+def run_batch(spec: RunSpec, seeds: Sequence[int], indexes: Sequence[int], topic: str | None) -> list[dict]:
+    """:func:`run_row` for each seed of ``seeds``, in order; each row is also published as it
+    finishes, ``[index, row]`` on the Dask event ``topic`` (when run by a worker and ``topic`` is
+    given), so the client has it before the batch ends. Returns the rows."""
+    worker = _current_worker() if topic is not None else None
+    rows = []
+    for index, seed in zip(indexes, seeds):
+        row = run_row(spec, seed)
+        if worker is not None:
+            worker.log_event(topic, [int(index), row])
+        rows.append(row)
+    return rows
+
+
+def _current_worker():
+    try:
+        from distributed import get_worker
+
+        return get_worker()
+    except (ImportError, ValueError):  # not inside a Dask worker
+        return None
