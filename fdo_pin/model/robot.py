@@ -32,6 +32,7 @@ and a gripper's mimic joints are accepted, each with a note, because real URDFs 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import numbers
 import os
@@ -113,14 +114,22 @@ class Robot:
     def pinocchio_q(self, q: np.ndarray) -> np.ndarray:
         """Map fdo-pin coordinates (n,) to Pinocchio's configuration (nq,): θ -> (cos θ, sin θ)."""
         q = np.asarray(q, dtype=float)
+        plain, circle, plain_at, cos_at = self._configuration_layout
         out = np.empty(self.model.nq)
-        for i, joint in enumerate(self.model.joints[1:]):
-            if joint.nq == 2:
-                out[joint.idx_q] = math.cos(q[i])
-                out[joint.idx_q + 1] = math.sin(q[i])
-            else:
-                out[joint.idx_q] = q[i]
+        out[plain_at] = q[plain]
+        out[cos_at] = np.cos(q[circle])
+        out[cos_at + 1] = np.sin(q[circle])
         return out
+
+    @functools.cached_property
+    def _configuration_layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Where each coordinate goes in Pinocchio's configuration: the coordinates with one entry
+        and their indexes there, and the unbounded revolute ones with the index of their cos θ."""
+        joints = list(self.model.joints)[1:]  # each access to model.joints copies the joints
+        plain = [i for i, joint in enumerate(joints) if joint.nq == 1]
+        circle = [i for i, joint in enumerate(joints) if joint.nq == 2]
+        return (np.array(plain, dtype=int), np.array(circle, dtype=int),
+                np.array([joints[i].idx_q for i in plain], dtype=int), np.array([joints[i].idx_q for i in circle], dtype=int))
 
     def position_range(self) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` position limits (rad or m), ±π where a joint is unbounded."""
@@ -133,8 +142,10 @@ class Robot:
 
     def mass_matrix(self, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
         """M(q) (kg·m²), symmetric: Pinocchio's CRBA fills the upper triangle only."""
-        upper = pin.crba(self.model, data or self.model.createData(), self.pinocchio_q(q))
-        return np.triu(upper) + np.triu(upper, 1).T
+        mass = np.array(pin.crba(self.model, data or self.model.createData(), self.pinocchio_q(q)))
+        below = np.tril_indices(self.dof, -1)
+        mass[below] = mass.T[below]
+        return mass
 
 
 def require_robot(robot: object) -> Robot:
