@@ -434,3 +434,102 @@ def test_force_writes_into_a_non_empty_folder(tmp_path, capfd):
     assert main(["codegen", str(PAPER_URDF), "-o", str(out), "--force"]) == 0
     capfd.readouterr()
     assert (out / "keep.txt").read_text() == "mine" and (out / "Makefile").is_file()
+
+
+SOFT_START_DRIVER = r"""
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+#include <vector>
+#include "PREFIX_controller.hpp"
+
+using Controller = fdo_pin::CLASS;
+
+int main() {
+  std::size_t steps = 0;
+  double duration = 0.0;
+  std::cin >> steps >> duration;
+  std::vector<double> states(2 * Controller::dof), efforts(Controller::dof, 777.0);
+  std::vector<Controller::StateInterface> state_list;
+  std::vector<Controller::CommandInterface> command_list;
+  for (std::size_t i = 0; i < Controller::dof; ++i) {
+    state_list.push_back({Controller::state_interfaces[2 * i], &states[2 * i]});
+    state_list.push_back({Controller::state_interfaces[2 * i + 1], &states[2 * i + 1]});
+    command_list.push_back({Controller::command_interfaces[i], &efforts[i]});
+  }
+  Controller controller;
+  controller.on_configure();
+  std::printf("refused %d %d %d\n", controller.soft_start(0.0), controller.soft_start(std::nan("")),
+              controller.soft_start(INFINITY));
+  const double period = UPPER_DESIGN_CONTROL_PERIOD_S;
+  for (std::size_t k = 0; k < steps; ++k) {
+    for (double& value : states) std::cin >> value;
+    Controller::Joints reference[3];
+    for (auto& block : reference)
+      for (double& value : block) std::cin >> value;
+    if (!std::cin) return 4;
+    if (k == 0) {
+      std::printf("activate %d\n", controller.on_activate(state_list, command_list));
+      std::printf("armed %d\n", controller.soft_start(duration));
+    }
+    controller.set_reference(reference[0], reference[1], reference[2]);
+    std::printf("step %d", controller.update(10.0 + k * period, period));
+    for (double effort : efforts) std::printf(" %.17g", effort);
+    std::printf("\n");
+  }
+  return 0;
+}
+"""
+
+
+def test_the_cxx_soft_start_blends_from_the_measured_state_as_the_simulator_does(ur5_made, tmp_path):
+    """``soft_start(T)`` after activation: the efforts equal the CasADi step's on the reference plus
+    :func:`fdo_pin.sim.trajectories.soft_start`'s offsets (from the state measured at the first
+    update, time counted from it), the first at zero tracking error; after T the task's own
+    reference; a duration not positive and finite is refused."""
+    if shutil.which("g++") is None:
+        pytest.skip("g++ is not installed")
+    from fdo_pin.control.design import command_delay
+    from fdo_pin.model.hardware import parse_hardware
+    from fdo_pin.sim.trajectories import soft_start
+
+    robot = load_robot("ur5")
+    prefix = controller_prefix(robot, "fdo-ntsmc")
+    driver, program = tmp_path / "soft.cpp", tmp_path / "soft"
+    driver.write_text(SOFT_START_DRIVER.replace("PREFIX", prefix).replace("CLASS", cxx_class_name(prefix))
+                      .replace("UPPER", prefix.upper()))
+    subprocess.run(["g++", "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{ur5_made}", str(driver),
+                    str(ur5_made / "libur5_fdo_pin.a"), "-o", str(program), "-lm"], check=True, capture_output=True)
+
+    dt = make_scenario(robot, "paper").dt
+    n, steps, duration, rng = robot.dof, 80, 0.05, np.random.default_rng(3)
+    t = np.arange(steps)[:, None] * dt
+    q_ref = robot.sample_configuration(rng) + 0.3 * np.sin(2.0 * t)  # the task starts 0.1-0.2 rad away
+    v_ref, a_ref = np.repeat(0.6 * np.cos(2.0 * t), n, 1), np.repeat(-1.2 * np.sin(2.0 * t), n, 1)
+    q = q_ref + rng.uniform(0.1, 0.2, n) + rng.normal(0, 1e-3, q_ref.shape)
+    v = v_ref + rng.normal(0, 0.05, v_ref.shape)
+    lines = [f"{steps} {duration!r}"]
+    for k in range(steps):
+        lines.append(" ".join(repr(float(x)) for x in np.column_stack([q[k], v[k]]).ravel()))
+        lines.append(" ".join(repr(float(x)) for block in (q_ref, v_ref, a_ref) for x in block[k]))
+    result = subprocess.run([str(program)], input="\n".join(lines), capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    by_tag = {}
+    for row in (line.split(" ") for line in result.stdout.splitlines()):
+        by_tag.setdefault(row[0], []).append(row[1:])
+    assert by_tag["refused"] == [[str(STATUS_BAD_INPUT)] * 3] and by_tag["activate"] == by_tag["armed"] == [["0"]]
+
+    drive = parse_hardware({"latency_s": 0.002, "velocity": "difference", "encoder_bits": 16}, "drive")  # UR5_DRIVE
+    controller = build_controller(robot, "fdo-ntsmc", command_delay=command_delay(robot, dt, drive))
+    params = controller.layout.pack(controller_values(robot, controller, dt, hardware=drive))
+    since_start = (10.0 + np.arange(steps) * dt) - 10.0  # the driver's update times, counted from the first
+    offset_q, offset_v, offset_a = soft_start(since_start, q[0] - q_ref[0], v[0] - v_ref[0], duration)
+    assert np.abs(offset_q[0]).min() > 0.09 and not offset_q[-1].any()  # a real blend, done by 80 ms
+    state = np.asarray(controller.initial(v[0], params)[0]).ravel()
+    for k, (code, *efforts) in enumerate(by_tag["step"]):
+        tau, state, *_ = (np.asarray(x).ravel() for x in controller.step(
+            q[k], v[k], q_ref[k] + offset_q[k], v_ref[k] + offset_v[k], a_ref[k] + offset_a[k], state, params))
+        assert code == "0" and np.allclose([float(x) for x in efforts], tau, rtol=1e-12, atol=1e-12), k
+        if k == 0:  # no tracking error on the first command
+            at_rest = controller.step(q[0], v[0], q[0], v[0], a_ref[0], controller.initial(v[0], params)[0], params)[0]
+            assert np.allclose(tau, np.asarray(at_rest).ravel(), rtol=1e-12, atol=1e-12)
