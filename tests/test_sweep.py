@@ -500,3 +500,24 @@ def test_a_run_that_kills_its_worker_fails_alone_and_its_batch_mates_come_back(t
     assert [seed for seed, row in rows.items() if row["status"] != "ok"] == [4]
     assert rows[4]["message"].startswith("task lost: KilledWorker")
     assert json.loads(result.stdout)["controllers"][0]["failed"] == 1
+
+
+def test_a_batch_designs_the_gains_once_and_its_rows_are_the_runs_alone(monkeypatch):
+    import fdo_pin.campaigns.work as work
+    import fdo_pin.control.gains as gains
+
+    spec = RunSpec(PAPER_SOURCE, "fdo-ntsmc", scenario_settings={"duration": 1.5})
+    work._DESIGNS.clear()
+    alone = []
+    for seed in (3, 4, 5):
+        work._DESIGNS.clear()
+        alone.append(run_row(spec, seed))
+    work._DESIGNS.clear()
+    designs = []
+    design = gains.controller_values
+    monkeypatch.setattr(gains, "controller_values", lambda *args: designs.append(args) or design(*args))
+    batch = work.run_batch(spec, [3, 4, 5], [0, 1, 2], None)
+    assert len(designs) == 1  # three runs, one design
+    figures = [*work.DRAWN_COLUMNS, *work.FIGURE_COLUMNS, "seed", "status"]
+    assert [[row[key] for key in figures] for row in batch] == [[row[key] for key in figures] for row in alone]
+    assert len({row["max_abs_error_after_1s"] for row in batch}) == 3  # three different runs

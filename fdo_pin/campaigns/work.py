@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import hashlib
 import math
+import pickle
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -194,7 +195,7 @@ def failed_row(spec: RunSpec, seed: int, message: str) -> dict:
 def run_row(spec: RunSpec, seed: int) -> dict:
     """Run ``spec`` with ``seed`` and return its row (:data:`ROW_COLUMNS`); never raises for a run
     that fails (module docstring): the failure is the row."""
-    from ..control.design import command_delay, operating_range
+    from ..control.design import command_delay
     from ..experiment import run
     from ..sim.simulate import RunStopped
 
@@ -209,9 +210,9 @@ def run_row(spec: RunSpec, seed: int) -> dict:
             robot, controller, step, backend = prepared(spec.robot, spec.controller, spec.rule_base, spec.plant,
                                                         spec.backend, delay)
         row.update({key: scenario.notes.get("drawn", {}).get(key, math.nan) for key in DRAWN_COLUMNS})
-        outcome = run(robot, spec.controller, scenario, spec.overrides, spec.source, step_function=step,
-                      backend=backend, controller=controller,
-                      where=operating_range(robot, spec.operating_range, spec.source), plant=spec.plant)
+        values = _designed(spec, robot, controller, scenario)
+        outcome = run(robot, spec.controller, scenario, step_function=step, backend=backend, controller=controller,
+                      plant=spec.plant, values=values)
         row.update(figures(robot, outcome.summary))
         reason = failure(row)
         if reason:
@@ -222,6 +223,27 @@ def run_row(spec: RunSpec, seed: int) -> dict:
         row.update(status=FAILED, message=f"{type(error).__name__}: {error}")
     row["wall_time_s"] = time.perf_counter() - started
     return row
+
+
+_DESIGNS: dict[tuple, dict] = {}  # per worker process: the gains of each (spec, controller, period, drive)
+
+
+def _designed(spec: RunSpec, robot: Robot, controller, scenario) -> dict:
+    """The gains of ``spec``'s runs (:func:`fdo_pin.control.gains.controller_values`: its
+    ``[controller]`` table over the defaults designed for the scenario's period and drive over the
+    spec's operating range), computed once per worker for every run that shares them: a random
+    scenario draws the plant, never the period or the drive."""
+    from ..control.design import operating_range
+    from ..control.gains import controller_values
+
+    key = (pickle.dumps(spec), scenario.dt, scenario.hardware)  # they decide the controller too
+    if key not in _DESIGNS:
+        if len(_DESIGNS) >= 64:
+            _DESIGNS.clear()
+        _DESIGNS[key] = controller_values(robot, controller, scenario.dt, spec.overrides, spec.source,
+                                          operating_range(robot, spec.operating_range, spec.source),
+                                          scenario.hardware)
+    return dict(_DESIGNS[key])
 
 
 def run_batch(spec: RunSpec, seeds: Sequence[int], indexes: Sequence[int], topic: str | None) -> list[dict]:
