@@ -30,7 +30,7 @@
 #include "native_glue.h"
 
 #define N FDO_N
-/* NEWTON_*, LINE_SEARCH_HALVINGS, MIN_NEWTON_FRACTION, SCALAR_*, IMEX_GAMMA: fdo_pin.sim.plant's constants,
+/* NEWTON_*, LINE_SEARCH_HALVINGS, MIN_NEWTON_FRACTION, MAJORIZED_EXTRAPOLATIONS, IMEX_GAMMA: fdo_pin.sim.plant's constants,
  * written into native_glue.h so that the two loops cannot drift apart */
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
@@ -177,27 +177,34 @@ static double friction_potential(const friction_law *r, const double *M, const d
   return total;
 }
 
-/* One nonlinear Gauss-Seidel sweep on the potential: each x_i in turn becomes the root of the scalar,
- * increasing g(y) = M_ii (y - c) + h (eta y + mu tanh(y / v_s)) with the others fixed, by Newton kept
- * inside the bracket [(M_ii c - h mu), (M_ii c + h mu)] / (M_ii + h eta) (bisection where it would leave). */
-static void gauss_seidel_sweep(const friction_law *r, const double *M, const double *v, double *x, double h) {
+/* A majorize-minimize step on the potential from x (fdo_pin.sim.plant._majorized_step): the minimiser m of
+ * the quadratic majorizer with curvatures w_i = eta_i + mu_i tanh(x_i / v_s) / x_i, (M + h diag(w)) m = M v,
+ * then x + 2^k (m - x) while the potential falls; x becomes the best point. Returns 0 if the potential
+ * did not fall below its value at x in floating point (x is then the minimiser to its rounding; x kept). */
+static int majorized_step(const friction_law *r, const double *M, const double *v, double *x, double h) {
+  double J[N * N], minimiser[N], trial[N];
+  memcpy(J, M, sizeof J);
   for (int i = 0; i < N; ++i) {
-    double a = M[i * N + i], eta = r->viscous[i], mu = r->coulomb[i], coupling = 0.0;
-    for (int j = 0; j < N; ++j) if (j != i) coupling += M[i * N + j] * (x[j] - v[j]);
-    double c = v[i] - coupling / a;
-    double lo = (a * c - h * mu) / (a + h * eta), hi = (a * c + h * mu) / (a + h * eta);
-    double y = fmin(fmax(x[i], lo), hi);
-    for (int k = 0; k < SCALAR_MAX_ITERATIONS && hi - lo > SCALAR_TOLERANCE; ++k) {
-      double t = tanh(y / r->smoothing), g = a * (y - c) + h * (eta * y + mu * t);
-      if (g == 0.0) break;
-      if (g > 0.0) hi = y; else lo = y;
-      double next = y - g / (a + h * (eta + mu / r->smoothing * (1.0 - t * t)));
-      if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
-      if (fabs(next - y) <= SCALAR_TOLERANCE) { y = next; break; }
-      y = next;
-    }
-    x[i] = y;
+    double y = x[i] / r->smoothing, ratio = y != 0.0 ? tanh(y) / y : 1.0, s = 0.0;
+    J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * ratio);
+    for (int j = 0; j < N; ++j) s += M[i * N + j] * v[j];
+    minimiser[i] = s;
   }
+  spd_solve(J, minimiser);
+  double value = friction_potential(r, M, v, minimiser, h), factor = 2.0;
+  double start = friction_potential(r, M, v, x, h);
+  double best[N];
+  memcpy(best, minimiser, sizeof best);
+  for (int k = 1; k <= MAJORIZED_EXTRAPOLATIONS; ++k, factor *= 2.0) {
+    for (int i = 0; i < N; ++i) trial[i] = x[i] + factor * (minimiser[i] - x[i]);
+    double trial_value = friction_potential(r, M, v, trial, h);
+    if (!(trial_value < value)) break;
+    value = trial_value;
+    memcpy(best, trial, sizeof best);
+  }
+  if (!(value < start)) return 0;
+  memcpy(x, best, sizeof best);
+  return 1;
 }
 
 /* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction). */
@@ -207,7 +214,9 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
     double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
     x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
   }
-  double norm = friction_residual(r, M, v, x, h, residual, t);
+  double norm = friction_residual(r, M, v, x, h, residual, t), tolerance = 0.0;
+  for (int i = 0; i < N; ++i) tolerance = fmax(tolerance, fabs(v[i]));
+  tolerance = NEWTON_TOLERANCE * fmax(1.0, tolerance);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
     memcpy(J, M, sizeof J);
     for (int i = 0; i < N; ++i) {
@@ -221,7 +230,7 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
       largest = fmax(largest, fabs(step[i]));
       slope += residual[i] * step[i];
     }
-    if (largest <= NEWTON_TOLERANCE) { /* converged: take the step (a line search would only see rounding) */
+    if (largest <= tolerance) { /* converged: take the step (a line search would only see rounding) */
       for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
       return 0;
     }
@@ -234,8 +243,8 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
               : trial_norm <= (1.0 - 1e-4 * alpha) * norm) break;
       alpha *= 0.5;
     }
-    if (alpha < MIN_NEWTON_FRACTION) { /* the linearization is poor (saturated tanh): a sweep descends instead */
-      gauss_seidel_sweep(r, M, v, x, h);
+    if (alpha < MIN_NEWTON_FRACTION) { /* the linearization is poor (saturated tanh): a majorized step descends */
+      if (!majorized_step(r, M, v, x, h)) { memcpy(v, x, sizeof x); return 0; } /* x: the minimiser to rounding */
       norm = friction_residual(r, M, v, x, h, residual, t);
       continue;
     }

@@ -59,6 +59,33 @@ def test_implicit_friction_solves_the_backward_euler_equation_from_far_away():
     assert implicit_friction(np.eye(1), np.zeros(1), h, Friction(np.ones(1), np.ones(1)))[0] == 0.0
 
 
+def test_implicit_friction_converges_where_a_heavy_mode_couples_a_light_one(monkeypatch):
+    """M = R diag(1, 10⁻⁴) Rᵀ, R a 45° rotation (cond 10⁴, a heavy mode and a light one sharing both
+    joints), moving along the light mode with v_s = 1 mm/s: each Newton step crosses a saturated tanh
+    into stiction and its line search cuts it to nothing (a Gauss–Seidel sweep there stalled for 60
+    iterations), so the solve takes majorized steps. F is strongly monotone with modulus λ_min(M), so
+    ``‖x − x*‖ ≤ ‖F(x)‖ / λ_min(M)`` bounds the error whatever the method. Velocities of 10⁹ rad/s
+    converge too (the step tolerance is relative to ‖v‖∞ there, above rounding)."""
+    from fdo_pin.sim import plant
+
+    rotation = np.sqrt(0.5) * np.array([[1.0, -1.0], [1.0, 1.0]])
+    mass_matrix = rotation @ np.diag([1.0, 1e-4]) @ rotation.T
+    friction = Friction(np.zeros(2), np.ones(2), 1e-3)
+    original, majorized = plant._majorized_step, []
+
+    def counted(*args):
+        majorized.append(args)
+        return original(*args)
+
+    monkeypatch.setattr(plant, "_majorized_step", counted)
+    for v, h in ((np.array([1.0, -1.0]), 5e-4), (np.array([1.0, -0.9]), 1e-4), (np.array([3e9, 1e9]), 1e-3)):
+        x = implicit_friction(mass_matrix, v, h, friction)
+        residual = mass_matrix @ (x - v) + h * friction.torque(x)
+        assert np.linalg.norm(residual) / 1e-4 <= 1e-12 * max(1.0, np.abs(v).max()), (v, x)
+    assert majorized  # the edge was reached
+    assert np.abs(implicit_friction(mass_matrix, np.array([1.0, -1.0]), 5e-4, friction)).max() < 3e-4  # nearly stuck
+
+
 def test_external_table_sums_steps_and_square_waves():
     step = Step(np.array([5.0, 0.0]), start=0.3, duration=0.5)
     wave = SquareWave(np.array([0.0, 2.0]), period=0.4, duty=0.5, start=0.1)
