@@ -10,6 +10,11 @@ Run: ``python benchmarks/simulate.py`` (``pip install -e '.[test]'`` brings MuJo
    difference over every reported figure and joint, native vs pinocchio (same scheme and substeps)
    and native vs mujoco (native rerun with the explicit scheme). A plant that would take minutes
    runs a cut-down duration, stated in the table.
+   Beside it, MuJoCo's bare engine: one open-loop ``mj_step`` of its ``implicitfast`` integrator
+   with the step = the control period, on the same true model (:func:`fdo_pin.sim.mujoco_plant.mujoco_model`,
+   no passive-force callback, no controller), timed interleaved with the native runs (median of 3
+   batches of :data:`ENGINE_STEPS` steps, restarted from rest every second of simulated time so the
+   falling arm stays finite), and the ratio native closed-loop period / engine step.
 2. ``fdo-pin sim NAME --scenario stress --no-log`` for every robot of ``fdo-pin robots`` (and the
    Allegro hand, given as a path), wall time of the whole command: with the cache warm, and cold
    (an empty ``XDG_CACHE_HOME``, so the native library is generated and compiled).
@@ -46,6 +51,33 @@ CASES = (
     ("allegro", str(ALLEGRO), "stress", "fdo-ntsmc", 1.2, 0.0),  # 0: not run (MuJoCo's RK4 would need 10⁶ substeps)
 )
 TARGETS = {"ur5": 300.0, "panda": 300.0, "paper_2dof": 1000.0}
+ENGINE_STEPS = 5000  # mj_step calls per timed batch
+
+
+def _engine_seconds(model, data, steps: int) -> float:
+    """Wall time of one bare ``mj_step`` (s), over ``steps`` steps restarted from rest every simulated second."""
+    import mujoco
+
+    chunk = max(1, round(1.0 / model.opt.timestep))
+    started, done = time.perf_counter(), 0
+    while done < steps:
+        mujoco.mj_resetData(model, data)
+        count = min(chunk, steps - done)
+        mujoco.mj_step(model, data, nstep=count)
+        done += count
+    return (time.perf_counter() - started) / steps
+
+
+def _engine(robot, scenario):
+    """MuJoCo's model of the scenario's true robot, ``implicitfast`` with the step = the control period."""
+    import mujoco
+
+    from fdo_pin.sim.mujoco_plant import mujoco_model
+
+    model = mujoco_model(scenario.mismatch.apply(robot))
+    model.opt.timestep = scenario.dt
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    return model, mujoco.MjData(model)
 
 
 def _timed(robot, controller, scenario, **options):
@@ -65,11 +97,16 @@ def plant_table() -> list[dict]:
         scenario = make_scenario(robot, scenario_name)
         step = compiled_controller(robot, controller).step
         run(robot, controller, dataclasses.replace(scenario, duration=0.01), plant="native")  # build or load
-        walls = []
-        for _ in range(3):
+        walls, engine_steps = [], []
+        engine = _engine(robot, scenario) if mujoco_duration != 0.0 else None
+        for _ in range(3):  # interleaved: a native run, then a batch of engine steps
             native, per_second = _timed(robot, controller, scenario, plant="native")
             walls.append(per_second)
+            if engine is not None:
+                engine_steps.append(_engine_seconds(*engine, ENGINE_STEPS))
         native_s = statistics.median(walls)
+        period_us = native_s * scenario.dt * 1e6
+        engine_us = statistics.median(engine_steps) * 1e6 if engine_steps else None
         info = native.record.info
         short = dataclasses.replace(scenario, duration=pinocchio_duration or scenario.duration)
         native_short = native if pinocchio_duration is None else run(robot, controller, short, plant="native")
@@ -79,6 +116,9 @@ def plant_table() -> list[dict]:
             "robot": label, "scenario": f"{scenario_name} {scenario.duration:g} s", "controller": controller,
             "scheme/substeps": f"{info.friction_scheme}/{info.substeps}",
             "native s/sim-s": f"{native_s:.2e}", "native ×RT": f"{1 / native_s:.0f}",
+            "native µs/period": f"{period_us:.1f}",
+            "mujoco implicitfast µs/step": "-" if engine_us is None else f"{engine_us:.1f}",
+            "native / engine": "-" if engine_us is None else f"{period_us / engine_us:.1f}",
             "pinocchio s/sim-s": f"{pinocchio_s:.2e}" + ("" if pinocchio_duration is None else f" ({short.duration:g} s)"),
             "pinocchio ×RT": f"{1 / pinocchio_s:.1f}", "native / pinocchio speed": f"{pinocchio_s / native_s:.0f}",
             "max rel diff native-pinocchio": _worst(native_short.summary, pinocchio.summary),
