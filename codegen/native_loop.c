@@ -30,8 +30,8 @@
 #include "native_glue.h"
 
 #define N FDO_N
-/* NEWTON_*, LINE_SEARCH_HALVINGS, MIN_NEWTON_FRACTION, MAJORIZED_EXTRAPOLATIONS, IMEX_GAMMA: fdo_pin.sim.plant's constants,
- * written into native_glue.h so that the two loops cannot drift apart */
+/* NEWTON_*, LINE_SEARCH_HALVINGS, MIN_NEWTON_FRACTION, MAJORIZED_EXTRAPOLATIONS, IMEX_GAMMA: fdo_pin.sim.plant's
+ * constants, written into native_glue.h so that the two loops cannot drift apart */
 
 enum { FDO_FAULT_NONE = 0, FDO_FAULT_MEASUREMENT = 1, FDO_FAULT_STEP = 2, FDO_FAULT_TORQUE = 3,
        FDO_FAULT_FRICTION = 4 };

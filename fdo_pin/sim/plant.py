@@ -32,9 +32,9 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   Each implicit stage is a backward-Euler friction solve (:func:`implicit_friction`): D is diagonal
   and monotone, so the stage velocity is the unique minimiser of a strictly convex function, found
   by a damped Newton iteration that gives way to a majorize–minimize step where the stick–slip
-  kink defeats the linearization, and so converges from any start. The positions use the post-friction stage velocities, so a
-  stuck joint does not fly between stages (operator splitting, tried first, moved q by ``½h²a``
-  per step and was first order). Error bound: second order in h (local error ``O(h³)``) on the
+  kink defeats the linearization, and so converges from any start. The positions use the
+  post-friction stage velocities, so a stuck joint does not fly between stages (operator
+  splitting, tried first, moved q by ``½h²a`` per step and was first order). Error bound: second order in h (local error ``O(h³)``) on the
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
   slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
   explicit reference (``python benchmarks/friction_accuracy.py``, docs/benchmarks.md), the largest change of a
