@@ -203,3 +203,35 @@ def test_the_native_loop_refuses_a_controller_named_otherwise_and_arrays_of_the_
         assert native.advance(inputs.times.size) == (0, 0)
     assert np.array_equal(runs[0].record.tau, runs[1].record.tau)
     assert np.isfinite(runs[0].record.tau).all()
+
+
+def test_native_and_pinocchio_agree_where_the_friction_solve_takes_majorized_steps(write_urdf, monkeypatch):
+    """Two coaxial joints, a light link (10⁻⁴ kg·m²) under a heavy one (0.5 kg·m²): M has a heavy mode
+    and a light one (cond 10⁴) sharing both joints. Started spinning along the light mode (q̇ = (2, −2),
+    the heavy link still) with v_s = 1 mm/s, Newton's line search fails and the solve takes
+    majorize–minimize steps (counted in the Python plant); the C loop's steps give the same run."""
+    from fdo_pin.sim import plant
+
+    inertial = '<inertial><origin xyz="0 0 0"/><mass value="{m}"/><inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" ' \
+               'iyz="0" izz="{i}"/></inertial>'
+    chain = "".join(
+        f'<link name="l{k}">{inertial.format(m=m, i=i)}</link>'
+        f'<joint name="j{k}" type="revolute"><parent link="{parent}"/><child link="l{k}"/><origin xyz="0 0 0"/>'
+        f'<axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="5" velocity="10"/></joint>'
+        for k, (parent, m, i) in enumerate((("base", 0.01, 1e-4), ("l0", 1.0, 0.5))))
+    robot = load_robot(write_urdf(f'<?xml version="1.0"?><robot name="coaxial"><link name="base"/>{chain}</robot>',
+                                  "coaxial"))
+    scenario = replace(make_scenario(robot, "hold"), duration=0.2, v0=np.array([2.0, -2.0]),
+                       friction=Friction(np.zeros(2), np.ones(2), 1e-3))
+    original, majorized = plant._majorized_step, []
+
+    def counted(*args):
+        majorized.append(args)
+        return original(*args)
+
+    monkeypatch.setattr(plant, "_majorized_step", counted)
+    native, reference = _native_and_pinocchio(robot, scenario, "pd")
+    assert majorized
+    assert native.record.status == reference.record.status == "complete"
+    for signal in ("q", "v", "tau"):
+        assert np.allclose(native.record.signals[signal], reference.record.signals[signal], rtol=0, atol=1e-9), signal
