@@ -103,3 +103,37 @@ def test_every_random_draw_is_inside_the_limits_and_its_disturbance_within_the_c
     path = scenario.trajectory.evaluate(np.linspace(0.0, scenario.duration, 21))[0]
     accelerations = [np.linalg.solve(robot.mass_matrix(configuration), step.amplitude) for configuration in path]
     assert np.max(np.abs(accelerations)) <= 1000.0 * (1 + 1e-9)  # ≤ 1000 rad/s² through M0⁻¹, coupling included
+
+
+@pytest.mark.parametrize("name", ["baxter_left_arm", "talos_left_arm", "panda"])
+def test_section7_starts_at_the_centre_inside_the_limits_on_a_reference_the_actuators_can_follow(name):
+    """Pinocchio's inverse dynamics along the whole 80 s reference (every 20 ms, not the 41 samples the
+    scenario sizes it on): every joint the reference moves needs at most 70 % of its effort limit, with
+    some slack for the peaks between those samples; Baxter's and Talos's arms needed 115 % and 121 %
+    when section7 started from 0 without shrinking its motion."""
+    import pinocchio as pin
+
+    from fdo_pin.sim.scenarios import centre
+
+    robot = load_robot(name)
+    scenario = make_scenario(robot, "section7")
+    assert np.array_equal(scenario.q0, centre(robot)) and np.array_equal(scenario.trajectory.waypoints[0], scenario.q0)
+    q, v, a = scenario.trajectory.evaluate(np.linspace(0.0, 80.0, 4001))
+    low, high = robot.position_range()
+    assert np.all(q >= low - 1e-12) and np.all(q <= high + 1e-12)
+    data = robot.model.createData()
+    torque = np.array([pin.rnea(robot.model, data, robot.pinocchio_q(x), y, z) for x, y, z in zip(q, v, a)])
+    needed = np.abs(torque + scenario.friction.viscous * v) + scenario.friction.coulomb
+    moving = np.ptp(q, axis=0) > 0
+    assert moving.sum() >= robot.dof - 1  # only a joint that cannot break away from its friction is held
+    assert np.all(needed[:, moving] <= 0.75 * robot.effort_limit[moving])
+
+
+def test_section7_on_the_paper_arm_is_the_paper_reference_from_zero():
+    robot = load_robot("paper_3joint", lock={"joint3": 0.0})
+    scenario = make_scenario(robot, "section7")
+    rng = np.random.default_rng(7)
+    expected = rng.uniform(-0.5, 0.5, (9, 2)) * 1.0
+    expected[0] = 0.0
+    assert np.allclose(scenario.trajectory.waypoints, expected) and np.allclose(scenario.q0, 0.0)
+    assert scenario.dt == 3e-3 and scenario.duration == 80.0 and scenario.external[0].start == 40.0

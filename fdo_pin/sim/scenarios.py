@@ -11,8 +11,10 @@
   config B does with m2), friction of at least 1 % / 2 % of the effort limit, and the 5 N·m step
   for 0.5 s from t = 3 s.
 * ``hold``: hold the middle of the range for 5 s under friction and the 5 N·m step at t = 2 s.
-* ``section7``: the Section 7 experiment: quintic segments between seeded waypoints, the 5 N·m step
-  for 0.5 s at t = 40 s, 80 s at the paper's 3 ms feedback period.
+* ``section7``: the Section 7 experiment: quintic segments from the scenarios' centre (the paper's
+  arm: 0) through seeded waypoints, each joint's motion shrunk towards the centre until the
+  reference needs ≤ 70 % of every effort limit (as every scenario's), the 5 N·m step for 0.5 s at
+  t = 40 s, 80 s at the paper's 3 ms feedback period.
 * ``random``: one member of the Monte-Carlo family, drawn from an integer seed
   (:func:`random_scenario`): payload, friction, step disturbance, initial error, sensor noise and a
   quintic reference, each sized to the arm as the fixed scenarios are.
@@ -261,13 +263,13 @@ def make_scenario(robot: Robot, name: str, friction_scale: float = 1.0, seed: in
     if name == "section7":
         rng = np.random.default_rng(7)
         times = np.arange(0.0, 81.0, 10.0)
-        waypoints = middle + rng.uniform(-0.5, 0.5, (times.size, n)) * np.minimum(1.0, half_range)
-        waypoints[0] = 0.0
-        trajectory, friction = QuinticSegments(waypoints, times), scenario_friction(robot, True, waypoints[0],
-                                                                                    friction_scale)
-        step = Step(_capped(robot, STEP_AMPLITUDE_NM, waypoints, required_torque(robot, trajectory, friction, 80.0)),
-                    start=40.0, duration=0.5)
-        return Scenario(name, trajectory, np.zeros(n), np.zeros(n), 80.0, 3e-3, friction=friction, external=(step,),
+        drawn = middle + rng.uniform(-0.5, 0.5, (times.size, n)) * np.minimum(1.0, half_range)
+        drawn[0] = where
+        friction = scenario_friction(robot, True, where, friction_scale)
+        trajectory, required, _ = _within_limits(
+            robot, lambda scale: QuinticSegments(where + scale * (drawn - where), times), friction, 80.0)
+        step = Step(_capped(robot, STEP_AMPLITUDE_NM, trajectory.waypoints, required), start=40.0, duration=0.5)
+        return Scenario(name, trajectory, where.copy(), np.zeros(n), 80.0, 3e-3, friction=friction, external=(step,),
                         rms_start=1.0)
     raise AssertionError(name)  # require_scenario admitted a name with no branch above
 
