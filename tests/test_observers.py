@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
-from by_hand import assert_values, fdo_mu_next, fdo_weights, ndo_by_hand
+from by_hand import assert_values, fdo_mu_next, fdo_weights, fuzzy_basis, ndo_by_hand
 from conftest import PAPER_URDF, design_by_hand
 
 from fdo_pin.control.controllers import build_controller
@@ -128,18 +129,58 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
     design = design_by_hand()  # h = 2 ms; acceleration authority (4, 300) rad/s²; the sets of test_fuzzy's hand case
     full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
     assert_values(full.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 5400.0],
+        "sigma": [250.0, 250.0], "eta": [375_000.0, 375_000.0], "weight_bound": [100.0, 5400.0],  # (2 − hσ)/h²
         "basis_on_reference": [1.0],  # Ξ on the reference by default
         "fuzzy_centres": [-1.0, 0.0, 1.0, 0.2, 0.8, 1.4, -0.5, 0.0, 0.5, -0.1, 0.0, 0.1],
         "fuzzy_widths": [0.8, 0.48, 0.4, 0.08]})
     five = FuzzyDisturbanceObserver(RuleBase("per-joint", 2, sets=5))  # 25 rules: m_w = max(100, 2 · 5 · authority)
     assert_values(five.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 3000.0],
+        "sigma": [250.0, 250.0], "eta": [375_000.0, 375_000.0], "weight_bound": [100.0, 3000.0],
         "basis_on_reference": [1.0],
         "fuzzy_centres": [-1.0, -0.5, 0.0, 0.5, 1.0, 0.2, 0.5, 0.8, 1.1, 1.4,
                           -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
         "fuzzy_widths": [0.4, 0.24, 0.2, 0.04]})
     assert_values(NonlinearDisturbanceObserver().default_values(design), {"ndo_gain": [65.0, 65.0]})
+    late = replace(design, observer_period=4e-3)  # a drive that slows the observer to h_o = 2 h: h_o²η = 1
+    assert_values({key: full.default_values(late)[key] for key in ("sigma", "eta")},
+                  {"sigma": [125.0, 125.0], "eta": [62_500.0, 62_500.0]})
+
+
+@pytest.mark.parametrize("outside", [True, False])  # far outside the sets (‖ξ‖² = 1), their middle (‖ξ‖² ≈ 0.29)
+def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pole_left_of_the_imaginary_axis(
+        outside):
+    """The observer alone (its own step) on the Euler plant q̇_{k+1} = q̇_k + h T_d: the estimate's error
+    ε_k = Ω_k − T_d obeys ε_{k+1} = (2 − x − y) ε_k − (1 − x) ε_{k−1} with x = hσ, y = h²η‖ξ‖² (the module
+    docstring's loop), and the default η = (2 − hσ)/h² is the largest whose poles keep Re λ ≥ 0 for every ξ."""
+    design = design_by_hand()
+    observer = FuzzyDisturbanceObserver(RuleBase("per-joint", 2))
+    values = {"control_period": np.array([design.control_period]), **observer.default_values(design)}
+    h, sigma, eta = design.control_period, values["sigma"][0], values["eta"][0]
+    step = _observer_by_itself(observer, values)
+    td, v = np.array([3.0, -2.0]), np.zeros(2)
+    widths = values["fuzzy_widths"]  # q_1, q_2, q̇_1, q̇_2; 10 widths beyond the outer sets: the others' share < e⁻⁸⁰
+    q_ref = design.position_high + 10 * widths[:2] if outside else 0.5 * (design.position_low + design.position_high)
+    v_ref = design.speed_max + 10 * widths[2:] if outside else np.zeros(2)
+    state = np.zeros(observer.state_size(2))
+    basis = fuzzy_basis("per-joint", q_ref, v_ref, values["fuzzy_centres"], values["fuzzy_widths"])
+    xi2 = np.sum(basis**2, axis=0)
+    assert np.allclose(xi2, 1.0) if outside else np.all((0.2 < xi2) & (xi2 < 0.35))
+    errors = []
+    for _ in range(40):
+        omega, state = step(state, q_ref, v, q_ref, v_ref, np.zeros(2))[:2]
+        errors.append(omega - td)
+        v = v + h * td
+    errors = np.array(errors)
+    x, y = h * sigma, h**2 * eta * xi2
+    predicted = (2 - x - y) * errors[1:-1] - (1 - x) * errors[:-2]
+    assert np.allclose(errors[2:], predicted, rtol=0, atol=1e-9 * np.abs(td).max())
+    assert np.abs(errors[-1]).max() < 1e-4 * np.abs(td).max()  # |λ| = √(1 − x) = 0.71 per sample
+
+    def poles(y):
+        return np.roots([1.0, -(2 - x - y), 1 - x])
+
+    assert np.all(poles(h**2 * eta).real >= -1e-12) and np.all(np.abs(poles(h**2 * eta)) < 0.71)  # ‖ξ‖² = 1
+    assert np.any(poles(1.01 * h**2 * eta).real < 0)  # any larger η: a pole left of the axis (alternating error)
 
 
 def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the_input():
