@@ -8,8 +8,8 @@ torso_fixed_link:arm_7_link``.
 Per robot, through the CLI as a user runs it (``python -m fdo_pin``, default plant and controller):
 ``fdo-pin info`` (loads: its exit status; notes: a short form of each ``fdo-pin: note:`` line),
 ``fdo-pin check --json`` (tasks passed of the battery, the failed ones named) and ``fdo-pin sweep --runs 20 --json``
-(random runs that held, i.e. did not fail, and failed). A failed check task is information about the
-arm and the default gains, not a loading problem.
+(random runs that held, i.e. finished within the tolerance; the seeds that missed it and the runs that failed).
+A failed check task is information about the arm and the default gains, not a loading problem.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def row(name: str, target: list[str]) -> dict[str, object]:
     info = fdo_pin("info", *target)
     if info.returncode != 0:
         return {"robot": name, "loads": f"no: {info.stderr.strip()[-80:]}", "check passed": "-",
-                "sweep held / failed": "-", "notes": "-"}
+                "sweep held": "-", "notes": "-"}
     check = fdo_pin("check", *target, "--json")
     sweep = fdo_pin("sweep", *target, "--runs", str(SWEEP_RUNS), "--json")
     try:
@@ -85,10 +85,11 @@ def row(name: str, target: list[str]) -> dict[str, object]:
         passed = f"error: {check.stderr.strip()[-60:]}"
     try:
         entry = json.loads(sweep.stdout)["controllers"][0]
-        held = f"{entry['runs'] - entry['failed']} / {entry['failed']}"
+        held = f"{entry['held']}/{entry['runs']}" + (f" (missed: seeds {entry['missed']})" if entry["missed"] else "") + (
+            f" (failed: {entry['failed']})" if entry["failed"] else "")
     except (ValueError, KeyError, IndexError):
         held = f"error: {sweep.stderr.strip()[-60:]}"
-    return {"robot": name, "loads": "yes", "check passed": passed, "sweep held / failed": held,
+    return {"robot": name, "loads": "yes", "check passed": passed, "sweep held": held,
             "notes": short_notes(info.stderr)}
 
 
