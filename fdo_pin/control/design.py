@@ -56,7 +56,8 @@ the wrist's limit). So the observer advances with the torque sent d = round((T_o
 samples ago (:func:`command_delay`), and what it still sees is the lags' departure from a pure
 delay, ``|1/(1 + jωτ) − e^{−jωτ}| ≤ 0.34`` for ``ωτ ≤ 1``. It is sized to the period
 ``h_o = max(h, T_o/2)`` (``h_o = h`` on the ideal drive), with the FDO's σ = 0.5/h_o and
-η = 1/h_o² (1.5/h² where h_o = h: :meth:`~fdo_pin.control.observers.fdo.FuzzyDisturbanceObserver.default_values`): σT_o ≤ 1, where that departure keeps the loop's gain below 0.34 (a small-gain margin
+η = 1/h_o² (1.5/h² on a drive with d = 0 and h_o = h:
+:meth:`~fdo_pin.control.observers.fdo.FuzzyDisturbanceObserver.default_values`): σT_o ≤ 1, where that departure keeps the loop's gain below 0.34 (a small-gain margin
 of 3). On flexible joints σ also stays below a third of the lowest link mode: an observer faster
 than the link's swing takes it for a disturbance and, a sample late, feeds it (UR5 on 10⁵ N·m/rad
 springs, 0.01 kg·m² rotors, one sample late: σ = 500 s⁻¹ against a 180 rad/s link mode diverged).
@@ -255,4 +256,5 @@ def design_point(robot: Robot, control_period: float, where: OperatingRange | No
         bandwidth=bandwidth(robot, control_period, inertia, lag),
         observer_period=control_period if lag is None else lag.observer_period(control_period),
         drive=hardware.table(),
+        command_delay=command_delay(robot, control_period, hardware),
     )

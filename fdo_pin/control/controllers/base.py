@@ -126,6 +126,7 @@ class DesignPoint:
     bandwidth: np.ndarray  # ω_c, rad/s per joint: the linear closed-loop bandwidth every law is given
     observer_period: float  # s: the period the observer is sized to (h on the ideal drive, longer on a late one)
     drive: dict = field(default_factory=dict)  # the [hardware] keys it was designed for (empty: ideal drive)
+    command_delay: int = 0  # samples d from a command to its effect in the measurement (0: the sample's own)
 
 
 @dataclass(frozen=True)
