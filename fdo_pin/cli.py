@@ -505,13 +505,13 @@ def _format_open_loop(document: dict) -> str:
 
 
 def command_openloop(args: argparse.Namespace) -> int:
-    """Run a controller open loop over a recorded bag (:mod:`fdo_pin.sim.openloop`) and log it."""
+    """Run a controller open loop over a recorded bag (:mod:`fdo_pin.runlog.openloop`) and log it."""
     from .config import load_config
     from .control.controllers import build_controller, controller_spec
     from .control.gains import controller_values
     from .runlog.bag import read_joint_states
     from .runlog.log_files import open_run_log
-    from .sim.openloop import (
+    from .runlog.openloop import (
         RECORDED,
         control_period,
         open_loop_scenario,

@@ -58,7 +58,7 @@ TRACKING_ERROR = "tracking_error"  # the one logged quantity that is not a simul
 RUN_METADATA = "fdo_pin.run"
 STATUS_METADATA = "fdo_pin.status"
 TAU_COMMAND = "tau_command"  # the signal every controller declares; saturated_fraction is computed from it
-CONTROLLER_TORQUE = "tau_controller"  # an open-loop replay's step torque beside the recorded one (sim.openloop)
+CONTROLLER_TORQUE = "tau_controller"  # an open-loop replay's step torque beside the recorded one (runlog.openloop)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@
 * :class:`QuinticSegments`: minimum-jerk segments through joint waypoints, at rest at each waypoint,
   so the reference stays between its waypoints (inside the limits when the waypoints are);
 * :class:`Hold`: a constant position;
-* :class:`Recorded`: a trajectory known at samples (a recorded bag, :mod:`fdo_pin.sim.openloop`).
+* :class:`Recorded`: a trajectory known at samples (a recorded bag, :mod:`fdo_pin.runlog.openloop`).
 """
 
 from __future__ import annotations

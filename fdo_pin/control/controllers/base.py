@@ -33,7 +33,7 @@ the correction scaled as one vector), and the observer advances with that applie
 ``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0 − D̂)``, so its estimate stays consistent under saturation.
 
 Where the torque the arm got is not the step's own (a recorded bag replayed open loop,
-:mod:`fdo_pin.sim.openloop`), :attr:`Controller.observe` advances the observer with that torque::
+:mod:`fdo_pin.runlog.openloop`), :attr:`Controller.observe` advances the observer with that torque::
 
     observe(q, v, q_ref, v_ref, tau, state, params) -> state_next
 

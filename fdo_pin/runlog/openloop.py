@@ -49,11 +49,9 @@ from ..control.controllers import Controller
 from ..control.controllers.base import STATUS_OK
 from ..errors import FdoPinError
 from ..model.robot import Robot
-from ..runlog.bag import BagJointStates
-from ..runlog.schema import CONTROLLER_TORQUE as CONTROLLER_TORQUE_NAME
 from ..signals import Signal
-from .scenarios import Scenario
-from .simulate import (
+from ..sim.scenarios import Scenario
+from ..sim.simulate import (
     SEGMENT_S,
     MemorySink,
     Progress,
@@ -63,7 +61,9 @@ from .simulate import (
     ending,
     split_diagnostics,
 )
-from .trajectories import Recorded
+from ..sim.trajectories import Recorded
+from .bag import BagJointStates
+from .schema import CONTROLLER_TORQUE as CONTROLLER_TORQUE_NAME
 
 UNIFORM_TOLERANCE = 0.1  # periods: how far a header stamp may be from the uniform grid of the bag's mean spacing
 RECORDED = "recorded"  # the reference that is the recording itself
