@@ -48,7 +48,7 @@ from fdo_pin.control.controllers.base import (
     build_step,
 )
 from fdo_pin.control.controllers.computed_torque import ComputedTorque
-from fdo_pin.control.controllers.feng_ntsmc import FengNTSMC
+from fdo_pin.control.controllers.feng_ntsmc import KAPPA_LIMIT, FengNTSMC
 from fdo_pin.control.controllers.pd import PD
 from fdo_pin.control.design import design_point
 from fdo_pin.control.gains import controller_values
@@ -689,6 +689,37 @@ def test_feng_u2_is_unchanged_by_a_scale_that_underflows_a_plain_evaluation():
     mass_matrix, nle, _ = nominal_terms(robot, q, v)
     _, _, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)
     assert np.allclose(command, nle + feng_u1(p, mass_matrix, v) + u2, rtol=1e-9, atol=0)
+
+
+def test_feng_u2_keeps_its_direction_when_w_is_too_small_for_its_squares():
+    """ė_1 = 0 makes A = C1 diag(|ė|^{β/α−1}) M0⁻¹ of rank one (row 2 only), so w = Aᵀs = s_2 A_2ᵀ and D18 is
+    u2 = −Γ κ sign(s_2) A_2ᵀ/‖A_2‖ with κ = ‖s‖/|s_2|. With e = (0.1, 10⁻¹⁷⁰), ė = (0, 10⁻¹⁰²), s_2 ≈ 1.9·10⁻¹⁷⁰:
+    even s scaled to unit max-norm leaves w ≈ 10⁻¹⁶⁹, whose squares underflow; κ ≈ 5·10¹⁶⁸ is capped at 10⁶,
+    so u2 = −10⁶ Γ ŵ and the torque is the directional saturation of that command, not u2 = 0."""
+    robot = load_robot(PAPER_URDF)
+    q, v = np.array([0.1, 1e-170]), np.array([0.0, 1e-102])
+    command, p = _feng_step(robot, q, v)
+    mass_matrix, nle, _ = nominal_terms(robot, q, v)
+    row = np.linalg.inv(mass_matrix)[1]
+    u2 = -p["gamma"][0] * KAPPA_LIMIT * row / np.linalg.norm(row)  # sign(s_2) = +1
+    feedback = feng_u1(p, mass_matrix, v) + u2
+    assert np.allclose(command, nle + feedback, rtol=1e-12, atol=0)
+    controller = build_controller(robot, "ndo-ntsmc")
+    zeros = np.zeros(2)
+    tau, *_ = controller.step(q, v, zeros, zeros, zeros, -p["ndo_gain"] * v, controller.layout.pack(p))
+    assert np.allclose(np.asarray(tau).ravel(), directional_by_hand(nle, feedback, p["effort_limit"]), rtol=1e-12)
+    assert np.max(np.abs(np.asarray(tau))) == pytest.approx(p["effort_limit"].max())  # saturated
+
+
+def test_feng_u2_is_zero_on_the_reference():
+    """e = ė = 0: s = 0, A = 0, w = 0, so u2 = 0 (not 0/0) and the command is τ0 = G0(q)."""
+    robot = load_robot(PAPER_URDF)
+    q, v = np.array([0.3, -0.2]), np.zeros(2)
+    controller = build_controller(robot, "ndo-ntsmc")
+    values = controller_values(robot, controller, 1e-3)
+    _, _, diagnostics, status = controller.step(q, v, q, v, np.zeros(2), np.zeros(2), controller.layout.pack(values))
+    _, nle, _ = nominal_terms(robot, q, v)
+    assert int(status) == 0 and np.allclose(np.asarray(diagnostics).ravel()[-2:], nle, rtol=1e-12, atol=0)
 
 
 def test_a_gain_outside_its_range_is_a_bad_input_of_the_step_even_where_the_clip_would_be_finite():

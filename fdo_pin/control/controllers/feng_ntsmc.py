@@ -11,8 +11,8 @@ Surface (D17): ``s = e + C1 ė^[β/α]`` with α, β odd and 1 < β/α < 2.
 ‖A‖ is the spectral norm for n ≤ 2 (closed form) and the Frobenius norm above, which bounds it from
 above and so keeps ``sᵀṡ ≤ −(β/α)‖s‖‖A‖(Γ − ‖D̃‖)``. u2 is unbounded as some ė_i → 0, hence the
 actuator limit (D19); so that it stays finite, it is computed as ``−Γ κ ŵ`` with the unit vector
-``ŵ = w/‖w‖`` and ``κ = ‖s‖‖A‖/‖w‖ ≥ 1`` evaluated on s and A scaled to unit max-norm (which
-leaves κ unchanged and cannot underflow), κ capped at :data:`KAPPA_LIMIT`.
+``ŵ = w/‖w‖`` and ``κ = ‖s‖‖A‖/‖w‖ ≥ 1`` evaluated on s, A and w scaled to unit max-norm (which
+leaves κ and ŵ unchanged and cannot underflow), κ capped at :data:`KAPPA_LIMIT`; u2 = 0 where w = 0.
 Units: C1 in rad^{1−β/α}·s^{β/α}; Γ in N·m.
 """
 
@@ -77,10 +77,11 @@ class FengNTSMC(Law):
             norm_a = ca.sqrt((frobenius_squared + ca.sqrt(ca.fmax(frobenius_squared**2 - 4 * determinant**2, 0))) / 2)
         else:
             norm_a = ca.sqrt(frobenius_squared)
-        norm_w = ca.norm_2(w)
-        kappa = ca.fmin(ca.norm_2(s_unit) * norm_a / ca.fmax(norm_w, 1e-300), KAPPA_LIMIT)
-        active = ca.logic_and(ca.logic_and(s_scale > 0, a_scale > 0), norm_w > 0)
-        u2 = ca.if_else(active, -p["gamma"] * kappa * w / ca.fmax(norm_w, 1e-300), ca.SX.zeros(n, 1))  # (D18)
+        w_scale = ca.mmax(ca.fabs(w))  # w's entries can still be tiny (s far from isotropic): scaled too
+        w_unit = w / ca.fmax(w_scale, 1e-300)
+        norm_w = ca.norm_2(w_unit)  # in [1, √n] wherever w ≠ 0
+        kappa = ca.fmin(ca.norm_2(s_unit) * norm_a / (ca.fmax(w_scale, 1e-300) * norm_w), KAPPA_LIMIT)
+        u2 = ca.if_else(w_scale > 0, -p["gamma"] * kappa * w_unit / norm_w, ca.SX.zeros(n, 1))  # (D18)
         return LawTorque(
             feedforward=inputs.nonlinear_effects + ca.mtimes(mass_matrix, inputs.a_ref),  # τ0
             feedback=u1 + u2,
