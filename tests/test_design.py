@@ -79,7 +79,12 @@ def test_the_operating_range_may_reach_the_joint_limits_exactly_and_not_a_micro_
     lower, upper = robot.position_range()
     where = operating_range(robot, {"position_lower": lower.tolist(), "position_upper": upper.tolist()}, "cfg")
     assert np.array_equal(where.position_lower, lower) and np.array_equal(where.position_upper, upper)
-    for key, beyond in (("position_lower", lower - 1e-6), ("position_upper", upper + 1e-6)):
+    rounding = {"position_lower": lower - 1e-12, "position_upper": upper + 1e-12}  # a limit up to rounding: accepted
+    for key, limit in rounding.items():
+        assert np.array_equal(getattr(operating_range(robot, {key: limit.tolist()}, "cfg"), key), limit)
+    for key, beyond in (("position_lower", lower - 1e-6), ("position_upper", upper + 1e-6),
+                        ("position_lower", np.nextafter(rounding["position_lower"], -np.inf)),
+                        ("position_upper", np.nextafter(rounding["position_upper"], np.inf))):
         with pytest.raises(FdoPinError, match=r"^cfg: \[operating_range\] positions must lie within the joint limits"):
             operating_range(robot, {key: beyond.tolist()}, "cfg")
 

@@ -106,3 +106,25 @@ def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=2.0, edges=[], rms_start=2.0,
                         rms_samples=641, effort_limit=np.ones(2))
     assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12, atol=0)  # 641 samples, all at t = 2 s
+
+
+def test_the_windows_include_a_sample_at_their_rounding_tolerance_and_not_one_ulp_before_it():
+    """A time within 10⁻¹² s below an instant is that instant, exactly 10⁻¹² s below included: the sample at
+    1 s − 10⁻¹² is settled and the one an ulp before it is not; at 2 s − 10⁻¹² the edge window has begun (an ulp
+    before, the sample is steady); at 2.02 s − 10⁻¹² it has ended (an ulp before, the sample is in it)."""
+    def at(instant):
+        return instant - 1e-12, np.nextafter(instant - 1e-12, 0)
+
+    one, before_one = at(1.0)
+    edge, before_edge = at(2.0)
+    end, before_end = at(2.0 + 0.02)
+    t = np.array([0.5, before_one, one, 1.2, before_edge, edge, 2.01, before_end, end, 2.5])
+    error = np.array([
+        [9.0, 9.0, 0.9, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1],  # the settled maximum: the sample at 1 s − 10⁻¹²
+        [9.0, 9.0, 0.1, 0.1, 0.3, 0.8, 0.8, 0.8, 0.4, 0.1],  # steady: 0.3 before the window, 0.4 after it
+    ]).T
+    summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=0.01, duration=2.5, edges=[2.0], rms_start=1.0,
+                        rms_samples=None, effort_limit=np.ones(2))
+    assert summary["max_abs_error_after_1s"] == [0.9, 0.8]
+    assert summary["max_abs_error_steady"] == [0.9, 0.4]
+    assert summary["rms"] == np.sqrt(np.mean(error[2:] ** 2, axis=0)).tolist()  # every sample from 1 s − 10⁻¹²
