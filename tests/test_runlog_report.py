@@ -186,7 +186,7 @@ def test_a_log_cut_before_1_s_is_reported_with_the_figures_it_has(runs, tmp_path
 
 
 KILLED_RUN = """
-import dataclasses, sys
+import dataclasses, sys, threading
 from pathlib import Path
 from fdo_pin.experiment import run
 from fdo_pin.output import plain
@@ -197,7 +197,21 @@ robot = load_robot("paper_2dof")
 scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=120.0)
 log = open_run_log(Path(sys.argv[1]), robot.name, "fdo-ntsmc")
 print(log.mcap_path, flush=True)
-run(robot, "fdo-ntsmc", scenario, sinks=log.sinks, plant="pinocchio")  # slow enough to be killed mid-run
+
+
+class Gate:  # after the samples to 5 s have reached the log, the run waits until it is killed: it never ends
+    def begin(self, info):
+        pass
+
+    def write(self, t, samples):
+        if t[-1] >= 5.0:
+            threading.Event().wait()
+
+    def end(self, status):
+        pass
+
+
+run(robot, "fdo-ntsmc", scenario, sinks=[*log.sinks, Gate()], plant="pinocchio")
 """
 
 
@@ -207,7 +221,7 @@ def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path, capsys):
     process = subprocess.Popen([sys.executable, str(script), str(tmp_path / "logs")], stdout=subprocess.PIPE, text=True)
     try:
         path = Path(process.stdout.readline().strip())
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600  # only against a hang: the run waits at its gate until killed
         recovered = 0.0
         while recovered < 2.5 and time.monotonic() < deadline and process.poll() is None:
             time.sleep(0.2)
