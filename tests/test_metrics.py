@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from fdo_pin.sim.metrics import summarize
+from fdo_pin.sim.metrics import run_verdict, summarize, tracking_tolerance
 
 
 def _signals(t, error, tau, td=None, omega=None):
@@ -128,3 +129,36 @@ def test_the_windows_include_a_sample_at_their_rounding_tolerance_and_not_one_ul
     assert summary["max_abs_error_after_1s"] == [0.9, 0.8]
     assert summary["max_abs_error_steady"] == [0.9, 0.4]
     assert summary["rms"] == np.sqrt(np.mean(error[2:] ** 2, axis=0)).tolist()  # every sample from 1 s − 10⁻¹²
+
+
+def test_the_tracking_tolerance_is_5_mrad_at_1_ms_and_scales_with_the_period_squared():
+    assert tracking_tolerance(1e-3) == 5e-3 and tracking_tolerance(2e-3) == pytest.approx(20e-3, rel=1e-15)
+    assert tracking_tolerance(0.5e-3) == pytest.approx(1.25e-3, rel=1e-15)
+
+
+def _verdict(error, dt=1e-3):
+    t = np.arange(len(error)) * 0.25
+    error = np.asarray(error, dtype=float)
+    return run_verdict(t, {"q": error, "q_ref": np.zeros_like(error)}, dt, ["a", "b"])
+
+
+def test_held_missed_and_diverged_by_hand():
+    """Samples every 0.25 s; the window starts at 1 s (the fifth sample); tolerance 5 mrad at 1 ms."""
+    assert _verdict([[9e-1, 0.0], [0.5, 0.0], [0.1, 0], [0.1, 0], [5e-3, -5e-3], [0.0, 0.0]]) == {
+        "verdict": "held", "tolerance": 5e-3, "diverged": None}  # at the tolerance is within it; before 1 s is free
+    assert _verdict([[0.0, 0.0]] * 4 + [[0.0, -5.001e-3], [0.0, 0.0]])["verdict"] == "missed"
+    assert _verdict([[0.0, 0.0]] * 4 + [[1.0, -1.0]])["verdict"] == "missed"  # 1 rad is not beyond 1 rad
+    diverged = _verdict([[1.5, 0.0], [0.5, 0.2], [0.2, 2.0], [1.2, 3.0], [2.5, 4.0], [3.0, 5.0]])
+    # the excursion that reaches into the window began at 0.5 s (joint b beyond 1 rad first, at 2 rad there);
+    # the one at 0 s ended before the window
+    assert diverged == {"verdict": "diverged", "tolerance": 5e-3, "diverged": {"joint": "b", "t": 0.5, "error": 2.0}}
+    from_start = _verdict([[-1.5, 0.0], [1.2, 0.0], [1.1, 0.0], [1.3, 0.0], [2.0, 0.0]])
+    assert from_start["diverged"] == {"joint": "a", "t": 0.0, "error": 1.5}  # beyond 1 rad from the first sample
+    left_and_back = _verdict([[0.0, 0.0]] * 4 + [[0.0, 0.0], [0.0, 1.1], [0.0, 0.0]])
+    assert left_and_back["diverged"] == {"joint": "b", "t": 1.25, "error": 1.1}
+
+
+def test_a_run_shorter_than_the_window_is_judged_on_every_sample():
+    assert _verdict([[0.0, 0.0], [4e-3, 0.0]])["verdict"] == "held"
+    assert _verdict([[0.0, 0.0], [6e-3, 0.0]])["verdict"] == "missed"
+    assert _verdict([[0.0, 0.0], [0.0, 1.5]])["diverged"] == {"joint": "b", "t": 0.25, "error": 1.5}
