@@ -136,10 +136,12 @@ def test_the_tracking_tolerance_is_5_mrad_at_1_ms_and_scales_with_the_period_squ
     assert tracking_tolerance(0.5e-3) == pytest.approx(1.25e-3, rel=1e-15)
 
 
-def _verdict(error, dt=1e-3):
-    t = np.arange(len(error)) * 0.25
+def _verdict(error, dt=1e-3, t=None):
+    """The verdict of a record with ``q − q_ref = error`` about a reference away from zero."""
     error = np.asarray(error, dtype=float)
-    return run_verdict(t, {"q": error, "q_ref": np.zeros_like(error)}, dt, ["a", "b"])
+    t = np.arange(len(error)) * 0.25 if t is None else np.asarray(t)
+    q_ref = np.full_like(error, 2.0)
+    return run_verdict(t, {"q": q_ref + error, "q_ref": q_ref}, dt, ["a", "b"][:error.shape[1]])
 
 
 def test_held_missed_and_diverged_by_hand():
@@ -162,3 +164,10 @@ def test_a_run_shorter_than_the_window_is_judged_on_every_sample():
     assert _verdict([[0.0, 0.0], [4e-3, 0.0]])["verdict"] == "held"
     assert _verdict([[0.0, 0.0], [6e-3, 0.0]])["verdict"] == "missed"
     assert _verdict([[0.0, 0.0], [0.0, 1.5]])["diverged"] == {"joint": "b", "t": 0.25, "error": 1.5}
+
+
+def test_the_window_starts_at_its_rounding_tolerance_and_one_sample_in_it_is_judged():
+    one = 1.0 - 1e-12  # the sample that stands for 1 s: judged; an ulp before it: not
+    assert _verdict([[0.0], [0.5], [6e-3]], t=[0.0, np.nextafter(one, 0), one])["verdict"] == "missed"
+    assert _verdict([[0.0], [0.5], [4e-3]], t=[0.0, np.nextafter(one, 0), one])["verdict"] == "held"
+    assert _verdict([[6e-3], [0.0]], t=[np.nextafter(one, 0), one])["verdict"] == "held"
