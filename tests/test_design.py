@@ -185,6 +185,24 @@ def test_the_drive_lag_adds_each_part_by_hand():
     assert command_delay(robot, h, hardware) == round((effect - h / 2) / h) == 5
 
 
+def test_the_drive_lag_below_1_hz_with_a_declared_rotor_and_the_observer_period_by_hand():
+    """Filters and current loops below 1 Hz count; a declared rotor inertia replaces the armature, a zero one leaves
+    the joint rigid (no mode); the observer period is the largest of h, T_o/2 and 0.5/(ω_mode/3); d rounds
+    (T_o − h/2)/h."""
+    robot = load_robot(PAPER_URDF)
+    h, inertia = 1e-3, np.array([2.0, 0.5])
+    slow = drive_lag(robot, h, Hardware(velocity_filter_hz=0.5, actuator_bandwidth_hz=0.25), inertia)
+    assert slow.velocity_filter_rad_s == pytest.approx(math.pi) and slow.current_loop_rad_s == pytest.approx(0.5 * math.pi)
+    soft = drive_lag(robot, h, Hardware(joint_stiffness=[2e4, 8e3], rotor_inertia=[0.5, 0.0]), inertia)
+    assert soft.joint_mode_rad_s[0] == pytest.approx(100.0, rel=1e-14) and soft.joint_mode_rad_s[1] == math.inf
+    stiff = drive_lag(robot, h, Hardware(joint_stiffness=2e4, rotor_inertia=0.75), inertia)
+    assert stiff.joint_mode_rad_s == pytest.approx([100.0, 200.0], rel=1e-14)  # (K/M0_ii)^½, rotor given, not armature
+    assert soft.observer_period(h) == pytest.approx(0.5 / (100.0 / 3), rel=1e-14)  # the mode's: 15 ms
+    rigid = drive_lag(robot, h, Hardware(latency_s=1e-4), inertia)
+    assert rigid.observer_period(h) == h  # T_o/2 = 0.3 ms: never below the control period
+    assert command_delay(robot, h, Hardware(latency_s=1.4e-3)) == round((1.9e-3 - h / 2) / h) == 1
+
+
 def test_a_coarse_encoder_and_a_soft_joint_bound_the_bandwidth():
     robot = load_robot(PAPER_URDF)
     coarse = Hardware(encoder_bits=10, velocity="difference")
