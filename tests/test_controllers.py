@@ -42,6 +42,7 @@ from fdo_pin.control.controllers.adaptive_ntsmc import (
     switching,
 )
 from fdo_pin.control.controllers.base import (
+    SHAPE_BOUND,
     STATUS_BAD_INPUT,
     all_finite,
     all_within,
@@ -720,6 +721,18 @@ def test_feng_u2_is_zero_on_the_reference():
     _, _, diagnostics, status = controller.step(q, v, q, v, np.zeros(2), np.zeros(2), controller.layout.pack(values))
     _, nle, _ = nominal_terms(robot, q, v)
     assert int(status) == 0 and np.allclose(np.asarray(diagnostics).ravel()[-2:], nle, rtol=1e-12, atol=0)
+
+
+def test_feng_takes_c1_and_gamma_at_the_low_ends_of_their_ranges_and_not_an_ulp_below():
+    """C1 from 1/SHAPE_BOUND, Γ from 0 N·m (u2 off): the range's ends, inclusive."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_controller(robot, "ndo-ntsmc")
+    layout, values = controller.layout, controller_values(robot, controller, 1e-3)
+    low = {"c1": np.full(2, 1 / SHAPE_BOUND), "gamma": np.zeros(1)}
+    assert_values({k: v for k, v in layout.check({**values, **low}, "cfg").items() if k in low}, low)
+    for name, value in low.items():
+        with pytest.raises(FdoPinError, match=f"^cfg: parameter '{name}' is outside its range"):
+            layout.check({**values, name: np.nextafter(value, -np.inf)}, "cfg")
 
 
 def test_a_gain_outside_its_range_is_a_bad_input_of_the_step_even_where_the_clip_would_be_finite():
