@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from fdo_pin.sim.metrics import summarize
+from fdo_pin.sim.metrics import run_verdict, summarize, tracking_tolerance
 
 
 def _signals(t, error, tau, td=None, omega=None):
@@ -106,3 +107,67 @@ def test_a_run_that_ends_at_the_rms_start_gives_the_error_there():
     summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=1e-3, duration=2.0, edges=[], rms_start=2.0,
                         rms_samples=641, effort_limit=np.ones(2))
     assert np.allclose(summary["rms"], [6.0, 2.0], rtol=1e-12, atol=0)  # 641 samples, all at t = 2 s
+
+
+def test_the_windows_include_a_sample_at_their_rounding_tolerance_and_not_one_ulp_before_it():
+    """A time within 10⁻¹² s below an instant is that instant, exactly 10⁻¹² s below included: the sample at
+    1 s − 10⁻¹² is settled and the one an ulp before it is not; at 2 s − 10⁻¹² the edge window has begun (an ulp
+    before, the sample is steady); at 2.02 s − 10⁻¹² it has ended (an ulp before, the sample is in it)."""
+    def at(instant):
+        return instant - 1e-12, np.nextafter(instant - 1e-12, 0)
+
+    one, before_one = at(1.0)
+    edge, before_edge = at(2.0)
+    end, before_end = at(2.0 + 0.02)
+    t = np.array([0.5, before_one, one, 1.2, before_edge, edge, 2.01, before_end, end, 2.5])
+    error = np.array([
+        [9.0, 9.0, 0.9, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1],  # the settled maximum: the sample at 1 s − 10⁻¹²
+        [9.0, 9.0, 0.1, 0.1, 0.3, 0.8, 0.8, 0.8, 0.4, 0.1],  # steady: 0.3 before the window, 0.4 after it
+    ]).T
+    summary = summarize(t, _signals(t, error, np.zeros_like(error)), dt=0.01, duration=2.5, edges=[2.0], rms_start=1.0,
+                        rms_samples=None, effort_limit=np.ones(2))
+    assert summary["max_abs_error_after_1s"] == [0.9, 0.8]
+    assert summary["max_abs_error_steady"] == [0.9, 0.4]
+    assert summary["rms"] == np.sqrt(np.mean(error[2:] ** 2, axis=0)).tolist()  # every sample from 1 s − 10⁻¹²
+
+
+def test_the_tracking_tolerance_is_5_mrad_at_1_ms_and_scales_with_the_period_squared():
+    assert tracking_tolerance(1e-3) == 5e-3 and tracking_tolerance(2e-3) == pytest.approx(20e-3, rel=1e-15)
+    assert tracking_tolerance(0.5e-3) == pytest.approx(1.25e-3, rel=1e-15)
+
+
+def _verdict(error, dt=1e-3, t=None):
+    """The verdict of a record with ``q − q_ref = error`` about a reference away from zero."""
+    error = np.asarray(error, dtype=float)
+    t = np.arange(len(error)) * 0.25 if t is None else np.asarray(t)
+    q_ref = np.full_like(error, 2.0)
+    return run_verdict(t, {"q": q_ref + error, "q_ref": q_ref}, dt, ["a", "b"][:error.shape[1]])
+
+
+def test_held_missed_and_diverged_by_hand():
+    """Samples every 0.25 s; the window starts at 1 s (the fifth sample); tolerance 5 mrad at 1 ms."""
+    assert _verdict([[9e-1, 0.0], [0.5, 0.0], [0.1, 0], [0.1, 0], [5e-3, -5e-3], [0.0, 0.0]]) == {
+        "verdict": "held", "tolerance": 5e-3, "diverged": None}  # at the tolerance is within it; before 1 s is free
+    assert _verdict([[0.0, 0.0]] * 4 + [[0.0, -5.001e-3], [0.0, 0.0]])["verdict"] == "missed"
+    assert _verdict([[0.0, 0.0]] * 4 + [[1.0, -1.0]])["verdict"] == "missed"  # 1 rad is not beyond 1 rad
+    diverged = _verdict([[1.5, 0.0], [0.5, 0.2], [0.2, 2.0], [1.2, 3.0], [2.5, 4.0], [3.0, 5.0]])
+    # the excursion that reaches into the window began at 0.5 s (joint b beyond 1 rad first, at 2 rad there);
+    # the one at 0 s ended before the window
+    assert diverged == {"verdict": "diverged", "tolerance": 5e-3, "diverged": {"joint": "b", "t": 0.5, "error": 2.0}}
+    from_start = _verdict([[-1.5, 0.0], [1.2, 0.0], [1.1, 0.0], [1.3, 0.0], [2.0, 0.0]])
+    assert from_start["diverged"] == {"joint": "a", "t": 0.0, "error": 1.5}  # beyond 1 rad from the first sample
+    left_and_back = _verdict([[0.0, 0.0]] * 4 + [[0.0, 0.0], [0.0, 1.1], [0.0, 0.0]])
+    assert left_and_back["diverged"] == {"joint": "b", "t": 1.25, "error": 1.1}
+
+
+def test_a_run_shorter_than_the_window_is_judged_on_every_sample():
+    assert _verdict([[0.0, 0.0], [4e-3, 0.0]])["verdict"] == "held"
+    assert _verdict([[0.0, 0.0], [6e-3, 0.0]])["verdict"] == "missed"
+    assert _verdict([[0.0, 0.0], [0.0, 1.5]])["diverged"] == {"joint": "b", "t": 0.25, "error": 1.5}
+
+
+def test_the_window_starts_at_its_rounding_tolerance_and_one_sample_in_it_is_judged():
+    one = 1.0 - 1e-12  # the sample that stands for 1 s: judged; an ulp before it: not
+    assert _verdict([[0.0], [0.5], [6e-3]], t=[0.0, np.nextafter(one, 0), one])["verdict"] == "missed"
+    assert _verdict([[0.0], [0.5], [4e-3]], t=[0.0, np.nextafter(one, 0), one])["verdict"] == "held"
+    assert _verdict([[6e-3], [0.0]], t=[np.nextafter(one, 0), one])["verdict"] == "held"
