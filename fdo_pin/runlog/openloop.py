@@ -44,9 +44,8 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..config import MIN_DT_S
 from ..control.controllers import Controller
-from ..control.controllers.base import STATUS_OK
+from ..control.controllers.base import MIN_CONTROL_PERIOD_S, STATUS_OK
 from ..errors import FdoPinError
 from ..model.robot import Robot
 from ..signals import Signal
@@ -81,9 +80,9 @@ def control_period(states: BagJointStates) -> float:
     stamps, count = states.stamps_ns, states.stamps_ns.size
     span_s = float(stamps[-1] - stamps[0]) / 1e9
     dt = float(stamps[-1] - stamps[0]) / (count - 1) / 1e9
-    if not dt >= MIN_DT_S:
+    if not dt >= MIN_CONTROL_PERIOD_S:
         raise FdoPinError(states.source, f"header stamps span {span_s:g} s over {count} samples, a period of {dt:g} s, "
-                                         f"below {MIN_DT_S:g} s (are the stamps set?)")
+                                         f"below {MIN_CONTROL_PERIOD_S:g} s (are the stamps set?)")
     offset = _seconds(stamps, stamps[0]) / dt - np.arange(count)  # periods off the grid
     worst = int(np.argmax(np.abs(offset)))
     if abs(offset[worst]) > UNIFORM_TOLERANCE:
