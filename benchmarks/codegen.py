@@ -1,14 +1,15 @@
 """Generated C: codegen and compile cost, code size, and ns per call against Pinocchio C++.
 
-Run: ``python benchmarks/codegen.py``. For each robot (paper arm, UR5, Panda, serial chains of 12
-and 24 joints) this generates ``<robot>_dynamics.c`` (M, C, g, nle, ddq) and the FDO-NTSMC step
+Run: ``python benchmarks/codegen.py [ROBOT ...]``. For each robot (default: paper arm, UR5, Panda,
+serial chains of 12 and 24 joints; or the catalog robots named, ``fdo-pin robots``) this generates ``<robot>_dynamics.c`` (M, C, g, nle, ddq) and the FDO-NTSMC step
 (``<robot>_fdo_ntsmc{,_step}.c``, default gains of the ``paper`` scenario), compiles each with
-``cc`` and ``fdo_pin.deploy.codegen.C_FLAGS`` (``-std=c99 -O2``, no ``-march=native``), links them into
+``cc`` and ``fdo_pin.deploy.codegen.C_FLAGS`` (``-std=c99 -O2 -fno-math-errno``, no ``-march=native``), links them into
 ``codegen_harness.c`` and times every function from C on 1000 random input sets (median over 9
 repeats of ~50 ms each). Pinocchio's C++ (``pinocchio_bench.py``, ``-O3``, the wheel's library) is
 timed in the same run on the same URDF. Both harnesses run 3 times, alternating, and each figure
 is the median of the 3 runs' medians, which keeps a burst of other load on the 2 cores out of
-the figures. Ratios are Pinocchio ns / generated ns: above 1, the generated code is faster.
+the figures. Ratios are Pinocchio ns / generated ns: above 1, the generated code is faster. The
+growth table (value against dof) is printed for the default robots only.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import os
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -138,13 +140,14 @@ def exponent(dofs: list[int], values: list[float]) -> float:
     return float(np.polyfit(np.log(dofs), np.log(values), 1)[0])
 
 
-def main() -> None:
+def main(names: list[str]) -> None:
     compiler = find_compiler()
     script_started = time.perf_counter()
     load_before = f"{os.getloadavg()[0]:.2f}"
     results = []
+    robots = benchmark_robots(names, chain_dofs=()) if names else benchmark_robots()
     with tempfile.TemporaryDirectory(prefix="fdo-pin-codegen-bench-") as tmp:
-        for name, robot in benchmark_robots().items():
+        for name, robot in robots.items():
             results.append(measure(name, robot, Path(tmp), compiler))
 
     print(f"## Code generation and compilation ({CONTROLLER} step; cc {' '.join(C_FLAGS)}; times in s)")
@@ -190,6 +193,17 @@ def main() -> None:
         })
     print_table(rows)
 
+    if not names:
+        growth(results)
+
+    bad = [f"{r['name']} ({r['nonfinite']}/{N_SETS})" for r in results if r["nonfinite"]]
+    if bad:
+        print(f"\nnon-finite FDO-NTSMC torque on some random input sets: {', '.join(bad)}")
+    print(f"\ntotal run time {time.perf_counter() - script_started:.0f} s")
+
+
+def growth(results: list[dict]) -> None:
+    """The growth table: each quantity per robot and its fitted exponent against dof."""
     dofs = [r["dof"] for r in results]
     print(f"\n## Growth from {dofs[0]} to {dofs[-1]} DOF: value per robot and the fitted exponent b of "
           "value ∝ dof^b (least squares of log value vs log dof over the 5 robots)")
@@ -222,11 +236,6 @@ def main() -> None:
           "full-state rule base (81 rules) where the others use the per-joint one, so the step's size and time "
           "do not grow monotonically from 2 DOF")
 
-    bad = [f"{r['name']} ({r['nonfinite']}/{N_SETS})" for r in results if r["nonfinite"]]
-    if bad:
-        print(f"\nnon-finite FDO-NTSMC torque on some random input sets: {', '.join(bad)}")
-    print(f"\ntotal run time {time.perf_counter() - script_started:.0f} s")
-
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

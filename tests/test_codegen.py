@@ -6,6 +6,7 @@ import ctypes
 import re
 import subprocess
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -18,6 +19,7 @@ from fdo_pin.deploy.codegen import (
     controller_prefix,
     generate_controller,
     generate_dynamics,
+    write_casadi,
 )
 from fdo_pin.deploy.compile import LibraryFunction, compile_sources, find_compiler
 from fdo_pin.model.robot import load_robot
@@ -303,3 +305,25 @@ def test_joint_names_and_the_drive_reach_c_byte_for_byte_whatever_the_urdf_holds
         [str(binary)], capture_output=True, text=True, check=True).stdout.splitlines()]
     interfaces = [f"{name}/{kind}" for name in robot.joint_names for kind in ("position", "velocity")]
     assert printed == [*robot.joint_names, *interfaces, robot.name, "ideal drive"]
+
+
+
+def test_fmin_fmax_sign_and_exp_in_c_equal_casadi_bit_for_bit_nan_and_signed_zero_included(tmp_path):
+    # write_casadi replaces CasADi's fmin, fmax and sign helpers and routes exp past exp(0); the C
+    # must give what CasADi's own evaluation (the C library's fmin, fmax, exp) gives on every pair.
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    function = ca.Function("helpers", [x, y], [ca.vertcat(ca.fmin(x, y), ca.fmax(x, y), ca.sign(x), ca.exp(x - y))])
+    source = write_casadi([function], "helpers", tmp_path)[0]
+    text = source.read_text()
+    assert "fdo_pin_exp(" in text and "return fmin(" not in text and "return fmax(" not in text
+    library = tmp_path / "libhelpers.so"
+    compile_sources(find_compiler(), [source], library, shared=True)
+    compiled = LibraryFunction(ctypes.CDLL(str(library)), function)
+    specials = [0.0, -0.0, 1.5, -2.0, 1e-310, -1e300, np.inf, -np.inf, np.nan]
+    for a in specials:
+        for b in specials:
+            ours, casadi = compiled(a, b)[0].reshape(-1), np.array(function(a, b)).reshape(-1)
+            number = ~np.isnan(casadi)
+            assert np.array_equal(np.isnan(ours), ~number), (a, b, ours, casadi)
+            assert np.array_equal(ours[number], casadi[number]), (a, b, ours, casadi)
+            assert np.array_equal(np.signbit(ours[number]), np.signbit(casadi[number])), (a, b, ours, casadi)

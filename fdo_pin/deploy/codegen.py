@@ -49,7 +49,9 @@ from ..model.dynamics import Dynamics, dynamics_functions
 from ..model.hardware import Hardware
 from ..model.robot import Robot
 
-C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
+C_FLAGS = ("-std=c99", "-O2", "-fno-math-errno", "-Wall", "-Wextra", "-Werror")
+"""How every generated file is compiled. ``-fno-math-errno``: the generated code never reads errno, so
+sqrt becomes one instruction instead of a call guarded for errno; no value changes."""
 
 API_STATUS = (
     (STATUS_OK, "OK", STATUS_TEXT[STATUS_OK]),
@@ -144,6 +146,38 @@ def _mark_unused(code: str) -> str:
     return _SIGNATURE.sub(cast, code)
 
 
+def _helper(name: str, arguments: str, body: str) -> tuple[re.Pattern, str]:
+    """(pattern of CasADi's definition of ``casadi_<name>``, fdo-pin's definition with the same result)."""
+    head = rf"^casadi_real casadi_{name}\({re.escape(arguments)}\) \{{"
+    pattern = re.compile(head + r"(?:[^\n]*\}\n|.*?\n\}\n)", re.MULTILINE | re.DOTALL)  # one line, or up to a "}" line
+    return pattern, f"casadi_real casadi_{name}({arguments}) {{ return {body}; }}\n"
+
+
+# CasADi's helpers call fmin and fmax, which a C compiler keeps as library calls (their NaN rule has no
+# one-instruction form unless -ffinite-math-only), and branch twice in sign. These bodies give the
+# value the C library and CasADi's own evaluation give for every input, NaN and signed zero included
+# (fmin(x, y) = x ≤ y ? x : y, so x on a tie such as fmin(0, −0); a NaN argument yields the other
+# one; sgn keeps ±0 and NaN), inline, branching only on a NaN.
+_HELPERS = (
+    _helper("sign", "casadi_real x", "x != x ? x : copysign((casadi_real)(x != 0), x)"),
+    _helper("fmin", "casadi_real x, casadi_real y", "y != y || x <= y ? x : y"),
+    _helper("fmax", "casadi_real x, casadi_real y", "y != y || x >= y ? x : y"),
+)
+# exp(0) = 1 exactly, so the call is skipped there: the fuzzy basis's memberships exp(min d − d_s)
+# (fdo_pin.control.fuzzy) take it once per input, at the best-matching set.
+_EXP = "static casadi_real fdo_pin_exp(casadi_real x) { return x == 0 ? 1 : exp(x); }\n"
+_REAL_DEFINITION = "#ifndef casadi_real\n#define casadi_real double\n#endif\n"  # CasADi's, before any function
+
+
+def _fast_helpers(code: str) -> str:
+    """CasADi's C with :data:`_HELPERS` for its fmin, fmax and sign, and ``exp`` through ``fdo_pin_exp``."""
+    for pattern, replacement in _HELPERS:
+        code = pattern.sub(lambda _: replacement, code, count=1)
+    if _REAL_DEFINITION in code and re.search(r"\bexp\(", code):
+        code = re.sub(r"\bexp\(", "fdo_pin_exp(", code).replace(_REAL_DEFINITION, _REAL_DEFINITION + "\n" + _EXP, 1)
+    return code
+
+
 _CASADI_FILE_END = '} /* extern "C" */\n#endif\n'  # how CasADi ends every .c and .h it writes
 
 
@@ -158,7 +192,7 @@ def write_casadi(functions: list[ca.Function], basename: str, out_dir: Path) -> 
     for path in (source, header):
         if not path.read_text().endswith(_CASADI_FILE_END):
             raise OSError(errno.EIO, f"CasADi wrote {path.name} short (a full disk?)")
-    source.write_text(_mark_unused(source.read_text()))
+    source.write_text(_mark_unused(_fast_helpers(source.read_text())))
     return [source, header]
 
 
