@@ -22,7 +22,8 @@ class over the API.
 The generated code allocates nothing (SX functions are straight-line code over the caller's
 work arrays) and keeps no mutable global state, so it is reentrant with one workspace per thread.
 CasADi leaves some parameters unused, which ``-Wextra -Werror`` rejects; :func:`_mark_unused`
-adds ``(void)`` casts to the generated text.
+adds ``(void)`` casts to the generated text. :func:`_fast_helpers` gives CasADi's fmin, fmax and
+sign helpers inline bodies and skips ``exp`` at 0, each with the value CasADi computes.
 """
 
 from __future__ import annotations
