@@ -439,11 +439,19 @@ def test_force_writes_into_a_non_empty_folder(tmp_path, capfd):
 SOFT_START_DRIVER = r"""
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
+#include <string>
 #include <vector>
 #include "PREFIX_controller.hpp"
 
 using Controller = fdo_pin::CLASS;
+
+static void print_efforts(const char* tag, int status, const std::vector<double>& efforts) {
+  std::printf("%s %d", tag, status);
+  for (double effort : efforts) std::printf(" %.17g", effort);
+  std::printf("\n");
+}
 
 int main() {
   std::size_t steps = 0;
@@ -459,12 +467,15 @@ int main() {
   }
   Controller controller;
   controller.on_configure();
-  std::printf("refused %d %d %d\n", controller.soft_start(0.0), controller.soft_start(std::nan("")),
-              controller.soft_start(INFINITY));
+  std::printf("refused %d %d %d %d\n", controller.soft_start(0.0), controller.soft_start(std::nan("")),
+              controller.soft_start(INFINITY), controller.soft_start(1e-7));
   const double period = UPPER_DESIGN_CONTROL_PERIOD_S;
+  Controller::Joints reference[3];
   for (std::size_t k = 0; k < steps; ++k) {
+    std::string word;  // strtod reads "nan", operator>> does not
+    std::cin >> word;
+    const double time = std::strtod(word.c_str(), nullptr);
     for (double& value : states) std::cin >> value;
-    Controller::Joints reference[3];
     for (auto& block : reference)
       for (double& value : block) std::cin >> value;
     if (!std::cin) return 4;
@@ -473,10 +484,14 @@ int main() {
       std::printf("armed %d\n", controller.soft_start(duration));
     }
     controller.set_reference(reference[0], reference[1], reference[2]);
-    std::printf("step %d", controller.update(10.0 + k * period, period));
-    for (double effort : efforts) std::printf(" %.17g", effort);
-    std::printf("\n");
+    print_efforts("step", controller.update(time, period), efforts);
   }
+  // Mid-blend: deactivated, re-armed, deactivated again, activated: no blend is left over.
+  controller.soft_start(duration);
+  controller.on_deactivate();
+  std::printf("activate %d\n", controller.on_activate(state_list, command_list));
+  controller.set_reference(reference[0], reference[1], reference[2]);
+  print_efforts("again", controller.update(100.0, period), efforts);
   return 0;
 }
 """
@@ -485,8 +500,9 @@ int main() {
 def test_the_cxx_soft_start_blends_from_the_measured_state_as_the_simulator_does(ur5_made, tmp_path):
     """``soft_start(T)`` after activation: the efforts equal the CasADi step's on the reference plus
     :func:`fdo_pin.sim.trajectories.soft_start`'s offsets (from the state measured at the first
-    update, time counted from it), the first at zero tracking error; after T the task's own
-    reference; a duration not positive and finite is refused."""
+    update, time counted from it), the first at zero tracking error; a time not finite or earlier
+    than the last holds the blend where it is; after T, and after a deactivation mid-blend, the
+    task's own reference; a duration outside 1 µs to 10⁶ s is refused."""
     if shutil.which("g++") is None:
         pytest.skip("g++ is not installed")
     from fdo_pin.control.design import command_delay
@@ -508,21 +524,25 @@ def test_the_cxx_soft_start_blends_from_the_measured_state_as_the_simulator_does
     v_ref, a_ref = np.repeat(0.6 * np.cos(2.0 * t), n, 1), np.repeat(-1.2 * np.sin(2.0 * t), n, 1)
     q = q_ref + rng.uniform(0.1, 0.2, n) + rng.normal(0, 1e-3, q_ref.shape)
     v = v_ref + rng.normal(0, 0.05, v_ref.shape)
+    times = 10.0 + np.arange(steps) * dt  # the update times the driver is given: one NaN, one step back
+    times[20], times[21] = np.nan, times[15]
     lines = [f"{steps} {duration!r}"]
     for k in range(steps):
-        lines.append(" ".join(repr(float(x)) for x in np.column_stack([q[k], v[k]]).ravel()))
+        lines.append(" ".join(repr(float(x)) for x in [times[k], *np.column_stack([q[k], v[k]]).ravel()]))
         lines.append(" ".join(repr(float(x)) for block in (q_ref, v_ref, a_ref) for x in block[k]))
     result = subprocess.run([str(program)], input="\n".join(lines), capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-3000:]
     by_tag = {}
     for row in (line.split(" ") for line in result.stdout.splitlines()):
         by_tag.setdefault(row[0], []).append(row[1:])
-    assert by_tag["refused"] == [[str(STATUS_BAD_INPUT)] * 3] and by_tag["activate"] == by_tag["armed"] == [["0"]]
+    assert by_tag["refused"] == [[str(STATUS_BAD_INPUT)] * 4]
+    assert by_tag["activate"] == [["0"], ["0"]] and by_tag["armed"] == [["0"]]
 
     drive = parse_hardware({"latency_s": 0.002, "velocity": "difference", "encoder_bits": 16}, "drive")  # UR5_DRIVE
     controller = build_controller(robot, "fdo-ntsmc", command_delay=command_delay(robot, dt, drive))
     params = controller.layout.pack(controller_values(robot, controller, dt, hardware=drive))
-    since_start = (10.0 + np.arange(steps) * dt) - 10.0  # the driver's update times, counted from the first
+    since_start = np.maximum.accumulate(np.nan_to_num(times - 10.0, nan=0.0))  # held at NaN, never back
+    assert since_start[21] == since_start[20] == since_start[19] > 0
     offset_q, offset_v, offset_a = soft_start(since_start, q[0] - q_ref[0], v[0] - v_ref[0], duration)
     assert np.abs(offset_q[0]).min() > 0.09 and not offset_q[-1].any()  # a real blend, done by 80 ms
     state = np.asarray(controller.initial(v[0], params)[0]).ravel()
@@ -533,3 +553,7 @@ def test_the_cxx_soft_start_blends_from_the_measured_state_as_the_simulator_does
         if k == 0:  # no tracking error on the first command
             at_rest = controller.step(q[0], v[0], q[0], v[0], a_ref[0], controller.initial(v[0], params)[0], params)[0]
             assert np.allclose(tau, np.asarray(at_rest).ravel(), rtol=1e-12, atol=1e-12)
+    again = controller.step(q[-1], v[-1], q_ref[-1], v_ref[-1], a_ref[-1], controller.initial(v[-1], params)[0],
+                            params)[0]  # re-activated: the observer reset, the task's reference, no offset
+    code, *efforts = by_tag["again"][0]
+    assert code == "0" and np.allclose([float(x) for x in efforts], np.asarray(again).ravel(), rtol=1e-12, atol=1e-12)

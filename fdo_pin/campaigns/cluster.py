@@ -8,8 +8,9 @@
   scheduler problem is one line within a bounded time: unreachable, silent
   (:data:`CONNECT_TIMEOUT_S`), no worker (:data:`WORKER_WAIT_S`), or lost mid-campaign.
 * :func:`run_rows`: runs in batches of seeds, one Dask task each (:func:`batches`) carrying its
-  spec (a few kB; never scattered data, which is lost with the last worker holding it); a worker
-  publishes each row as it finishes, so rows arrive one by one. Failure semantics:
+  spec (a catalog name, or a URDF's and its sidecar's bytes: tens of kB for a URDF, sent once per
+  batch; never scattered data, which is lost with the last worker holding it); a worker publishes
+  each row as it finishes, so rows arrive one by one. Failure semantics:
 
   - a lost worker costs only the batches it held: the scheduler reschedules them on the others
     (``distributed.scheduler.allowed-failures`` times, default 3), and their rows come back (a row
@@ -45,6 +46,7 @@ CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer within this is refu
 WORKER_WAIT_S = 30.0  # a scheduler without a worker for this long: refused at the start, a stop later
 POLL_S = 0.5  # how often run_rows looks at the scheduler while no row arrives
 MAX_BATCH = 32  # runs per Dask task at most (:func:`batches`)
+ROWS_TOPIC = "fdo-pin-rows"  # the Dask event topic rows are published on, each with its run_rows call's token
 BATCHES_PER_WORKER = 4  # batches per worker at least, while that keeps one run per batch or more
 INTERRUPTED = "interrupted"  # run_rows' stop reason for Ctrl-C or SIGTERM
 LOST_SCHEDULER = "lost the connection to the Dask scheduler"
@@ -251,16 +253,16 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
     from distributed import wait
     from tqdm import tqdm
 
-    topic = f"fdo-pin-rows-{uuid.uuid4().hex}"
+    token = uuid.uuid4().hex  # this call's rows; a row of an earlier call still running is not one of them
     arrived: queue.SimpleQueue = queue.SimpleQueue()
     futures: dict = {}
     handed: set[int] = set()
     try:
-        client.subscribe_topic(topic, lambda event: arrived.put(event[1]))
+        client.subscribe_topic(ROWS_TOPIC, lambda event: arrived.put(event[1]))
 
         def submit(indexes: list[int]):
-            future = client.submit(run_batch, tasks[indexes[0]][0], [tasks[i][1] for i in indexes], indexes, topic,
-                                   pure=False)
+            future = client.submit(run_batch, tasks[indexes[0]][0], [tasks[i][1] for i in indexes], indexes,
+                                   ROWS_TOPIC, token, pure=False)
             futures[future] = indexes
             return future
 
@@ -286,8 +288,9 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
                 before = len(handed)
                 with contextlib.suppress(queue.Empty):
                     while True:
-                        index, row = arrived.get_nowait()
-                        hand(index, row)
+                        sent_by, index, row = arrived.get_nowait()
+                        if sent_by == token:
+                            hand(index, row)
                 for future in done:
                     indexes = futures.pop(future)
                     if future.cancelled():  # by the client itself, when it lost its scheduler
@@ -296,12 +299,10 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
                     try:
                         rows = future.result()
                     except Exception as error:  # Dask gave the task up (KilledWorker, a lost connection)
-                        left = [index for index in indexes if index not in handed]
-                        if len(left) > 1:
-                            pending |= {submit([index]) for index in left}
+                        if len(indexes) > 1:  # each run left alone: only the one that kills its worker fails
+                            pending |= {submit([index]) for index in indexes if index not in handed}
                         else:
-                            for index in left:
-                                hand(index, failed_row(*tasks[index], f"task lost: {type(error).__name__}: {error}"))
+                            hand(indexes[0], failed_row(*tasks[indexes[0]], f"task lost: {type(error).__name__}: {error}"))
                     else:
                         for index, row in zip(indexes, rows):
                             hand(index, row)
@@ -317,7 +318,7 @@ def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int
         return f"{LOST_SCHEDULER} ({type(error).__name__})"
     finally:
         with contextlib.suppress(Exception):
-            client.unsubscribe_topic(topic)
+            client.unsubscribe_topic(ROWS_TOPIC)
     return None
 
 

@@ -28,6 +28,7 @@ when it diverged: worst-joint max |e| after 1 s above :data:`~fdo_pin.sim.metric
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -225,37 +226,41 @@ def run_row(spec: RunSpec, seed: int) -> dict:
     return row
 
 
-_DESIGNS: dict[tuple, dict] = {}  # per worker process: the gains of each (spec, controller, period, drive)
+_DESIGNS: dict[tuple, dict] = {}  # per worker process: the gains of each (spec, period, drive)
 
 
 def _designed(spec: RunSpec, robot: Robot, controller, scenario) -> dict:
     """The gains of ``spec``'s runs (:func:`fdo_pin.control.gains.controller_values`: its
     ``[controller]`` table over the defaults designed for the scenario's period and drive over the
     spec's operating range), computed once per worker for every run that shares them: a random
-    scenario draws the plant, never the period or the drive."""
+    scenario draws the plant, never the period or the drive. A copy each time."""
     from ..control.design import operating_range
     from ..control.gains import controller_values
 
-    key = (pickle.dumps(spec), scenario.dt, scenario.hardware)  # they decide the controller too
-    if key not in _DESIGNS:
+    key = (hashlib.sha256(pickle.dumps(spec)).digest(), scenario.dt, scenario.hardware)  # they decide the controller
+    values = _DESIGNS.get(key)
+    if values is None:
+        values = controller_values(robot, controller, scenario.dt, spec.overrides, spec.source,
+                                   operating_range(robot, spec.operating_range, spec.source), scenario.hardware)
         if len(_DESIGNS) >= 64:
             _DESIGNS.clear()
-        _DESIGNS[key] = controller_values(robot, controller, scenario.dt, spec.overrides, spec.source,
-                                          operating_range(robot, spec.operating_range, spec.source),
-                                          scenario.hardware)
-    return dict(_DESIGNS[key])
+        _DESIGNS[key] = values
+    return dict(values)
 
 
-def run_batch(spec: RunSpec, seeds: Sequence[int], indexes: Sequence[int], topic: str | None) -> list[dict]:
+def run_batch(spec: RunSpec, seeds: Sequence[int], indexes: Sequence[int], topic: str | None = None,
+              token: str = "") -> list[dict]:
     """:func:`run_row` for each seed of ``seeds``, in order; each row is also published as it
-    finishes, ``[index, row]`` on the Dask event ``topic`` (when run by a worker and ``topic`` is
-    given), so the client has it before the batch ends. Returns the rows."""
+    finishes, ``[token, index, row]`` on the Dask event ``topic`` (when run by a worker and ``topic``
+    is given), so the client has it before the batch ends. Returns the rows (the client takes a row
+    from whichever comes first, and one that could not be published from the result)."""
     worker = _current_worker() if topic is not None else None
     rows = []
     for index, seed in zip(indexes, seeds):
         row = run_row(spec, seed)
         if worker is not None:
-            worker.log_event(topic, [int(index), row])
+            with contextlib.suppress(TypeError):  # a value msgpack cannot carry: the row comes with the result
+                worker.log_event(topic, [token, int(index), row])
         rows.append(row)
     return rows
 
