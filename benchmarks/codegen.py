@@ -36,6 +36,7 @@ from fdo_pin.deploy.codegen import (
     generate_dynamics,
 )
 from fdo_pin.deploy.compile import find_compiler
+from fdo_pin.errors import FdoPinError
 from fdo_pin.sim.scenarios import make_scenario
 
 HARNESS_SRC = Path(__file__).resolve().parent / "codegen_harness.c"
@@ -238,4 +239,8 @@ def growth(results: list[dict]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    try:
+        main(sys.argv[1:])
+    except FdoPinError as error:  # an unknown robot name: one line, as fdo-pin says it
+        print(f"codegen.py: {error}", file=sys.stderr)
+        sys.exit(2)

@@ -168,7 +168,7 @@ def check_run_size(robot: Robot, scenario: Scenario, source: object, friction_sc
     substeps = integration(true_robot, scenario.friction, scenario.q0[None, :], scenario.dt,
                            friction_scheme, scenario.substeps, drive)[1]
     if samples * substeps > MAX_PLANT_SUBSTEPS:
-        raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} substeps = {samples * substeps:.3g} plant "
+        raise FdoPinError(source, f"{_count(samples)} samples × {_count(substeps)} substeps = {samples * substeps:.4g} plant "
                                   f"substeps, more than the {MAX_PLANT_SUBSTEPS:.0e} fdo-pin runs (hours to days of wall time)")
 
 

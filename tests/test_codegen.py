@@ -307,7 +307,6 @@ def test_joint_names_and_the_drive_reach_c_byte_for_byte_whatever_the_urdf_holds
     assert printed == [*robot.joint_names, *interfaces, robot.name, "ideal drive"]
 
 
-
 def test_fmin_fmax_sign_and_exp_in_c_equal_casadi_bit_for_bit_nan_and_signed_zero_included(tmp_path):
     # write_casadi replaces CasADi's fmin, fmax and sign helpers and routes exp past exp(0); the C
     # must give what CasADi's own evaluation (the C library's fmin, fmax, exp) gives on every pair.

@@ -125,7 +125,7 @@ def test_a_run_too_long_for_the_plant_is_refused_by_its_substeps(paper, monkeypa
     beyond = dataclasses.replace(at_limit, duration=at_limit.duration * 1.001)
     with pytest.raises(FdoPinError) as refused:
         check_run_size(robot, beyond, "cfg")
-    assert refused.value.problem.endswith("× 4 substeps = 1e+10 plant substeps, more than the 1e+10 fdo-pin runs "
+    assert refused.value.problem.endswith("× 4 substeps = 1.001e+10 plant substeps, more than the 1e+10 fdo-pin runs "
                                           "(hours to days of wall time)")
     assert refused.value.problem.startswith(f"{(beyond.duration / 1e-3 + 1):,.0f} samples")
     huge = dataclasses.replace(at_limit, duration=1e300)

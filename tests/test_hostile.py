@@ -526,7 +526,7 @@ def test_a_scheduler_address_fdo_pin_cannot_use_is_one_line(capfd, no_cluster, a
     assert_refused(capfd, ["sweep", "paper_2dof", "--scheduler", address], f"fdo-pin: {address}: {message}")
 
 
-def test_a_scheduler_that_accepts_and_never_answers_is_one_line_within_the_timeout(capfd, monkeypatch):
+def test_a_scheduler_that_accepts_and_never_answers_is_one_line(capfd, monkeypatch):
     import socket
 
     from fdo_pin.campaigns import cluster

@@ -62,8 +62,7 @@ def test_implicit_friction_solves_the_backward_euler_equation_from_far_away():
 def test_implicit_friction_converges_where_a_heavy_mode_couples_a_light_one(monkeypatch):
     """M = R diag(1, 10⁻⁴) Rᵀ, R a 45° rotation (cond 10⁴, a heavy mode and a light one sharing both
     joints), moving along the light mode with v_s = 1 mm/s: each Newton step crosses a saturated tanh
-    into stiction and its line search cuts it to nothing (a Gauss–Seidel sweep there stalled for 60
-    iterations), so the solve takes majorized steps. F is strongly monotone with modulus λ_min(M), so
+    into stiction and its line search cuts it to nothing, so the solve takes majorized steps. F is strongly monotone with modulus λ_min(M), so
     ``‖x − x*‖ ≤ ‖F(x)‖ / λ_min(M)`` bounds the error whatever the method. Velocities of 10⁹ rad/s
     converge too (the step tolerance is relative to ‖v‖∞ there, above rounding)."""
     from fdo_pin.sim import plant

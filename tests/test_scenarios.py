@@ -109,8 +109,8 @@ def test_every_random_draw_is_inside_the_limits_and_its_disturbance_within_the_c
 def test_section7_starts_at_the_centre_inside_the_limits_on_a_reference_the_actuators_can_follow(name):
     """Pinocchio's inverse dynamics along the whole 80 s reference (every 20 ms, not the 41 samples the
     scenario sizes it on): every joint the reference moves needs at most 70 % of its effort limit, with
-    some slack for the peaks between those samples; Baxter's and Talos's arms needed 115 % and 121 %
-    when section7 started from 0 without shrinking its motion."""
+    some slack for the peaks between those samples (unshrunk, from q = 0, Baxter's and Talos's arms
+    would need 115 % and 121 %)."""
     import pinocchio as pin
 
     from fdo_pin.sim.scenarios import centre

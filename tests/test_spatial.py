@@ -33,7 +33,7 @@ def sx(array) -> ca.SX:
 @pytest.fixture(params=range(3))
 def draw(request):
     """Pinocchio's random placement, two motions, a force and a rigid inertia, and the same values in SX."""
-    np.random.seed(request.param)
+    pin.seed(request.param)  # Pinocchio's Random() draws from its own generator
     placement, motion, other, force = pin.SE3.Random(), pin.Motion.Random(), pin.Motion.Random(), pin.Force.Random()
     inertia = pin.Inertia.Random()
     ours = {"placement": Placement(sx(placement.rotation), sx(placement.translation.reshape(3, 1))),
