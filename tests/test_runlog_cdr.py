@@ -16,6 +16,8 @@ from mcap_ros2.decoder import DecoderFactory
 
 from fdo_pin.errors import FdoPinError
 from fdo_pin.runlog.cdr import (
+    FLOAT64_MULTI_ARRAY_SCHEMA,
+    FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
     JOINT_STATE_SCHEMA,
     JOINT_STATE_SCHEMA_NAME,
     STRING_SCHEMA,
@@ -25,7 +27,9 @@ from fdo_pin.runlog.cdr import (
     encode_joint_states,
     encode_string,
     encode_tf_messages,
+    float64_multi_array_rows,
 )
+from fdo_pin.runlog.cdr_decode import decode_float64_arrays
 
 NS_PER_S = 1_000_000_000
 SEPARATOR = "=" * 80
@@ -346,3 +350,31 @@ def test_joint_states_refuse_bad_input(arguments: dict[str, Any], source: str) -
         encode_joint_states(**call)
 
     assert error.value.source == source
+
+
+@pytest.mark.parametrize(("joint_count", "label"), [(1, "j"), (2, "shoulder,elbow"), (7, "a,bb,ccc,dddd,e,ff,ggg"),
+                                                   (3, ""), (0, "none")])
+def test_float64_multi_array_is_mcap_ros2s_bytes_and_decodes_back(joint_count, label):
+    values = joint_values(5, joint_count, seed=joint_count)
+    ours = float64_multi_array_rows(label, values)
+    encode = reference_encoder(FLOAT64_MULTI_ARRAY_SCHEMA_NAME, FLOAT64_MULTI_ARRAY_SCHEMA)
+    for row in range(values.shape[0]):
+        layout = {"dim": [{"label": label, "size": joint_count, "stride": joint_count}], "data_offset": 0}
+        assert ours[row].tobytes() == encode({"layout": layout, "data": values[row].tolist()})
+    decoded = decode_float64_arrays([row.tobytes() for row in ours], "topic")
+    assert decoded.label == label and np.array_equal(as_bits(decoded.values), as_bits(values))
+
+
+def test_float64_arrays_of_another_layout_are_refused_naming_the_topic():
+    encode = reference_encoder(FLOAT64_MULTI_ARRAY_SCHEMA_NAME, FLOAT64_MULTI_ARRAY_SCHEMA)
+    two_dims = encode({"layout": {"dim": [{"label": "a", "size": 1, "stride": 2}, {"label": "b", "size": 2, "stride": 2}],
+                                  "data_offset": 0}, "data": [1.0, 2.0]})
+    with pytest.raises(FdoPinError, match="^/fdo_pin/x/e: message is not a one-dimensional Float64MultiArray"):
+        decode_float64_arrays([two_dims], "/fdo_pin/x/e")
+    offset = encode({"layout": {"dim": [{"label": "a", "size": 2, "stride": 2}], "data_offset": 1}, "data": [1.0, 2.0]})
+    with pytest.raises(FdoPinError, match="data_offset 1"):
+        decode_float64_arrays([offset], "/fdo_pin/x/e")
+    rows = float64_multi_array_rows("a,b", np.zeros((2, 2)))
+    relabelled = float64_multi_array_rows("a,c", np.zeros((1, 2)))
+    with pytest.raises(FdoPinError, match="names or labels change"):
+        decode_float64_arrays([rows[0].tobytes(), relabelled[0].tobytes()], "/fdo_pin/x/e")

@@ -85,10 +85,10 @@ def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
     signals, t = outcome.record.signals, outcome.record.t
     messages = decoded(log.mcap_path)
     assert sorted(messages) == sorted(["/robot_description", "/tf_static", "/clock", "/tf", "/joint_states", "/reference",
-                                       "/controller/desired_acceleration", "/controller/tracking_error",
-                                       "/controller/true_disturbance", "/controller/sliding_surface",
-                                       "/controller/disturbance_estimate", "/controller/weight_norm",
-                                       "/controller/torque_command"])  # fdo-ntsmc's declared signals
+                                       *(f"/fdo_pin/fdo_ntsmc/{name}" for name in (
+                                           "desired_acceleration", "tracking_error", "true_disturbance",
+                                           "sliding_surface", "disturbance_estimate", "weight_norm",
+                                           "torque_command"))])  # the plant's three, fdo-ntsmc's declared signals
     origin = start_time_ns(log.mcap_path)  # the run's start, UTC: no log time in 1970
     assert log.clock_window[0] <= origin <= log.clock_window[1]
     stamps = origin + np.rint(t * 1e9).astype(np.int64)
@@ -108,13 +108,44 @@ def test_ros2_decoder_reads_every_topic_as_logged(logged, robot):
         assert list(ros.effort) == signals["tau"][k].tolist()
         reference = messages["/reference"][k][3]
         assert list(reference.position) == signals["q_ref"][k].tolist() and list(reference.effort) == []
-        error = messages["/controller/tracking_error"][k][3]
-        assert list(error.position) == (signals["q"][k] - signals["q_ref"][k]).tolist()
-        assert list(error.name) == list(robot.joint_names) and list(error.velocity) == list(error.effort) == []
-        command = messages["/controller/torque_command"][k][3]
-        assert list(command.position) == signals["tau_command"][k].tolist()
-        estimate = messages["/controller/disturbance_estimate"][k][3]
-        assert list(estimate.position) == signals["omega"][k].tolist()
+        for name, expected in (("tracking_error", signals["q"][k] - signals["q_ref"][k]),
+                               ("torque_command", signals["tau_command"][k]),
+                               ("disturbance_estimate", signals["omega"][k])):
+            time, _, signal_sequence, array = messages[f"/fdo_pin/fdo_ntsmc/{name}"][k]
+            assert time == stamps[k] and signal_sequence == k and list(array.data) == expected.tolist()
+            [dimension] = array.layout.dim
+            assert (dimension.label, dimension.size, dimension.stride) == (",".join(robot.joint_names), robot.dof,
+                                                                           robot.dof)
+            assert array.layout.data_offset == 0
+
+
+def test_signal_topics_decode_by_name_in_rosbags_with_their_units(logged, robot):
+    """rosbags' AnyReader opens the MCAP as a bag and decodes every signal topic by its type name."""
+    from rosbags.highlevel import AnyReader
+
+    outcome, log = logged
+    signals = outcome.record.signals
+    origin = start_time_ns(log.mcap_path)
+    with AnyReader([log.mcap_path]) as reader:
+        connections = {c.topic: c for c in reader.connections}
+        signal_topics_ = sorted(t for t in connections if t.startswith("/fdo_pin/fdo_ntsmc/"))
+        assert {connections[t].msgtype for t in signal_topics_} == {"std_msgs/msg/Float64MultiArray"}
+        assert len(signal_topics_) == 7
+        error = connections["/fdo_pin/fdo_ntsmc/tracking_error"]
+        rows = [(time, reader.deserialize(raw, connection.msgtype)) for connection, time, raw in
+                reader.messages(connections=[error])]
+        disturbance = [reader.deserialize(raw, connection.msgtype).data for connection, _, raw in
+                       reader.messages(connections=[connections["/fdo_pin/fdo_ntsmc/true_disturbance"]])]
+    assert [time for time, _ in rows] == (origin + np.rint(outcome.record.t * 1e9).astype(np.int64)).tolist()
+    values = np.array([message.data for _, message in rows])
+    assert np.array_equal(values, signals["q"] - signals["q_ref"])
+    assert np.array_equal(np.array(disturbance), signals["td"])
+    assert rows[0][1].layout.dim[0].label == ",".join(robot.joint_names)
+    with open(log.mcap_path, "rb") as stream:
+        channels = {c.topic: c.metadata for c in make_reader(stream).get_summary().channels.values()}
+    assert {key: channels["/fdo_pin/fdo_ntsmc/tracking_error"][key] for key in ("signal", "unit", "label", "joints")} == {
+        "signal": "tracking_error", "unit": "rad", "label": "e", "joints": ",".join(robot.joint_names)}
+    assert channels["/fdo_pin/fdo_ntsmc/torque_command"]["unit"] == "N·m"
 
 
 def test_summary_section_chunks_metadata_and_attachments(logged, robot, scenario):
@@ -210,7 +241,7 @@ def test_robot_description_and_tf_are_the_robot_for_foxglove(ur5_log):
                                rtol=0, atol=1e-12), link
 
 
-def test_rerun_mcap_convert_shows_the_transforms_and_named_controller_series(ur5_log, tmp_path):
+def test_rerun_mcap_convert_shows_the_transforms_and_the_controller_series(ur5_log, tmp_path):
     robot, outcome, path = ur5_log
     converted = tmp_path / "ur5.rrd"
     subprocess.run([sys.executable, "-m", "rerun_cli", "mcap", "convert", str(path), "-o", str(converted)],
@@ -226,9 +257,11 @@ def test_rerun_mcap_convert_shows_the_transforms_and_named_controller_series(ur5
                     for row in batch.column("Transform3D:translation").to_pylist()]
     assert len(translations) == samples * robot.dof and all(len(row) == 1 and len(row[0]) == 3 for row in translations)
     assert any(path.startswith("/ur5") for path in chunks)  # the robot model from /robot_description
-    names = {tuple(row) for batch in chunks["/controller/tracking_error/position"]
-             if "SeriesLines:names" in batch.schema.names for row in batch.column("SeriesLines:names").to_pylist()}
-    assert names == {robot.joint_names}
+    rows = sorted(row for batch in chunks["/fdo_pin/fdo_ntsmc/tracking_error"] if "Scalars:scalars" in batch.schema.names
+                  for row in zip(batch.column("message_log_time").cast("int64").to_pylist(),
+                                 batch.column("Scalars:scalars").to_pylist()))
+    signals = outcome.record.signals
+    assert np.array_equal(np.array([value for _, value in rows]), signals["q"] - signals["q_ref"])
 
 
 def test_second_identical_run_adds_files(logged, robot, scenario):
@@ -327,7 +360,7 @@ def test_bulk_chunks_match_add_message_one_by_one(robot, tmp_path):
 
     origin = start_time_ns(bulk.path)
     stamps = (origin + np.rint(outcome.record.t * 1e9).astype(np.int64)).tolist()
-    topics = ["/clock", "/joint_states", "/reference", *(s.topic for s in signal_topics(outcome.summary["diagnostics"])),
+    topics = ["/clock", "/joint_states", "/reference", *(s.topic for s in signal_topics(CONTROLLER, outcome.summary["diagnostics"])),
               "/tf"]
     with open(bulk.path, "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)

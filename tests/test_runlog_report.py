@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import Writer as McapWriter
 
 from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError
@@ -21,8 +22,8 @@ from fdo_pin.experiment import run
 from fdo_pin.model.robot import load_robot
 from fdo_pin.output import plain
 from fdo_pin.runlog import open_run_log
-from fdo_pin.runlog.cdr import encode_joint_states
-from fdo_pin.runlog.cdr_decode import decode_joint_states
+from fdo_pin.runlog.cdr import JOINT_STATE_SCHEMA, encode_joint_states
+from fdo_pin.runlog.cdr_decode import decode_float64_arrays, decode_joint_states
 from fdo_pin.runlog.commands import add_log_arguments, run_log_for
 from fdo_pin.runlog.figures import LOG_SCALE_SPAN, spans_decades
 from fdo_pin.runlog.reader import TRUNCATED, read_run_log
@@ -166,6 +167,36 @@ def test_logs_too_short_or_not_logs_are_refused_in_one_line(runs, tmp_path, caps
         assert cli(["report", str(log)]) == 2
         error = capsys.readouterr().err
         assert error.count("\n") == 1 and problem in error and str(log) in error
+
+
+def test_a_log_with_its_signals_as_jointstates_under_controller_is_refused_in_one_line(runs, tmp_path, capsys):
+    """The earlier layout (each signal a JointState on /controller/<name>): one line, exit 2, nothing read."""
+    _, path = runs["fdo-ntsmc"]
+    earlier = tmp_path / "earlier.mcap"
+    with open(path, "rb") as source, open(earlier, "wb") as target:
+        reader = make_reader(source)
+        writer = McapWriter(target)
+        writer.start(profile="ros2")
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        channels = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.id not in channels:
+                moved = channel.topic.startswith("/fdo_pin/")
+                name, text = ("sensor_msgs/msg/JointState", JOINT_STATE_SCHEMA) if moved else (schema.name, schema.data)
+                topic = "/controller/" + channel.topic.rsplit("/", 1)[1] if moved else channel.topic
+                channels[channel.id] = (writer.register_channel(topic, "cdr", writer.register_schema(
+                    name, "ros2msg", text if isinstance(text, bytes) else text.encode())), moved)
+            data = message.data
+            if channels[channel.id][1]:
+                [data] = encode_joint_states([message.log_time], ["joint1", "joint2"],
+                                             decode_float64_arrays([data], "").values, None, None)
+            writer.add_message(channels[channel.id][0], message.log_time, data, message.publish_time)
+        writer.finish()
+    assert cli(["report", str(earlier)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and str(earlier) in error
+    assert "JointState topics under /controller/" in error and "/fdo_pin/fdo_ntsmc/" in error
 
 
 def test_a_log_cut_before_1_s_is_reported_with_the_figures_it_has(runs, tmp_path, capsys):

@@ -91,9 +91,9 @@ def check_view(rrd: Path, outcome, robot_name: str, link_component: tuple[str, s
     verify(rrd)
     chunks = chunks_by_entity(rrd)
     signals = outcome.record.signals
-    for entity in scalar_entities(signal_topics(outcome.summary["diagnostics"])):
+    for entity in scalar_entities(signal_topics(outcome.summary["controller"], outcome.summary["diagnostics"])):
         assert "Scalars:scalars" in components(chunks[entity]), entity
-    error = np.array(temporal_column(chunks["/controller/tracking_error/position"], "Scalars:scalars"))
+    error = np.array(temporal_column(chunks[f"/fdo_pin/{outcome.summary['controller'].replace('-', '_')}/tracking_error"], "Scalars:scalars"))
     assert np.array_equal(error, signals["q"] - signals["q_ref"])
     link, component = link_component
     assert component in components(chunks[f"/robot/{robot_name}/visual_geometries/{link}/visual_0"])

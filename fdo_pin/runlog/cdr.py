@@ -35,6 +35,7 @@ JOINT_STATE_SCHEMA_NAME = "sensor_msgs/msg/JointState"
 STRING_SCHEMA_NAME = "std_msgs/msg/String"
 TF_MESSAGE_SCHEMA_NAME = "tf2_msgs/msg/TFMessage"
 CLOCK_SCHEMA_NAME = "rosgraph_msgs/msg/Clock"
+FLOAT64_MULTI_ARRAY_SCHEMA_NAME = "std_msgs/msg/Float64MultiArray"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 
@@ -158,6 +159,60 @@ float64 w 1
 """
 
 
+_DEPRECATED_EXAMPLE = """\
+# This was originally provided as an example message.
+# It is deprecated as of Foxy
+# It is recommended to create your own semantically meaningful message.
+# However if you would like to continue using this please use the equivalent in example_msgs.
+"""
+
+_FLOAT64_MULTI_ARRAY_MSG = _DEPRECATED_EXAMPLE + """\
+
+# Please look at the MultiArrayLayout message definition for
+# documentation on all multiarrays.
+
+MultiArrayLayout  layout        # specification of data layout
+float64[]         data          # array of data
+"""
+
+_MULTI_ARRAY_LAYOUT_MSG = _DEPRECATED_EXAMPLE + """\
+
+# The multiarray declares a generic multi-dimensional array of a
+# particular data type.  Dimensions are ordered from outer most
+# to inner most.
+#
+# Accessors should ALWAYS be written in terms of dimension stride
+# and specified outer-most dimension first.
+#
+# multiarray(i,j,k) = data[data_offset + dim_stride[1]*i + dim_stride[2]*j + k]
+#
+# A standard, 3-channel 640x480 image with interleaved color channels
+# would be specified as:
+#
+# dim[0].label  = "height"
+# dim[0].size   = 480
+# dim[0].stride = 3*640*480 = 921600  (note dim[0] stride is just size of image)
+# dim[1].label  = "width"
+# dim[1].size   = 640
+# dim[1].stride = 3*640 = 1920
+# dim[2].label  = "channel"
+# dim[2].size   = 3
+# dim[2].stride = 3
+#
+# multiarray(i,j,k) refers to the ith row, jth column, and kth channel.
+
+MultiArrayDimension[] dim # Array of dimension properties
+uint32 data_offset        # padding bytes at front of data
+"""
+
+_MULTI_ARRAY_DIMENSION_MSG = _DEPRECATED_EXAMPLE + """\
+
+string label   # label of given dimension
+uint32 size    # size of given dimension (in type units)
+uint32 stride  # stride of given dimension
+"""
+
+
 _CLOCK_MSG = """\
 # This message communicates the current time.
 #
@@ -182,6 +237,13 @@ JOINT_STATE_SCHEMA: str = _concatenate_msgdefs(
 
 CLOCK_SCHEMA: str = _concatenate_msgdefs(_CLOCK_MSG, [("builtin_interfaces/Time", _TIME_MSG)])
 """``ros2msg`` text of ``rosgraph_msgs/msg/Clock`` with its dependency."""
+
+FLOAT64_MULTI_ARRAY_SCHEMA: str = _concatenate_msgdefs(
+    _FLOAT64_MULTI_ARRAY_MSG,
+    [("std_msgs/MultiArrayLayout", _MULTI_ARRAY_LAYOUT_MSG),
+     ("std_msgs/MultiArrayDimension", _MULTI_ARRAY_DIMENSION_MSG)],
+)
+"""``ros2msg`` text of ``std_msgs/msg/Float64MultiArray`` with its dependencies."""
 
 STRING_SCHEMA: str = _STRING_MSG
 """``ros2msg`` text of ``std_msgs/msg/String`` (no dependencies)."""
@@ -376,6 +438,38 @@ def encode_joint_states(
 ) -> list[bytes]:
     """The messages of :func:`joint_state_rows`, one ``bytes`` each."""
     return _split_rows(joint_state_rows(stamps_ns, names, position, velocity, effort, frame_id))
+
+
+@functools.lru_cache(maxsize=64)  # one template per topic of a run, reused for every batch
+def _float64_array_layout(label: str, count: int) -> tuple[npt.NDArray[np.uint8], int]:
+    builder = _TemplateBuilder()
+    builder.uint32(1)  # layout.dim: one dimension
+    builder.string(label, "dimension label")
+    builder.uint32(count)  # size
+    builder.uint32(count)  # stride
+    builder.uint32(0)  # data_offset
+    data_offset = builder.float64_sequence(count)
+    return builder.template(), data_offset
+
+
+def float64_multi_array_rows(label: str, values: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """Encode one ``std_msgs/msg/Float64MultiArray`` CDR_LE message per row of ``values``, as row k of
+    one ``(N, message_length)`` byte array: one dimension (``layout.dim[0]``: ``label``, size = stride
+    = n, ``data_offset`` 0) and ``data`` = row k.
+
+    :param label: ``layout.dim[0].label`` of every message (a run log's: the joint names).
+    :param values: (N, n) values, in the unit the topic declares.
+    :return: (N, message_length) uint8, each row a message with the 4-byte encapsulation header,
+        ready for MCAP (schema :data:`FLOAT64_MULTI_ARRAY_SCHEMA`, message encoding ``cdr``).
+    """
+    values = np.asarray(values)
+    if values.ndim != 2:
+        raise FdoPinError("values", f"shape {values.shape} is not (N, n) (steps, columns)")
+    template, data_offset = _float64_array_layout(label, values.shape[1])
+    messages = np.empty((values.shape[0], template.size), dtype=np.uint8)
+    messages[:] = template
+    messages[:, data_offset:] = _float64_rows(values, "values", *values.shape)
+    return messages
 
 
 def tf_message_rows(

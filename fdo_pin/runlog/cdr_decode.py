@@ -104,3 +104,28 @@ def decode_joint_states(messages: list[bytes], source: object) -> JointStates:
     stamps = time[:, 0].view("<i4").astype(np.int64) * _NS_PER_S + time[:, 1].astype(np.int64)
     position, velocity, effort = (_floats(rows, offset, count) for offset, count in fields)
     return JointStates(stamps, names, position, velocity, effort)
+
+
+@dataclass(frozen=True)
+class Float64Arrays:
+    """Decoded one-dimensional ``std_msgs/msg/Float64MultiArray`` messages."""
+
+    label: str  # layout.dim[0].label
+    values: np.ndarray  # (N, n): row k = message k's data
+
+
+def decode_float64_arrays(messages: list[bytes], source: object) -> Float64Arrays:
+    """Decode N Float64MultiArray messages of one layout: one dimension of size n (its stride n, no
+    ``data_offset``) and n values each. Any other layout is refused."""
+    cursor = _Cursor(messages[0], source)
+    if cursor.uint32() != 1:
+        raise FdoPinError(source, "message is not a one-dimensional Float64MultiArray")
+    label = cursor.string()
+    size, stride, data_offset = cursor.uint32(), cursor.uint32(), cursor.uint32()
+    offset, count = cursor.float64_sequence()
+    if not size == stride == count or data_offset != 0:
+        raise FdoPinError(source, f"layout (size {size}, stride {stride}, data_offset {data_offset}) does not "
+                                  f"describe its {count} values")
+    rows = _message_rows(messages, source)
+    _check_constant(rows, [(offset, 8 * count)], source)
+    return Float64Arrays(label, _floats(rows, offset, count))

@@ -45,6 +45,8 @@ from .batching import SampleBatch
 from .cdr import (
     CLOCK_SCHEMA,
     CLOCK_SCHEMA_NAME,
+    FLOAT64_MULTI_ARRAY_SCHEMA,
+    FLOAT64_MULTI_ARRAY_SCHEMA_NAME,
     JOINT_STATE_SCHEMA,
     JOINT_STATE_SCHEMA_NAME,
     MESSAGE_ENCODING,
@@ -56,6 +58,7 @@ from .cdr import (
     clock_rows,
     encode_string,
     encode_tf_messages,
+    float64_multi_array_rows,
     joint_state_rows,
     tf_message_rows,
 )
@@ -71,6 +74,7 @@ from .schema import (
     TF_TOPIC,
     VOLATILE,
     encode_metadata,
+    joint_label,
     offered_qos_profiles,
     run_metadata,
     signal_topics,
@@ -97,6 +101,7 @@ class McapWriter:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._joint_names: list[str] = []
+        self._joint_label = ""  # layout.dim[0].label of the signal topics (schema.joint_label)
         self._tf: TfTree | None = None
         self._samples = 0
         self._end_time_s = 0.0
@@ -129,7 +134,8 @@ class McapWriter:
             writer.add_attachment(path.stat().st_mtime_ns, 0, path.name, media_type, path.read_bytes())
         schemas = {name: writer.register_schema(name, SCHEMA_ENCODING, text.encode()) for name, text in (
             (JOINT_STATE_SCHEMA_NAME, JOINT_STATE_SCHEMA), (STRING_SCHEMA_NAME, STRING_SCHEMA),
-            (TF_MESSAGE_SCHEMA_NAME, TF_MESSAGE_SCHEMA), (CLOCK_SCHEMA_NAME, CLOCK_SCHEMA))}
+            (TF_MESSAGE_SCHEMA_NAME, TF_MESSAGE_SCHEMA), (CLOCK_SCHEMA_NAME, CLOCK_SCHEMA),
+            (FLOAT64_MULTI_ARRAY_SCHEMA_NAME, FLOAT64_MULTI_ARRAY_SCHEMA))}
 
         def channel(topic: str, schema: str, durability: str, depth: int, **metadata: str) -> None:
             self._channels[topic] = writer.register_channel(
@@ -142,9 +148,11 @@ class McapWriter:
         channel(TF_TOPIC, TF_MESSAGE_SCHEMA_NAME, VOLATILE, 100)
         for topic in JOINT_STATE_TOPICS:
             channel(topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10)
-        self._topics = signal_topics(metadata["diagnostics"])
+        self._topics = signal_topics(info.controller, metadata["diagnostics"])
+        self._joint_label = joint_label(self._joint_names)
         for signal in self._topics:
-            channel(signal.topic, JOINT_STATE_SCHEMA_NAME, VOLATILE, 10, signal=signal.signal, unit=signal.unit)
+            channel(signal.topic, FLOAT64_MULTI_ARRAY_SCHEMA_NAME, VOLATILE, 10, signal=signal.signal,
+                    unit=signal.unit, label=signal.label, joints=self._joint_label)
         tf = self._tf = TfTree.of_robot(robot)
         start = np.full(1, self._origin_ns, dtype=np.int64)
         latched = [(ROBOT_DESCRIPTION_TOPIC, encode_string(robot.urdf_path.read_text(encoding="utf-8"))),
@@ -166,7 +174,7 @@ class McapWriter:
                                     None if effort is None else signals[effort])
             encoded.append((self._channels[topic], rows))
         for signal in self._topics:
-            rows = joint_state_rows(stamps, self._joint_names, topic_values(signals, signal.signal), None, None)
+            rows = float64_multi_array_rows(self._joint_label, topic_values(signals, signal.signal))
             encoded.append((self._channels[signal.topic], rows))
         translations, rotations = self._tf.moving(signals["q"])
         encoded.append((self._channels[TF_TOPIC],

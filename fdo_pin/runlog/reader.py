@@ -33,7 +33,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ..errors import FdoPinError
 from ..files import open_regular_file
-from .cdr_decode import decode_joint_states
+from .cdr_decode import decode_float64_arrays, decode_joint_states
 from .integrity import verified_metadata
 from .schema import (
     JOINT_STATE_TOPICS,
@@ -47,6 +47,7 @@ from .schema import (
 
 TRUNCATED = "truncated"  # the status of a log that has no end record
 COMPLETE = "complete"  # the status the simulator records for a run that reached its end
+EARLIER_SIGNAL_PREFIX = "/controller/"  # where logs of an earlier layout put their signals (refused, in one line)
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,7 @@ class _Contents:
     attachments: dict[str, bytes]
     topics: dict[int, str]
     messages: dict[int, list[bytes]]
+    log_times: dict[int, list[int]]
     complete: bool = False
     damaged: int = 0  # damaged chunks or records skipped
 
@@ -93,7 +95,7 @@ READ_ERRORS = (McapError, ValueError, struct.error, zstandard.ZstdError)
 
 def _scan(path: Path) -> _Contents:
     """Every record up to the footer, skipping damaged chunks and records (see the module docstring)."""
-    contents = _Contents({}, {}, {}, {})
+    contents = _Contents({}, {}, {}, {}, {})
     with open_regular_file(path) as stream:
         size = stream.seek(0, 2)
         with (mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) if size else contextlib.nullcontext(b"")) as data:
@@ -146,6 +148,7 @@ def _read_records(stream: BinaryIO, start: int, contents: _Contents) -> tuple[in
 def _keep(contents: _Contents, record: object) -> None:
     if isinstance(record, Message):
         contents.messages.setdefault(record.channel_id, []).append(record.data)
+        contents.log_times.setdefault(record.channel_id, []).append(record.log_time)
     elif isinstance(record, Channel):
         contents.topics[record.id] = record.topic
     elif isinstance(record, Metadata):
@@ -154,11 +157,25 @@ def _keep(contents: _Contents, record: object) -> None:
         contents.attachments[record.name] = record.data
 
 
-def _messages(contents: _Contents, topic: str, path: Path) -> list[bytes]:
+def _channel(contents: _Contents, topic: str, path: Path) -> int:
     ids = [channel for channel, name in contents.topics.items() if name == topic]
     if not ids or not contents.messages.get(ids[0]):
+        if any(name.startswith(EARLIER_SIGNAL_PREFIX) for name in contents.topics.values()):
+            raise FdoPinError(path, f"its signals are JointState topics under {EARLIER_SIGNAL_PREFIX}, a layout this "
+                                    f"fdo-pin does not read (it reads {topic} and the like); run it again to log it")
         raise FdoPinError(path, f"no {topic} messages: not an fdo-pin run log")
-    return contents.messages[ids[0]]
+    return ids[0]
+
+
+def _messages(contents: _Contents, topic: str, path: Path) -> list[bytes]:
+    return contents.messages[_channel(contents, topic, path)]
+
+
+def _signal(contents: _Contents, topic: str, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A signal topic's (N,) log times (ns) and (N, n) values."""
+    channel = _channel(contents, topic, path)
+    return (np.array(contents.log_times[channel], dtype=np.int64),
+            decode_float64_arrays(contents.messages[channel], f"{path} {topic}").values)
 
 
 def read_run_log(path: Path) -> RunRecord:
@@ -187,10 +204,10 @@ def read_run_log(path: Path) -> RunRecord:
         for name, values in zip(names, (states.position, states.velocity, states.effort)):
             if name is not None:
                 signals[name] = values
-    for signal in signal_topics(run["diagnostics"]):
+    for signal in signal_topics(run["controller"], run["diagnostics"]):
         if signal.signal != TRACKING_ERROR:  # derived: q − q_ref
-            signals[signal.signal] = decode_joint_states(
-                _messages(contents, signal.topic, path), f"{path} {signal.topic}").position
+            log_times, signals[signal.signal] = _signal(contents, signal.topic, path)
+            stamps.append(log_times)
     origin = run.get("start_time_ns", 0)  # a log written before fdo-pin stamped UTC times started at 0
     stamps = [s - origin for s in stamps]
     counts = {values.shape[0] for values in signals.values()} | {s.size for s in stamps}

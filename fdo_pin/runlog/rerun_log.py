@@ -37,6 +37,7 @@ from .batching import SampleBatch
 from .schema import (
     CONTROLLER_TORQUE,
     TAU_COMMAND,
+    TRACKING_ERROR,
     SignalTopic,
     encode_metadata,
     run_metadata,
@@ -117,12 +118,12 @@ def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...]) -> rrb.B
             rrb.Spatial3DView(name=f"{view.name}: robot, reference ghost", origin="/",
                               contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"], eye_controls=camera(view.bounds)),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin="/controller/tracking_error"),
+                rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin=by_signal[TRACKING_ERROR].topic),
                 rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/", contents=[
-                    "/joint_states/effort", *(f"{by_signal[s].topic}/position" for s in (TAU_COMMAND, CONTROLLER_TORQUE)
+                    "/joint_states/effort", *(by_signal[s].topic for s in (TAU_COMMAND, CONTROLLER_TORQUE)
                                               if s in by_signal)]),
                 rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/", contents=[
-                    f"{by_signal['td'].topic}/position", *(f"{by_signal[s].topic}/position" for s in ("omega",)
+                    by_signal["td"].topic, *(by_signal[s].topic for s in ("omega",)
                                                             if s in by_signal)]),
                 *own,
             ),
@@ -217,7 +218,7 @@ class RerunWriter:
 
     def start(self, view: RobotView, metadata: dict[str, object]) -> None:
         """Open the file, send the blueprint, the run's metadata and both robot models."""
-        topics = signal_topics(metadata["diagnostics"])
+        topics = signal_topics(metadata["controller"], metadata["diagnostics"])
         self._entities = scalar_entities(topics)
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
         stream.save(self.path, default_blueprint=default_blueprint(view, topics))

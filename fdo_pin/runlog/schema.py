@@ -17,15 +17,17 @@ subtract ``start_time_ns`` and work in simulation time (a log without it started
 * ``/joint_states`` (``sensor_msgs/msg/JointState``, every sample): position q (rad or m), velocity
   q̇, effort = the applied (saturated) torque τ (N·m or N);
 * ``/reference`` (``JointState``): position q_ref, velocity q̇_ref, no effort;
-* ``/controller/<name>`` (``JointState``, every sample): one value per *named* joint in ``position``,
-  in the topic's unit (channel metadata ``signal`` and ``unit``): the plant's :data:`PLANT_TOPICS`,
-  then one per signal the controller declares (:func:`signal_topics`, from the run metadata's
-  ``diagnostics``, so a new law's signals reach the log, the reader and the rrd with no edit here).
-  JointState, not a bare array, because its ``name`` field is what tools show: ``rerun mcap convert``
-  names each series after it, and Foxglove lists it beside the values.
+* ``/fdo_pin/<controller>/<name>`` (``std_msgs/msg/Float64MultiArray``, every sample; ``<controller>``
+  the registry name as a ROS 2 name, :func:`controller_namespace`): one value per joint in ``data``,
+  in the topic's unit; ``layout.dim[0]`` is the joint axis (``label``: the joint names, comma
+  separated, :func:`joint_label`; size = stride = n), and the channel metadata says what the values
+  are (``signal``, ``unit``, ``label``: the legend symbol). The topics are the plant's
+  :data:`PLANT_TOPICS`, then one per signal the controller declares (:func:`signal_topics`, from
+  the run metadata's ``diagnostics``, so a new law's signals reach the log, the reader and the rrd
+  with no edit here). A Float64MultiArray has no header: a sample's time is its log time.
 
-The rerun ``.rrd`` uses the names ``rerun mcap convert`` gives (``/joint_states/position``, ...,
-``/controller/tracking_error/position``) as entity paths, so both views read alike.
+The rerun ``.rrd`` names its entities alike: ``/joint_states/position``, ... (as ``rerun mcap
+convert`` names a JointState's fields) and ``/fdo_pin/<controller>/<name>``.
 
 Metadata records: :data:`RUN_METADATA` (written first) and :data:`STATUS_METADATA` (written at the
 end; missing when the process was killed). Every value is a JSON text; see :func:`run_metadata`.
@@ -36,6 +38,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -63,31 +67,48 @@ CONTROLLER_TORQUE = "tau_controller"  # an open-loop replay's step torque beside
 
 @dataclass(frozen=True)
 class SignalTopic:
-    """A per-joint controller topic (JointState, values in ``position``): name, sample signal, unit."""
+    """A per-joint signal topic (Float64MultiArray, one value per joint): topic, sample signal, legend
+    symbol, unit."""
 
-    topic: str
+    topic: str  # /fdo_pin/<controller>/<name> (in PLANT_TOPICS: <name> alone)
     signal: str  # key of the simulator's sample dict, or TRACKING_ERROR
     label: str  # short symbol used in plot legends
     unit: str
 
 
-PLANT_TOPICS = (
-    SignalTopic("/controller/desired_acceleration", "a_ref", "q̈_ref", "rad/s²"),
-    SignalTopic("/controller/tracking_error", TRACKING_ERROR, "e", "rad"),
-    SignalTopic("/controller/true_disturbance", "td", "T_d", "rad/s²"),
+PLANT_TOPICS = (  # topic names relative to the controller's namespace
+    SignalTopic("desired_acceleration", "a_ref", "q̈_ref", "rad/s²"),
+    SignalTopic("tracking_error", TRACKING_ERROR, "e", "rad"),
+    SignalTopic("true_disturbance", "td", "T_d", "rad/s²"),
 )
+NAMESPACE = "/fdo_pin"
 
 
-def signal_topics(diagnostics: list[dict]) -> tuple[SignalTopic, ...]:
-    """:data:`PLANT_TOPICS`, then ``/controller/<topic>`` for each declared diagnostic (the
-    ``diagnostics`` list of :func:`run_metadata`: name, unit, doc, label, topic)."""
-    return PLANT_TOPICS + tuple(SignalTopic(f"/controller/{d['topic']}", d["name"], d["label"], d["unit"])
-                                for d in diagnostics)
+def controller_namespace(controller: str) -> str:
+    """``/fdo_pin/<controller>``: the registry name as a ROS 2 topic name part, each character other than
+    a letter, a digit or ``_`` written ``_`` (``fdo-ntsmc`` -> ``/fdo_pin/fdo_ntsmc``), and a name that
+    starts with a digit prefixed with ``_``."""
+    name = re.sub(r"[^A-Za-z0-9_]", "_", controller)
+    return f"{NAMESPACE}/{'_' if name[:1].isdigit() else ''}{name}"
+
+
+def signal_topics(controller: str, diagnostics: list[dict]) -> tuple[SignalTopic, ...]:
+    """:data:`PLANT_TOPICS`, then one topic per declared diagnostic (the ``diagnostics`` list of
+    :func:`run_metadata`: name, unit, doc, label, topic), each under :func:`controller_namespace`."""
+    namespace = controller_namespace(controller)
+    declared = tuple(SignalTopic(d["topic"], d["name"], d["label"], d["unit"]) for d in diagnostics)
+    return tuple(dataclasses.replace(topic, topic=f"{namespace}/{topic.topic}") for topic in PLANT_TOPICS + declared)
+
+
+def joint_label(joint_names: Sequence[str]) -> str:
+    """``layout.dim[0].label`` of a signal topic: the joint names in column order, comma separated."""
+    return ",".join(joint_names)
 
 
 def scalar_entities(topics: tuple[SignalTopic, ...]) -> dict[str, tuple[str, str]]:
-    """rerun entity -> (signal, legend symbol): each JointState field as ``<topic>/<field>``."""
-    return {**JOINT_STATE_ENTITIES, **{f"{topic.topic}/position": (topic.signal, topic.label) for topic in topics}}
+    """rerun entity -> (signal, legend symbol): each JointState field as ``<topic>/<field>``, each signal
+    topic as itself."""
+    return {**JOINT_STATE_ENTITIES, **{topic.topic: (topic.signal, topic.label) for topic in topics}}
 
 # JointState topics: topic -> (position, velocity, effort) signal names (None: field left empty).
 JOINT_STATE_TOPICS: dict[str, tuple[str, str, str | None]] = {
@@ -158,7 +179,7 @@ def run_metadata(info: RunInfo) -> dict[str, object]:
     The robot (name, URDF path and SHA-256, sidecar, joints, locked joints), the plant that
     simulated it (``native``, ``pinocchio``, ``mujoco``) and the controller step's backend, the controller, all
     its parameters and the signals it declares (``diagnostics``: name, unit, doc, label, topic —
-    the log's ``/controller/*`` topics follow from them), the scenario's description (seed included), and the inputs of
+    the log's ``/fdo_pin/<controller>/*`` topics follow from them), the scenario's description (seed included), and the inputs of
     :func:`fdo_pin.sim.metrics.summarize`: dt (s), duration (s), edges (s), rms_start (s), rms_samples,
     effort_limit (N·m or N per joint); and ``start_time_ns``, the logs' time origin (UTC, ns since the
     Unix epoch). The URDF and sidecar themselves are attachments.
@@ -283,7 +304,7 @@ def _check_diagnostics(diagnostics: object, refuse) -> None:
     topics = [d["topic"] for d in diagnostics]
     plant_names = {name for names_ in JOINT_STATE_TOPICS.values() for name in names_ if name} | {
         t.signal for t in PLANT_TOPICS}
-    plant_topics = {t.topic.removeprefix("/controller/") for t in PLANT_TOPICS}
+    plant_topics = {t.topic for t in PLANT_TOPICS}
     if len(set(names)) != len(names) or len(set(topics)) != len(topics) or plant_names & set(names) or (
             plant_topics & set(topics)):
         refuse("diagnostics", "must name each signal and topic once, none of them the plant's")
