@@ -634,10 +634,10 @@ At each recorded sample (joints mapped by name to the URDF's order, whatever the
     the samples' times; it must span them) and the feedback acts on the arm's tracking error;
   * the observer advances with the recorded effort, the torque the arm was actually given;
   * logged: q, q̇, the reference, the recorded effort (/joint_states effort),
-    /controller/controller_torque (τ_ctrl, the step's saturated torque),
-    /controller/torque_command (τ_cmd, before saturation), /controller/disturbance_estimate (Ω,
-    rad/s²), /controller/true_disturbance (T_d = q̈ − f0 − b0 τ from the recording, rad/s²) and
-    the controller's other diagnostics.
+    under /fdo_pin/<controller>/ (Float64MultiArray): controller_torque (τ_ctrl, the step's
+    saturated torque), torque_command (τ_cmd, before saturation), disturbance_estimate (Ω,
+    rad/s²), true_disturbance (T_d = q̈ − f0 − b0 τ from the recording, rad/s²) and the
+    controller's other diagnostics.
 With the nominal model the arm's, Ω follows T_d and τ_ctrl ≈ effort + M0 (T_d − Ω).
 
 The control period is the bag's mean header-stamp spacing; a bag with a stamp more than 0.1

@@ -10,7 +10,7 @@ class Signal:
     """A per-joint signal (n values per sample) a controller declares.
 
     ``name`` keys it in the record and the generated C header; ``label`` is its symbol in plot
-    legends; ``topic`` names its run-log topic ``/controller/<topic>`` and rerun entity.
+    legends; ``topic`` names its run-log topic ``/fdo_pin/<controller>/<topic>`` and rerun entity.
     """
 
     name: str

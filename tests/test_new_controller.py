@@ -58,11 +58,11 @@ def test_a_tiny_law_with_the_fdo_reaches_sim_the_logs_report_and_the_c_header(re
     record = read_run_log(summary["log"]["mcap"])  # the MCAP: a topic of its own, with its values
     error = record.signals["q"] - record.signals["q_ref"]
     assert np.allclose(record.signals["squared_error"][1:], error[1:] ** 2, rtol=1e-12, atol=0)  # e² down to 1e-18
-    messages = decoded(record.path)["/controller/squared_error"]
-    assert list(messages[10][3].position) == record.signals["squared_error"][10].tolist()
+    messages = decoded(record.path)["/fdo_pin/tiny_fdo/squared_error"]
+    assert list(messages[10][3].data) == record.signals["squared_error"][10].tolist()
 
     chunks = chunks_by_entity(summary["log"]["rrd"])  # the rrd: the same series
-    assert np.array_equal(np.array(temporal_column(chunks["/controller/squared_error/position"], "Scalars:scalars")),
+    assert np.array_equal(np.array(temporal_column(chunks["/fdo_pin/tiny_fdo/squared_error"], "Scalars:scalars")),
                           record.signals["squared_error"])
 
     assert main(["report", summary["log"]["mcap"], "--json"]) == 0  # report: recomputed from the log

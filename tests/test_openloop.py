@@ -194,16 +194,18 @@ def test_the_observer_finds_the_torque_the_bag_does_not_record(robot, recording,
 
 def test_the_log_decodes_with_mcap_ros2_and_report_reads_it(robot, recording, replay, capsys):
     document, log = replay
-    topics = {"/joint_states": [], "/controller/controller_torque": [], "/controller/disturbance_estimate": []}
+    torque, estimate = "/fdo_pin/fdo_ntsmc/controller_torque", "/fdo_pin/fdo_ntsmc/disturbance_estimate"
+    topics = {"/joint_states": [], torque: [], estimate: []}
     with open(document["log"]["mcap"], "rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, decoded in reader.iter_decoded_messages(topics=list(topics)):
-            assert list(decoded.name) == list(robot.joint_names)
+            names = decoded.name if channel.topic == "/joint_states" else decoded.layout.dim[0].label.split(",")
+            assert list(names) == list(robot.joint_names)
             topics[channel.topic].append(decoded)
     assert np.array_equal([m.effort for m in topics["/joint_states"]], recording["effort"])
     assert np.array_equal([m.position for m in topics["/joint_states"]], recording["q"])
-    assert np.array_equal([m.position for m in topics["/controller/controller_torque"]], log.signals["tau_controller"])
-    assert np.array_equal([m.position for m in topics["/controller/disturbance_estimate"]], log.signals["omega"])
+    assert np.array_equal([m.data for m in topics[torque]], log.signals["tau_controller"])
+    assert np.array_equal([m.data for m in topics[estimate]], log.signals["omega"])
     assert Path(document["log"]["rrd"]).stat().st_size > 0
     assert main(["report", document["log"]["mcap"], "--json"]) == 0
     report = json.loads(capsys.readouterr().out)[0]
