@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import joint, link, robot_xml
+from conftest import PAPER_URDF, joint, link, robot_xml
 from rerun.chunk import RrdReader
 from rerun.urdf import UrdfTree
 
@@ -22,7 +22,7 @@ from fdo_pin.experiment import run
 from fdo_pin.model.catalog import CATALOG
 from fdo_pin.model.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
-from fdo_pin.runlog.rerun_log import _MovingJoint, camera, link_bounds
+from fdo_pin.runlog.rerun_log import LEGEND_ROOM, TIMELINE, _MovingJoint, camera, link_bounds
 from fdo_pin.runlog.schema import scalar_entities, signal_topics
 from fdo_pin.runlog.view_urdf import (
     GHOST_RGBA,
@@ -91,8 +91,10 @@ def check_view(rrd: Path, outcome, robot_name: str, link_component: tuple[str, s
     verify(rrd)
     chunks = chunks_by_entity(rrd)
     signals = outcome.record.signals
-    for entity in scalar_entities(signal_topics(outcome.summary["controller"], outcome.summary["diagnostics"])):
-        assert "Scalars:scalars" in components(chunks[entity]), entity
+    for entity, (signal, _) in scalar_entities(signal_topics(outcome.summary["controller"],
+                                                             outcome.summary["diagnostics"])).items():
+        shown = f"{entity}/clipped" if signal == "tau_command" else entity  # the command within the limits
+        assert "Scalars:scalars" in components(chunks[shown]), entity
     error = np.array(temporal_column(chunks[f"/fdo_pin/{outcome.summary['controller'].replace('-', '_')}/tracking_error"], "Scalars:scalars"))
     assert np.array_equal(error, signals["q"] - signals["q_ref"])
     link, component = link_component
@@ -288,3 +290,106 @@ def test_joint_transform_columns_are_reruns_own(tmp_path):
                 expected, got = np.array(rows, dtype=float), np.array(ours[component], dtype=float)
                 sign = np.sign(np.sum(expected * got, axis=-1, keepdims=True)) if "quaternion" in component else 1
                 assert np.allclose(got * sign, expected, rtol=0, atol=1e-6), (name, component)
+
+
+LIMIT = 5.0  # N·m: the paper arm's sidecar limit lowered from 100, so that the stress scenario's command exceeds it
+
+
+@pytest.fixture(scope="module")
+def clipped(tmp_path_factory):
+    """A 1 s stress run of the paper arm limited to LIMIT, logged: (outcome, RunLog)."""
+    folder = tmp_path_factory.mktemp("clipped")
+    urdf = folder / PAPER_URDF.name
+    urdf.write_bytes(PAPER_URDF.read_bytes())
+    sidecar = PAPER_URDF.with_suffix(".toml").read_text()
+    assert "effort_limit = 100.0" in sidecar
+    urdf.with_suffix(".toml").write_text(sidecar.replace("effort_limit = 100.0", f"effort_limit = {LIMIT}"))
+    robot = load_robot(str(urdf))
+    scenario = dataclasses.replace(make_scenario(robot, "stress"), duration=1.0)
+    with open_run_log(folder, robot.name, CONTROLLER) as log:
+        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks)
+    return outcome, log
+
+
+def blueprint_views(rrd: Path) -> dict[str, dict[str, list]]:
+    """The default blueprint as read back: view name -> its components (contents query, legend, y range)."""
+    reader = RrdReader(rrd)
+    [store] = reader.blueprints()
+    by_entity: dict[str, dict[str, list]] = {}
+    for chunk in reader.stream(store=store).to_chunks():
+        batch = chunk.to_record_batch()
+        by_entity.setdefault(chunk.entity_path, {}).update(
+            {name: batch.column(name).to_pylist()[-1] for name in batch.schema.names if ":" in name})
+    views = {}
+    for entity, fields in by_entity.items():
+        if "ViewBlueprint:display_name" in fields:
+            parts = {key: value for sub, values in by_entity.items() if sub.startswith(entity + "/")
+                     for key, value in values.items()}
+            views[fields["ViewBlueprint:display_name"][0]] = {**fields, **parts}
+    return views | {"/time_panel": by_entity["/time_panel"]}
+
+
+def scalar_rows(chunks: list) -> tuple[np.ndarray, np.ndarray]:
+    """An entity's temporal (sim_time ns, values) rows, in time order."""
+    times, values = [], []
+    for chunk in chunks:
+        if not chunk.is_static:
+            batch = chunk.to_record_batch()
+            times += batch.column(TIMELINE).cast("int64").to_pylist()
+            values += batch.column("Scalars:scalars").to_pylist()
+    order = np.argsort(times, kind="stable")
+    return np.array(times)[order], np.array(values, dtype=float)[order]
+
+
+def test_the_torque_plot_shows_the_command_within_the_limit_and_marks_where_it_was_clipped(clipped):
+    outcome, log = clipped
+    command, applied = outcome.record.signals["tau_command"], outcome.record.signals["tau"]
+    stamps = np.rint(outcome.record.t * 1e9).astype(np.int64)
+    beyond = np.abs(command) > LIMIT
+    assert beyond[:, 0].any() and beyond[:, 1].any()  # the run does ask for more than the drive has
+    views = blueprint_views(log.rrd_path)
+    [torque] = [view for name, view in views.items() if name.startswith("torque")]
+    query = torque["ViewContents:query"]
+    assert "/fdo_pin/fdo_ntsmc/torque_command" not in query  # the command as computed is the MCAP's, not the plot's
+    chunks = chunks_by_entity(log.rrd_path)
+    plotted = [entity for entity in chunks if any(
+        entity == q or (q.endswith("/**") and entity.startswith(q[:-3])) for q in query)]
+    assert len(plotted) == 2 + 2  # applied, clipped command, one marker entity per joint
+    for entity in plotted:
+        _, values = scalar_rows(chunks[entity])
+        assert values.size and np.all(np.abs(values) <= LIMIT), entity  # nothing beyond the limit is drawn
+    times, values = scalar_rows(chunks["/fdo_pin/fdo_ntsmc/torque_command/clipped"])
+    assert np.array_equal(times, stamps) and np.array_equal(values, np.clip(command, -LIMIT, LIMIT))
+    assert np.array_equal(scalar_rows(chunks["/joint_states/effort"])[1], applied)
+    for index, joint_name in enumerate(("joint1", "joint2")):
+        entity = f"/fdo_pin/fdo_ntsmc/torque_command/beyond_limit/{joint_name}"
+        times, values = scalar_rows(chunks.get(entity, []))
+        assert np.array_equal(times, stamps[beyond[:, index]])  # a marker at each clipped sample, and only there
+        assert np.array_equal(values.ravel(), LIMIT * np.sign(command[beyond[:, index], index]))
+        [static] = [c.to_record_batch() for c in chunks[entity] if c.is_static]
+        assert static.column("SeriesPoints:names").to_pylist() == [[f"τ_cmd clipped {joint_name}"]]
+    low, high = torque["ScalarAxis:range"][0]  # the legend (top left) above every curve
+    assert low <= -LIMIT and high >= (1 + LEGEND_ROOM) * LIMIT > LIMIT
+    assert torque["PlotLegend:corner"] == [1] and torque["PlotLegend:visible"] == [True]  # LeftTop
+
+
+def test_time_is_seconds_from_the_start_and_the_ghost_moves_with_the_robot(clipped):
+    outcome, log = clipped
+    stamps = np.rint(outcome.record.t * 1e9).astype(np.int64)
+    chunks = chunks_by_entity(log.rrd_path)
+    timelines = set()
+    for entity, entity_chunks in chunks.items():
+        for chunk in entity_chunks:
+            if not chunk.is_static:
+                batch = chunk.to_record_batch()
+                timelines |= {name for name in batch.schema.names if ":" not in name and not name.startswith("rerun")}
+                assert str(batch.schema.field(TIMELINE).type) == "duration[ns]", entity
+    assert timelines == {TIMELINE}  # no wall-clock timeline: the view's time axis is the run's
+    for entity in ("/robot/joint_transforms/joint1", "/reference_pose/joint_transforms/joint1",
+                   "/fdo_pin/fdo_ntsmc/tracking_error"):
+        times = sorted(t for c in chunks[entity] if not c.is_static
+                       for t in c.to_record_batch().column(TIMELINE).cast("int64").to_pylist())
+        assert times[0] == 0 and np.array_equal(times, stamps), entity  # the ghost's stamps are the robot's
+    assert blueprint_views(log.rrd_path)["/time_panel"]["TimePanelBlueprint:timeline"] == [TIMELINE]
+    views = blueprint_views(log.rrd_path)
+    assert all(view["PlotLegend:visible"] == [True] for name, view in views.items() if "PlotLegend:visible" in view)

@@ -9,13 +9,19 @@ What it holds (timeline ``sim_time``, a duration, = simulation time):
 * ``/reference_pose``: the same robot as a translucent ghost (frames prefixed ``reference/``, its
   base attached to the robot's base) posed by q_ref;
 * one ``Scalars`` entity per logged quantity, named like the MCAP topics
-  (:func:`fdo_pin.runlog.schema.scalar_entities`), each with one series per joint;
+  (:func:`fdo_pin.runlog.schema.scalar_entities`), each with one series per joint (legend: symbol
+  and joint; joint i in the same colour everywhere), except the command τ_cmd: it is drawn as the
+  drive can apply it, ``<τ_cmd topic>/clipped`` = clip(τ_cmd, −τ_max, τ_max), with a ``SeriesPoints``
+  marker entity per joint, ``<τ_cmd topic>/beyond_limit/<joint>``, at the samples where |τ_cmd| >
+  τ_max (value ±τ_max); the command as computed is in the MCAP;
 * recording properties ``fdo_pin`` (the run's metadata, JSON texts) and, at the end,
   ``fdo_pin_status`` (``complete`` / ``stopped: ...`` / ``incomplete: ...``);
-* a default blueprint: the 3D view, its camera framing the robot (:func:`camera`), beside plots of
-  tracking error, torque (applied and commanded), disturbance vs estimate, and the sliding surface.
+* a default blueprint (:func:`default_blueprint`): the 3D view, its camera framing the robot
+  (:func:`camera`), beside plots of tracking error, torque (applied and commanded within the
+  limits), disturbance vs estimate, and the controller's other signals, on the ``sim_time`` timeline.
 
-Data is sent in columns, a batch at a time; rerun writes it to the file from a background thread.
+Data is sent in columns, a batch at a time, the robot, its ghost and every series with one time
+column; rerun writes it to the file from a background thread.
 """
 
 from __future__ import annotations
@@ -105,30 +111,58 @@ class RobotView:
 
 
 PAIRED_SIGNALS = {TAU_COMMAND, CONTROLLER_TORQUE, "omega"}  # drawn with τ and T_d; every other declared signal gets its own plot
+CLIPPED = "clipped"  # under τ_cmd's entity: the command within ±τ_max, as the torque plot draws it
+BEYOND_LIMIT = "beyond_limit"  # under τ_cmd's entity, one entity per joint: the samples where the command was clipped
+LEGEND_ROOM = 0.6  # the torque plot's y axis reaches (1 + LEGEND_ROOM) τ_max: the legend sits above every curve
+# one colour per joint (joint i alike in every plot), RGB
+JOINT_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+                (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 
 
-def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...]) -> rrb.Blueprint:
-    """The 3D view, framing the robot, beside plots of tracking error, torque (applied and commanded),
-    disturbance vs estimate, and one plot per other signal the controller declares (``topics``)."""
+def joint_colors(count: int) -> list[tuple[int, int, int]]:
+    """:data:`JOINT_COLORS` for ``count`` joints, cycled."""
+    return [JOINT_COLORS[i % len(JOINT_COLORS)] for i in range(count)]
+
+
+def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...], effort_limit: np.ndarray) -> rrb.Blueprint:
+    """The 3D view, framing the robot, beside plots of tracking error, torque, disturbance vs estimate,
+    and one plot per other signal the controller declares (``topics``); the time axis is
+    :data:`TIMELINE`, seconds from the run's start.
+
+    The torque plot shows the applied τ and the command τ_cmd clipped to ±τ_max (``effort_limit``,
+    N·m or N per joint), with a marker wherever the command was clipped; its y axis spans
+    [−1.05, 1 + :data:`LEGEND_ROOM`] · max τ_max (automatic if a joint has no limit), so that its
+    legend, top left, covers no curve. Every other legend sits top right.
+    """
     by_signal = {topic.signal: topic for topic in topics}
-    own = [rrb.TimeSeriesView(name=f"{topic.label} ({topic.unit})", origin=topic.topic)
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
+    own = [rrb.TimeSeriesView(name=f"{topic.label} ({topic.unit})", origin=topic.topic, plot_legend=legend)
            for topic in topics[3:] if topic.signal not in PAIRED_SIGNALS]  # after the plant's three
+    limit = float(np.max(effort_limit))
+    command = by_signal[TAU_COMMAND].topic
+    torque = rrb.TimeSeriesView(
+        name="torque: applied τ, commanded τ_cmd within ±τ_max, × where clipped (N·m)", origin="/",
+        contents=["/joint_states/effort", f"{command}/{CLIPPED}", f"{command}/{BEYOND_LIMIT}/**",
+                  *(by_signal[s].topic for s in (CONTROLLER_TORQUE,) if s in by_signal)],
+        plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True),
+        axis_y=rrb.ScalarAxis(range=(-1.05 * limit, (1 + LEGEND_ROOM) * limit)) if np.isfinite(limit) else None)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"{view.name}: robot, reference ghost", origin="/",
                               contents=[f"{ROBOT_ENTITY}/**", f"{GHOST_ENTITY}/**"], eye_controls=camera(view.bounds)),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin=by_signal[TRACKING_ERROR].topic),
-                rrb.TimeSeriesView(name="torque: applied τ, commanded τ_cmd (N·m)", origin="/", contents=[
-                    "/joint_states/effort", *(by_signal[s].topic for s in (TAU_COMMAND, CONTROLLER_TORQUE)
-                                              if s in by_signal)]),
+                rrb.TimeSeriesView(name="tracking error e = q − q_ref (rad)", origin=by_signal[TRACKING_ERROR].topic,
+                                   plot_legend=legend),
+                torque,
                 rrb.TimeSeriesView(name="disturbance T_d vs estimate Ω (rad/s²)", origin="/", contents=[
-                    by_signal["td"].topic, *(by_signal[s].topic for s in ("omega",)
-                                                            if s in by_signal)]),
+                    by_signal["td"].topic, *(by_signal[s].topic for s in ("omega",) if s in by_signal)],
+                    plot_legend=legend),
                 *own,
             ),
         ),
-        collapse_panels=True,
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
 
 
@@ -219,9 +253,13 @@ class RerunWriter:
     def start(self, view: RobotView, metadata: dict[str, object]) -> None:
         """Open the file, send the blueprint, the run's metadata and both robot models."""
         topics = signal_topics(metadata["controller"], metadata["diagnostics"])
-        self._entities = scalar_entities(topics)
+        command = next(topic for topic in topics if topic.signal == TAU_COMMAND)
+        self._entities = {entity: item for entity, item in scalar_entities(topics).items() if item[0] != TAU_COMMAND}
+        self._command = f"{command.topic}/{CLIPPED}"
+        self._beyond = [f"{command.topic}/{BEYOND_LIMIT}/{joint}" for joint in view.joint_names]
+        self._limit = np.asarray(metadata["effort_limit"], dtype=float)
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        stream.save(self.path, default_blueprint=default_blueprint(view, topics))
+        stream.save(self.path, default_blueprint=default_blueprint(view, topics, self._limit))
         self._stream = stream
         stream.send_property(RUN_PROPERTY, rr.AnyValues(**encode_metadata(metadata)))
         with tempfile.TemporaryDirectory(prefix="fdo-pin-view-") as folder:
@@ -238,8 +276,15 @@ class RerunWriter:
         self._models = [_Model(robot, ROBOT_ENTITY, view), _Model(ghost, GHOST_ENTITY, view, GHOST_FRAME_PREFIX)]
         for model in self._models:
             model.log_static(stream)
+        colors = joint_colors(len(view.joint_names))
         for entity, (_, symbol) in self._entities.items():
-            stream.log(entity, rr.SeriesLines(names=[f"{symbol} {joint}" for joint in view.joint_names]), static=True)
+            stream.log(entity, rr.SeriesLines(names=[f"{symbol} {joint}" for joint in view.joint_names], colors=colors),
+                       static=True)
+        stream.log(self._command, rr.SeriesLines(names=[f"{command.label} {joint}" for joint in view.joint_names],
+                                                 colors=colors, widths=0.75), static=True)
+        for entity, joint, color in zip(self._beyond, view.joint_names, colors):
+            stream.log(entity, rr.SeriesPoints(names=[f"{command.label} clipped {joint}"], colors=[color],
+                                               markers=["cross"], marker_sizes=[3.0]), static=True)
 
     def write_batch(self, batch: SampleBatch) -> None:
         """Queue the batch; send the queue once it spans :data:`SEND_SPAN_S` of simulation time."""
@@ -261,13 +306,22 @@ class RerunWriter:
     def _send(self, batch: SampleBatch) -> None:
         """Both poses as joint-transform columns, every quantity as a Scalars column."""
         stream, signals = self._stream, batch.signals
-        time = rr.TimeColumn(TIMELINE, duration=batch.stamps_ns.astype("timedelta64[ns]"))
+        nanoseconds = batch.stamps_ns.astype("timedelta64[ns]")
+        time = rr.TimeColumn(TIMELINE, duration=nanoseconds)
         robot, ghost = self._models
         robot.send(stream, time, signals["q"])
         ghost.send(stream, time, signals["q_ref"])
         for entity, (signal, _) in self._entities.items():
             values = topic_values(signals, signal)
             stream.send_columns(entity, indexes=[time], columns=rr.Scalars.columns(scalars=values))
+        command = signals[TAU_COMMAND]
+        clipped = np.clip(command, -self._limit, self._limit)
+        stream.send_columns(self._command, indexes=[time], columns=rr.Scalars.columns(scalars=clipped))
+        for index, entity in enumerate(self._beyond):
+            rows = np.flatnonzero(np.abs(command[:, index]) > self._limit[index])
+            if rows.size:
+                stream.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=nanoseconds[rows])],
+                                    columns=rr.Scalars.columns(scalars=clipped[rows, index]))
 
     def close(self, status: str) -> None:
         """Record the run's status and finish the file (footer included)."""
