@@ -402,3 +402,29 @@ class _Unseekable:
 
     def seekable(self):
         return False
+
+
+def test_a_writer_failing_on_the_log_thread_fails_the_run_at_its_end(robot, scenario):
+    """The writers run on a background thread: what one raises there is raised by the sink's end, after
+    every writer is closed, and no later batch reaches it."""
+    from fdo_pin.runlog.batching import BatchingSink
+
+    class FailsAtItsSecondBatch:
+        path = Path("unused")
+        batches, closed = 0, None
+
+        def open(self, info):
+            pass
+
+        def write_batch(self, batch):
+            self.batches += 1
+            if self.batches == 2:
+                raise FdoPinError("writer", "cannot write")
+
+        def close(self, status):
+            self.closed = status
+
+    writer = FailsAtItsSecondBatch()
+    with pytest.raises(FdoPinError, match="^writer: cannot write$"):
+        run(robot, CONTROLLER, scenario, sinks=[BatchingSink(writer)])
+    assert writer.batches == 2 and writer.closed == "complete"

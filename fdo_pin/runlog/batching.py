@@ -4,10 +4,17 @@ A :class:`BatchingSink` is a simulator sink (``begin`` / ``write`` / ``end``) th
 once into arrays sized for one batch and hands a full :class:`SampleBatch` to each of its
 :class:`BatchWriter` s (MCAP and rerun). One batch is one MCAP chunk, so memory stays bounded by the span, whatever the run's length,
 and a log cut short by a crash holds whole batches only.
+
+The writers encode and write on one background thread, batch after batch in order, while the
+simulation goes on (the native loop runs in C without Python's lock, so both cores work); at most
+:data:`QUEUED_BATCHES` batches wait for it. ``end`` waits for every batch to be written before the
+writers close, and raises there what a writer raised.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -18,6 +25,7 @@ if TYPE_CHECKING:
     from ..sim.simulate import RunInfo
 
 BATCH_SPAN_S = 0.25  # simulation time per batch (and per MCAP chunk)
+QUEUED_BATCHES = 8  # batches waiting for the writers' thread at most (memory: 2 s of samples)
 NS_PER_S = 1_000_000_000
 
 
@@ -67,7 +75,8 @@ class BatchWriter(Protocol):
 
 
 class BatchingSink:
-    """A simulator sink that buffers samples and writes them through ``writers`` a batch at a time."""
+    """A simulator sink that buffers samples and writes them through ``writers`` a batch at a time, on a
+    background thread (see the module docstring)."""
 
     def __init__(self, *writers: BatchWriter) -> None:
         self.writers = writers
@@ -77,6 +86,9 @@ class BatchingSink:
         self._signals: dict[str, np.ndarray] = {}
         self._capacity = 1
         self._written = 0
+        self._queue: queue.Queue[SampleBatch | None] = queue.Queue(maxsize=QUEUED_BATCHES)
+        self._thread: threading.Thread | None = None
+        self._failure: BaseException | None = None  # what a writer raised on the thread
 
     def begin(self, info: RunInfo) -> None:
         """Open the writer; batches span :data:`BATCH_SPAN_S` of simulation time."""
@@ -84,13 +96,15 @@ class BatchingSink:
         for writer in self.writers:
             writer.open(info)
         self.started = True
+        self._thread = threading.Thread(target=self._write_queued, name="fdo-pin run log", daemon=True)
+        self._thread.start()
 
     def write(self, t: np.ndarray, samples: dict[str, np.ndarray]) -> None:
-        """Copy consecutive samples (times (B,) s, each signal (B, n)); write each batch as it fills."""
+        """Copy consecutive samples (times (B,) s, each signal (B, n)); queue each batch as it fills."""
         done = 0
         while done < t.size:
             row = len(self._times)
-            if row == 0:  # fresh arrays per batch: a writer may keep views of the ones it was given
+            if row == 0:  # fresh arrays per batch: the writers' thread keeps the ones it was given
                 self._signals = {name: np.empty((self._capacity, values.shape[1])) for name, values in samples.items()}
             take = min(self._capacity - row, t.size - done)
             self._times.extend(t[done : done + take].tolist())
@@ -98,19 +112,26 @@ class BatchingSink:
                 self._signals[name][row : row + take] = values[done : done + take]
             done += take
             if row + take == self._capacity:
-                self._write_buffered()
+                self._queue_buffered()
 
     def end(self, status: str) -> None:
-        """Write the partial last batch, then close every writer with the run's ``status``."""
+        """Queue the partial last batch, wait until every batch is written, then close every writer with
+        the run's ``status``; raise what a writer raised on the thread."""
         self.ended = True
         try:
             if self._times:
-                self._write_buffered()
+                self._queue_buffered()
         finally:
+            if self._thread is not None:
+                self._queue.put(None)
+                self._thread.join()
+                self._thread = None
             for writer in self.writers:
                 writer.close(status)
+        if self._failure is not None:
+            raise self._failure
 
-    def _write_buffered(self) -> None:
+    def _queue_buffered(self) -> None:
         count = len(self._times)
         batch = SampleBatch(
             stamps_from_seconds(np.array(self._times)),
@@ -119,5 +140,16 @@ class BatchingSink:
         )
         self._times = []
         self._written += count
-        for writer in self.writers:
-            writer.write_batch(batch)
+        if self._thread is None:  # not begun: nothing to write to
+            return
+        self._queue.put(batch)
+
+    def _write_queued(self) -> None:
+        """The writers' thread: write each queued batch until ``None``; after a failure, drop the rest."""
+        while (batch := self._queue.get()) is not None:
+            if self._failure is None:
+                try:
+                    for writer in self.writers:
+                        writer.write_batch(batch)
+                except BaseException as error:  # raised in the simulation's thread, by end()
+                    self._failure = error
