@@ -160,7 +160,7 @@ def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...], effort_l
                 *own,
             ),
         ),
-        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="paused"),  # drawn when something changes
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
