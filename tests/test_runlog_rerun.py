@@ -22,7 +22,7 @@ from fdo_pin.experiment import run
 from fdo_pin.model.catalog import CATALOG
 from fdo_pin.model.robot import load_robot
 from fdo_pin.runlog import open_run_log, replay
-from fdo_pin.runlog.rerun_log import LEGEND_ROOM, TIMELINE, _MovingJoint, camera, link_bounds
+from fdo_pin.runlog.rerun_log import TIMELINE, _MovingJoint, camera, link_bounds
 from fdo_pin.runlog.schema import scalar_entities, signal_topics
 from fdo_pin.runlog.view_urdf import (
     GHOST_RGBA,
@@ -368,9 +368,7 @@ def test_the_torque_plot_shows_the_command_within_the_limit_and_marks_where_it_w
         assert np.array_equal(values.ravel(), LIMIT * np.sign(command[beyond[:, index], index]))
         [static] = [c.to_record_batch() for c in chunks[entity] if c.is_static]
         assert static.column("SeriesPoints:names").to_pylist() == [[f"τ_cmd clipped {joint_name}"]]
-    low, high = torque["ScalarAxis:range"][0]  # the legend (top left) above every curve
-    assert low <= -LIMIT and high >= (1 + LEGEND_ROOM) * LIMIT > LIMIT
-    assert torque["PlotLegend:corner"] == [1] and torque["PlotLegend:visible"] == [True]  # LeftTop
+    assert "ScalarAxis:range" not in torque  # the axis spans what is drawn: the applied range
 
 
 def test_time_is_seconds_from_the_start_and_the_ghost_moves_with_the_robot(clipped):
@@ -391,5 +389,7 @@ def test_time_is_seconds_from_the_start_and_the_ghost_moves_with_the_robot(clipp
                        for t in c.to_record_batch().column(TIMELINE).cast("int64").to_pylist())
         assert times[0] == 0 and np.array_equal(times, stamps), entity  # the ghost's stamps are the robot's
     assert blueprint_views(log.rrd_path)["/time_panel"]["TimePanelBlueprint:timeline"] == [TIMELINE]
-    views = blueprint_views(log.rrd_path)
-    assert all(view["PlotLegend:visible"] == [True] for name, view in views.items() if "PlotLegend:visible" in view)
+    plots = [view for view in blueprint_views(log.rrd_path).values() if view.get("ViewBlueprint:class_identifier") == [
+        "TimeSeries"]]
+    assert len(plots) == 5 and all(view["PlotLegend:visible"] == [False] and view["PlotLegend:corner"] == [1]
+                                   for view in plots)  # hidden, top left when shown: no legend over the curves

@@ -113,7 +113,6 @@ class RobotView:
 PAIRED_SIGNALS = {TAU_COMMAND, CONTROLLER_TORQUE, "omega"}  # drawn with τ and T_d; every other declared signal gets its own plot
 CLIPPED = "clipped"  # under τ_cmd's entity: the command within ±τ_max, as the torque plot draws it
 BEYOND_LIMIT = "beyond_limit"  # under τ_cmd's entity, one entity per joint: the samples where the command was clipped
-LEGEND_ROOM = 0.6  # the torque plot's y axis reaches (1 + LEGEND_ROOM) τ_max: the legend sits above every curve
 # one colour per joint (joint i alike in every plot), RGB
 JOINT_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
                 (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
@@ -124,28 +123,26 @@ def joint_colors(count: int) -> list[tuple[int, int, int]]:
     return [JOINT_COLORS[i % len(JOINT_COLORS)] for i in range(count)]
 
 
-def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...], effort_limit: np.ndarray) -> rrb.Blueprint:
+def default_blueprint(view: RobotView, topics: tuple[SignalTopic, ...]) -> rrb.Blueprint:
     """The 3D view, framing the robot, beside plots of tracking error, torque, disturbance vs estimate,
     and one plot per other signal the controller declares (``topics``); the time axis is
     :data:`TIMELINE`, seconds from the run's start.
 
-    The torque plot shows the applied τ and the command τ_cmd clipped to ±τ_max (``effort_limit``,
-    N·m or N per joint), with a marker wherever the command was clipped; its y axis spans
-    [−1.05, 1 + :data:`LEGEND_ROOM`] · max τ_max (automatic if a joint has no limit), so that its
-    legend, top left, covers no curve. Every other legend sits top right.
+    The torque plot shows the applied τ and the command τ_cmd clipped to ±τ_max, with a marker
+    wherever the command was clipped, so that its y axis spans the torque the drive applied. The
+    legends are hidden (the view's Legend setting shows them, top left): one entry per joint and
+    series is taller than a plot beside the 3D view and would cover the curves; hovering a curve names it.
     """
     by_signal = {topic.signal: topic for topic in topics}
-    legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=False)
     own = [rrb.TimeSeriesView(name=f"{topic.label} ({topic.unit})", origin=topic.topic, plot_legend=legend)
            for topic in topics[3:] if topic.signal not in PAIRED_SIGNALS]  # after the plant's three
-    limit = float(np.max(effort_limit))
     command = by_signal[TAU_COMMAND].topic
     torque = rrb.TimeSeriesView(
         name="torque: applied τ, commanded τ_cmd within ±τ_max, × where clipped (N·m)", origin="/",
         contents=["/joint_states/effort", f"{command}/{CLIPPED}", f"{command}/{BEYOND_LIMIT}/**",
                   *(by_signal[s].topic for s in (CONTROLLER_TORQUE,) if s in by_signal)],
-        plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True),
-        axis_y=rrb.ScalarAxis(range=(-1.05 * limit, (1 + LEGEND_ROOM) * limit)) if np.isfinite(limit) else None)
+        plot_legend=legend)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"{view.name}: robot, reference ghost", origin="/",
@@ -259,7 +256,7 @@ class RerunWriter:
         self._beyond = [f"{command.topic}/{BEYOND_LIMIT}/{joint}" for joint in view.joint_names]
         self._limit = np.asarray(metadata["effort_limit"], dtype=float)
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-        stream.save(self.path, default_blueprint=default_blueprint(view, topics, self._limit))
+        stream.save(self.path, default_blueprint=default_blueprint(view, topics))
         self._stream = stream
         stream.send_property(RUN_PROPERTY, rr.AnyValues(**encode_metadata(metadata)))
         with tempfile.TemporaryDirectory(prefix="fdo-pin-view-") as folder:
