@@ -63,6 +63,37 @@ from fdo_pin.signals import Signal
 from fdo_pin.sim.scenarios import make_scenario
 
 
+def priority_by_hand(feedforward, feedback, limit, mass_matrix):
+    """The priority saturation from M0's blocks: S (``|ff + fb| > L``) gets ``ff + λ* fb``; U's
+    acceleration ``λ a*_U`` with S's torques fixed gives ``a_S = M_SS⁻¹(c_S − M_SU a_U)``,
+    ``c_U = M_US a_S + M_UU a_U``; λ is the largest in [λ*, 1] keeping U within L; then a clip."""
+    directional = directional_by_hand(feedforward, feedback, limit)
+    over = np.abs(feedforward + feedback) > limit
+    if not np.any(over) or np.all(over):
+        return directional
+    scale_star = 1.0
+    for ff, fb, bound in zip(feedforward, feedback, limit):
+        if abs(ff) <= bound and fb != 0:
+            scale_star = min(scale_star, (bound - np.sign(fb) * ff) / abs(fb))
+    scale_star = max(scale_star, 0.0)
+    s, u = np.where(over)[0], np.where(~over)[0]
+    asked = np.linalg.solve(mass_matrix, feedback)
+
+    def correction(scale):
+        a_u = scale * asked[u]
+        a_s = np.linalg.solve(mass_matrix[np.ix_(s, s)], scale_star * feedback[s] - mass_matrix[np.ix_(s, u)] @ a_u)
+        return mass_matrix[np.ix_(u, s)] @ a_s + mass_matrix[np.ix_(u, u)] @ a_u
+
+    start, rate = correction(scale_star) + feedforward[u], correction(1.0) - correction(0.0)
+    scale = 1.0
+    for x, r, bound in zip(start, rate, limit[u]):
+        if abs(x) <= bound and r != 0:
+            scale = min(scale, scale_star + (bound - np.sign(r) * x) / abs(r))
+    tau = directional.copy()
+    tau[u] = np.clip(feedforward[u] + correction(scale), -limit[u], limit[u])
+    return tau
+
+
 def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     """Eqs. 16–22 (torque form), eqs. 6, 7, 12 and D10, forward Euler with the newest innovation."""
     e, e_dot = q - q_ref, v - v_ref
@@ -80,7 +111,7 @@ def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
     # the model feedforward is kept whole; the law's feedback and the compensation −M0 Ω scale together
     feedforward, feedback = mass_matrix @ a_ref + nle, -mass_matrix @ (equivalent + reaching + omega)
     tau_command = feedforward + feedback
-    tau = directional_by_hand(feedforward, feedback, p["effort_limit"])
+    tau = priority_by_hand(feedforward, feedback, p["effort_limit"], mass_matrix)
     mu_next = fdo_mu_next(p, mu, varsigma, nominal_acceleration(robot, q, v, tau, friction), omega)
     return tau, np.concatenate([mu_next, weights_next.reshape(-1, order="F")]), np.concatenate(
         [s, omega, np.linalg.norm(weights_next, axis=0), tau_command])
@@ -166,11 +197,12 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
 
     limit = np.full(2, 100.0)
     tau, _, p = step("pd")
-    assert np.allclose(tau, directional_by_hand(np.zeros(2), -p["kp"] * e - p["kd"] * e_dot, limit))
+    assert np.allclose(tau, priority_by_hand(np.zeros(2), -p["kp"] * e - p["kd"] * e_dot, limit, mass_matrix))
     tau, _, p = step("computed-torque", {"natural_frequency": [9.0, 13.0], "damping_ratio": [0.7, 1.3]})
     omega, zeta = np.array([9.0, 13.0]), np.array([0.7, 1.3])
     feedback = -mass_matrix @ (2 * zeta * omega * e_dot + omega**2 * e)
-    assert np.allclose(tau, directional_by_hand(mass_matrix @ a_ref + nle, feedback, limit), rtol=1e-12, atol=0)
+    assert np.allclose(tau, priority_by_hand(mass_matrix @ a_ref + nle, feedback, limit, mass_matrix), rtol=1e-12,
+                       atol=0)
     _, diagnostics, p = step("ndo-ntsmc")
     s, u1, u2 = feng_by_hand(p, mass_matrix, e, e_dot, 2)  # the spectral norm for n = 2 (D18)
     estimate = np.zeros(2) + p["ndo_gain"] * v  # T̂ = z + L q̇ with the state z = 0 (D21)
@@ -238,23 +270,66 @@ def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
     assert np.allclose(np.asarray(diagnostics).ravel(), 1e4)
 
 
-def test_directional_saturation_keeps_the_feedforward_and_scales_the_feedback():
+def test_priority_saturation_by_hand():
     import casadi as ca
 
-    from fdo_pin.control.controllers.base import directional_saturation
+    from fdo_pin.control.controllers.base import priority_saturation
 
-    ff, fb = ca.SX.sym("ff", 3), ca.SX.sym("fb", 3)
-    function = ca.Function("sat", [ff, fb], [directional_saturation(ff, fb, ca.DM([10.0, 10.0, np.inf]))])
+    ff, fb, limit, mass = ca.SX.sym("ff", 2), ca.SX.sym("fb", 2), ca.SX.sym("limit", 2), ca.SX.sym("M", 2, 2)
+    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
+    coupled, diagonal = np.array([[2.0, 1.0], [1.0, 2.0]]), np.eye(2)
     cases = [
-        ([1.0, -2.0, 0.0], [4.0, 3.0, 100.0], [5.0, 1.0, 100.0]),  # within limits: unchanged
-        ([5.0, 0.0, 0.0], [10.0, -2.0, 7.0], [10.0, -1.0, 3.5]),  # joint 1 allows λ = 0.5
-        ([12.0, 0.0, 0.0], [1.0, 20.0, 1.0], [10.0, 10.0, 0.5]),  # joint 1's ff alone is over: clipped
-        ([10.0, 0.0, 0.0], [5.0, 4.0, 1.0], [10.0, 0.0, 0.0]),  # joint 1's ff right at its limit: λ = 0
-        ([9.5, 0.0, 0.0], [1.0, 0.1, 0.0], [10.0, 0.05, 0.0]),  # λ = 0.5 from a feedback of exactly 1
-        ([9.8, 0.0, 0.0], [0.5, 0.1, 0.0], [10.0, 0.04, 0.0]),  # λ = 0.2/0.5 from a feedback below 1
+        (diagonal, [1.0, -2.0], [4.0, 3.0], [10.0, 10.0], [5.0, 1.0]),  # within limits: unchanged
+        (diagonal, [5.0, 0.0], [10.0, -2.0], [10.0, 10.0], [10.0, -2.0]),  # λ* = 0.5 on joint 1, joint 2 whole
+        (coupled, [0.0, 0.0], [40.0, -30.0], [10.0, 10.0], [10.0, -7.5]),  # both over: directional, λ* = 0.25
+        # joint 1 over (λ* = 1/3): with τ_1 = 10, joint 2 keeps a*_2 = −8 (M a = τ: a = (9, −8)) at τ_2 = 5 − 12λ
+        (coupled, [0.0, 0.0], [30.0, 3.0], [10.0, 10.0], [10.0, -7.0]),  # λ = 1
+        (coupled, [0.0, 0.0], [30.0, 3.0], [10.0, 5.0], [10.0, -5.0]),  # joint 2's limit: λ = 5/6
+        (diagonal, [12.0, 0.0], [1.0, 20.0], [10.0, 10.0], [10.0, 10.0]),  # joint 1's ff alone over: clipped
     ]
-    for feedforward, feedback, expected in cases:
-        assert np.allclose(np.asarray(function(feedforward, feedback)).ravel(), expected)
+    for mass_matrix, feedforward, feedback, limits, expected in cases:
+        assert np.allclose(np.asarray(function(feedforward, feedback, limits, mass_matrix)).ravel(), expected)
+
+
+def test_priority_saturation_keeps_the_limits_the_directional_share_and_the_free_joints_acceleration():
+    """Against numpy on random arms: |τ| ≤ L; the joints S the correction drives past their limits
+    get ``τ_ff + λ* τ_fb`` (λ* the one scale for the whole correction); the others' acceleration
+    ``M⁻¹(τ − τ_ff)`` is ``λ a*`` with one λ ∈ [λ*, 1], ``a* = M⁻¹ τ_fb``, the largest: 1 or a
+    joint of U at its limit."""
+    import casadi as ca
+
+    from fdo_pin.control.controllers.base import priority_saturation
+
+    n = 5
+    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
+    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
+    rng = np.random.default_rng(3)
+    partial = 0
+    for _ in range(300):
+        root = rng.normal(size=(n, n))
+        mass_matrix = root @ root.T + 0.1 * np.eye(n)
+        lim = rng.uniform(1.0, 100.0, n)
+        feedforward = rng.uniform(-0.9, 0.9, n) * lim
+        feedback = rng.normal(0.0, 1.0, n) * lim * rng.choice([0.1, 1.0, 20.0], n)
+        tau = np.asarray(function(feedforward, feedback, lim, mass_matrix)).ravel()
+        assert np.all(np.abs(tau) <= lim * (1 + 1e-12))
+        over = np.abs(feedforward + feedback) > lim
+        allowed = np.where(feedback != 0, (lim - np.sign(feedback) * feedforward) / np.abs(feedback), np.inf)
+        directional = min(1.0, allowed.min())
+        assert np.allclose(tau[over], (feedforward + directional * feedback)[over])
+        if not np.any(over):
+            assert np.allclose(tau, feedforward + feedback)
+            continue
+        if np.all(over):
+            continue
+        asked = np.linalg.solve(mass_matrix, feedback)[~over]
+        got = np.linalg.solve(mass_matrix, tau - feedforward)[~over]
+        scale = got @ asked / (asked @ asked)
+        assert np.allclose(got, scale * asked, rtol=1e-7, atol=1e-9 * np.abs(asked).max())
+        assert directional - 1e-9 <= scale <= 1 + 1e-9
+        assert scale >= 1 - 1e-9 or np.any(np.abs(tau[~over]) >= lim[~over] * (1 - 1e-9))  # the largest λ
+        partial += 1
+    assert partial > 50  # the case the test is about was drawn often
 
 
 @pytest.mark.parametrize(

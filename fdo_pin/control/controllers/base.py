@@ -28,8 +28,9 @@ speed would make its sign chatter, and the observer estimates only what the mode
 Every law splits its torque into a feedforward part (the model's ``M0 q̈_d + C0 q̇ + G0 + D̂``, or
 nothing for PD) and a feedback part; the observer's compensation ``−M0 Ω`` (eq. 22 torque form,
 D13, D20, D22) joins the feedback: together they are the *correction*. The torque is then limited
-**along the correction's direction** (:func:`directional_saturation`: the model feedforward whole,
-the correction scaled as one vector), and the observer advances with that applied torque:
+by :func:`priority_saturation` (the model feedforward whole, the correction scaled as one vector
+among the joints it drives past their limits, the others given the acceleration they have room
+for), and the observer advances with that applied torque:
 ``f0 + b0 u = M0⁻¹(u − C0 q̇ − G0 − D̂)``, so its estimate stays consistent under saturation.
 
 Where the torque the arm got is not the step's own (a recorded bag replayed open loop,
@@ -187,24 +188,55 @@ def saturate(x: ca.SX, limit: ca.SX) -> ca.SX:
     return ca.fmin(ca.fmax(x, -limit), limit)
 
 
-def directional_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX) -> ca.SX:
-    """``clip(τ_ff + λ τ_fb)`` with the largest ``λ ∈ [0, 1]`` keeping every joint within its limit.
-
-    Clipping each joint of ``M0 a`` separately bends the acceleration the arm gets away from the
-    one the law asked for (M0 couples the joints): on Panda that turned a 0.1 rad start error
-    into divergence. Scaling ``τ_fb`` (the law's feedback and the observer's compensation, see
-    :func:`build_step`) as a whole keeps its direction; the model feedforward is kept whole. With
-    the compensation kept whole instead, an estimate swinging with Coulomb friction (±2000 rad/s²
-    on Talos's wrist) held a 3 N·m joint in saturation and left the feedback no authority: 4 of 60
-    random Talos runs diverged, none now. Joint i allows ``λ ≤ (L_i − sgn(fb_i) ff_i)/|fb_i|``; a
-    joint whose feedforward alone exceeds its limit constrains nothing and is clipped.
-    """
+def largest_scale(start: ca.SX, rate: ca.SX, bound: ca.SX) -> ca.SX:
+    """The largest ``λ ≥ 0`` with ``|start_i + λ rate_i| ≤ bound_i`` for every i (``inf`` if none
+    binds): entry i allows ``λ ≤ (bound_i − sgn(rate_i) start_i)/|rate_i|``; an entry already
+    outside its bound at λ = 0 constrains nothing (it is clipped)."""
     allowed = ca.if_else(
-        ca.logic_and(ca.fabs(feedforward) <= limit, feedback != 0),
-        (limit - ca.sign(feedback) * feedforward) / ca.fmax(ca.fabs(feedback), 1e-300),
+        ca.logic_and(ca.fabs(start) <= bound, rate != 0),
+        (bound - ca.sign(rate) * start) / ca.fmax(ca.fabs(rate), 1e-300),
         np.inf,
     )
-    return saturate(feedforward + ca.fmax(0, ca.fmin(1, ca.mmin(allowed))) * feedback, limit)
+    return ca.mmin(allowed)
+
+
+def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_matrix: ca.SX) -> ca.SX:
+    """The torque within the limits: the model feedforward whole, the correction scaled as one
+    vector among the joints it drives past their limits, and as much of the acceleration it asks
+    as the others have room for.
+
+    The correction ``τ_fb`` (the law's feedback and the observer's compensation, see
+    :func:`build_step`; kept whole, an estimate swinging with Coulomb friction held Talos's 3 N·m
+    joint in saturation and left the feedback no authority) asks the acceleration
+    ``a* = M0⁻¹ τ_fb``. Scaling it as one vector by the largest ``λ* ∈ [0, 1]`` within the limits
+    keeps that direction (``a = λ* a*``; clipping each joint instead bends it through M0: Panda,
+    whose 0.1 rad start asks every joint for more than its limit, joints 1 and 3 for 23 and 21 ×,
+    diverges that way), but one weak joint then throttles all the others (TIAGo's 3 N·m wrist,
+    asked 20 × its limit, scales every correction to 5 %, and the arm diverges). So:
+
+    * the joints S with ``|τ_ff,i + τ_fb,i| > L_i`` get the directional command ``τ_ff + λ* τ_fb``;
+    * the others, U, get the correction ``c_U`` under which their acceleration is ``λ a*_U`` with S's
+      torques fixed, i.e. with ``z = (c_U, a_S)``, ``(M0 P_S − P_U) z = λ* P_S τ_fb − λ M0 P_U a*``
+      (P the joint masks; the determinant is ``± det M0_SS ≠ 0``), affine in λ; λ is the largest in
+      ``[λ*, 1]`` keeping U within its limits.
+
+    At ``λ = λ*`` the solution is ``λ* τ_fb`` itself, so the command is the directional one or one
+    that gives the joints with room more of the acceleration asked, without bending it among them;
+    it equals ``τ_ff + τ_fb`` when no joint would exceed its limit and the directional command when
+    every joint would; it never exceeds a limit (a joint whose feedforward alone does is clipped).
+    """
+    command = feedforward + feedback
+    directional = ca.fmax(0, ca.fmin(1, largest_scale(feedforward, feedback, limit)))  # λ*
+    clipped = ca.fabs(command) > limit  # S
+    free = 1 - clipped  # U
+    asked = ca.solve(mass_matrix, feedback)  # a*
+    system = ca.mtimes(mass_matrix, ca.diag(clipped)) - ca.diag(free)
+    offset = ca.solve(system, clipped * directional * feedback)  # z at λ = 0
+    rate = -ca.solve(system, ca.mtimes(mass_matrix, free * asked))  # dz/dλ
+    start = feedforward + offset + directional * rate  # U's command at λ = λ*
+    scale = directional + ca.fmin(1 - directional, largest_scale(free * start, free * rate, limit))
+    return saturate(ca.if_else(clipped, feedforward + directional * feedback, feedforward + offset + scale * rate),
+                    limit)
 
 
 def all_finite(x: ca.SX) -> ca.SX:
@@ -336,7 +368,7 @@ def build_step(
         correction = correction - ca.mtimes(mass_matrix, omega)  # −M0 Ω (D13), scaled with the feedback
         signals[OMEGA.name] = omega
     tau_command = feedforward + correction
-    tau = directional_saturation(feedforward, correction, p["effort_limit"])
+    tau = priority_saturation(feedforward, correction, p["effort_limit"], mass_matrix)
     acting = sent[-n:] if command_delay else tau  # the torque whose effect the measurement shows
     state_next, observer_signals = advanced(acting)
     signals.update(observer_signals)
