@@ -92,13 +92,42 @@ def feng_by_hand(p, mass_matrix, e, e_dot, norm):
     return s, u1, u2
 
 
-def directional_by_hand(feedforward, feedback, limit):
-    """The largest λ in [0, 1] with |ff + λ fb| ≤ L on every joint whose |ff| ≤ L, then a clip."""
+def largest_scale_by_hand(start, rate, limit):
+    """The largest λ in [0, 1] with |start + λ rate| ≤ L on every joint whose |start| ≤ L."""
     scale = 1.0
-    for ff, fb, bound in zip(feedforward, feedback, limit):
-        if abs(ff) <= bound and fb != 0:
-            scale = min(scale, (bound - np.sign(fb) * ff) / abs(fb))
-    return np.clip(feedforward + max(scale, 0.0) * feedback, -limit, limit)
+    for x, r, bound in zip(start, rate, limit):
+        if abs(x) <= bound and r != 0:
+            scale = min(scale, (bound - np.sign(r) * x) / abs(r))
+    return max(scale, 0.0)
+
+
+def directional_by_hand(feedforward, feedback, limit):
+    """``ff + λ* fb`` with λ* the largest scale within every limit, then a clip."""
+    return np.clip(feedforward + largest_scale_by_hand(feedforward, feedback, limit) * feedback, -limit, limit)
+
+
+def priority_by_hand(feedforward, feedback, limit, mass_matrix):
+    """The priority saturation from M0's blocks: S (``|ff + fb| > L``) gets ``ff + λ* fb``; U's
+    acceleration ``λ a*_U`` with S's torques fixed gives ``a_S = M_SS⁻¹(c_S − M_SU a_U)``,
+    ``c_U = M_US a_S + M_UU a_U``; λ is the largest in [λ*, 1] keeping U within L; then a clip."""
+    directional = directional_by_hand(feedforward, feedback, limit)
+    over = np.abs(feedforward + feedback) > limit
+    if not np.any(over) or np.all(over):
+        return directional
+    scale_star = largest_scale_by_hand(feedforward, feedback, limit)
+    s, u = np.where(over)[0], np.where(~over)[0]
+    asked = np.linalg.solve(mass_matrix, feedback)
+
+    def correction(scale):
+        a_u = scale * asked[u]
+        a_s = np.linalg.solve(mass_matrix[np.ix_(s, s)], scale_star * feedback[s] - mass_matrix[np.ix_(s, u)] @ a_u)
+        return mass_matrix[np.ix_(u, s)] @ a_s + mass_matrix[np.ix_(u, u)] @ a_u
+
+    start, rate = correction(scale_star) + feedforward[u], correction(1.0) - correction(0.0)
+    scale = scale_star + min(1.0 - scale_star, largest_scale_by_hand(start, rate, limit[u]))
+    tau = directional.copy()
+    tau[u] = np.clip(feedforward[u] + correction(scale), -limit[u], limit[u])
+    return tau
 
 
 def numeric(expression, *symbols):

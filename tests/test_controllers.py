@@ -21,6 +21,7 @@ from by_hand import (
     nominal_acceleration,
     nominal_terms,
     numeric,
+    priority_by_hand,
     spow,
 )
 from conftest import PAPER_URDF, design_by_hand, tree_urdf
@@ -62,37 +63,6 @@ from fdo_pin.model.dynamics import TreeModel
 from fdo_pin.model.robot import load_robot
 from fdo_pin.signals import Signal
 from fdo_pin.sim.scenarios import make_scenario
-
-
-def priority_by_hand(feedforward, feedback, limit, mass_matrix):
-    """The priority saturation from M0's blocks: S (``|ff + fb| > L``) gets ``ff + λ* fb``; U's
-    acceleration ``λ a*_U`` with S's torques fixed gives ``a_S = M_SS⁻¹(c_S − M_SU a_U)``,
-    ``c_U = M_US a_S + M_UU a_U``; λ is the largest in [λ*, 1] keeping U within L; then a clip."""
-    directional = directional_by_hand(feedforward, feedback, limit)
-    over = np.abs(feedforward + feedback) > limit
-    if not np.any(over) or np.all(over):
-        return directional
-    scale_star = 1.0
-    for ff, fb, bound in zip(feedforward, feedback, limit):
-        if abs(ff) <= bound and fb != 0:
-            scale_star = min(scale_star, (bound - np.sign(fb) * ff) / abs(fb))
-    scale_star = max(scale_star, 0.0)
-    s, u = np.where(over)[0], np.where(~over)[0]
-    asked = np.linalg.solve(mass_matrix, feedback)
-
-    def correction(scale):
-        a_u = scale * asked[u]
-        a_s = np.linalg.solve(mass_matrix[np.ix_(s, s)], scale_star * feedback[s] - mass_matrix[np.ix_(s, u)] @ a_u)
-        return mass_matrix[np.ix_(u, s)] @ a_s + mass_matrix[np.ix_(u, u)] @ a_u
-
-    start, rate = correction(scale_star) + feedforward[u], correction(1.0) - correction(0.0)
-    scale = 1.0
-    for x, r, bound in zip(start, rate, limit[u]):
-        if abs(x) <= bound and r != 0:
-            scale = min(scale, scale_star + (bound - np.sign(r) * x) / abs(r))
-    tau = directional.copy()
-    tau[u] = np.clip(feedforward[u] + correction(scale), -limit[u], limit[u])
-    return tau
 
 
 def hand_fdo_ntsmc(robot, p, kind, q, v, q_ref, v_ref, a_ref, mu, weights):
