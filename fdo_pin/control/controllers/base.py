@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -200,7 +200,8 @@ def largest_scale(start: ca.SX, rate: ca.SX, bound: ca.SX) -> ca.SX:
     return ca.mmin(allowed)
 
 
-def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_matrix: ca.SX) -> ca.SX:
+def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_matrix: ca.SX,
+                        spd_solve: Callable[[ca.SX, ca.SX], ca.SX] = ca.solve) -> ca.SX:
     """The torque within the limits: the model feedforward whole, the correction scaled as one
     vector among the joints it drives past their limits, and as much of the acceleration it asks
     as the others have room for.
@@ -218,7 +219,9 @@ def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_
     * the others, U, get the correction ``c_U`` under which their acceleration is ``λ a*_U`` with S's
       torques fixed, i.e. with ``z = (c_U, a_S)``, ``(M0 P_S − P_U) z = λ* P_S τ_fb − λ M0 P_U a*``
       (P the joint masks; the determinant is ``± det M0_SS ≠ 0``), affine in λ; λ is the largest in
-      ``[λ*, 1]`` keeping U within its limits.
+      ``[λ*, 1]`` keeping U within its limits. Its S rows are ``M0_SS a_S = rhs_S``, solved as
+      ``(P_S M0 P_S + P_U) a = P_S rhs`` (SPD, M0's sparsity: ``spd_solve``, the tree's LᵀDL in the
+      step), and its U rows give ``c_U = (M0 a_S − rhs)_U``.
 
     At ``λ = λ*`` the solution is ``λ* τ_fb`` itself, so the command is the directional one or one
     that gives the joints with room more of the acceleration asked, without bending it among them;
@@ -229,10 +232,15 @@ def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_
     directional = ca.fmax(0, ca.fmin(1, largest_scale(feedforward, feedback, limit)))  # λ*
     clipped = ca.fabs(command) > limit  # S
     free = 1 - clipped  # U
-    asked = ca.solve(mass_matrix, feedback)  # a*
-    system = ca.mtimes(mass_matrix, ca.diag(clipped)) - ca.diag(free)
-    offset = ca.solve(system, clipped * directional * feedback)  # z at λ = 0
-    rate = -ca.solve(system, ca.mtimes(mass_matrix, free * asked))  # dz/dλ
+    asked = spd_solve(mass_matrix, feedback)  # a*
+    masked = ca.mtimes(ca.diag(clipped), ca.mtimes(mass_matrix, ca.diag(clipped))) + ca.diag(free)  # SPD, M0's pattern
+
+    def solve_system(rhs: ca.SX) -> ca.SX:  # (M0 P_S − P_U) z = rhs: a_S from M0_SS, then c_U = (M0 a_S − rhs)_U
+        a_s = spd_solve(masked, clipped * rhs)
+        return a_s + free * (ca.mtimes(mass_matrix, a_s) - rhs)
+
+    offset = solve_system(clipped * directional * feedback)  # z at λ = 0
+    rate = solve_system(-ca.mtimes(mass_matrix, free * asked))  # dz/dλ
     start = feedforward + offset + directional * rate  # U's command at λ = λ*
     scale = directional + ca.fmin(1 - directional, largest_scale(free * start, free * rate, limit))
     return saturate(ca.if_else(clipped, feedforward + directional * feedback, feedforward + offset + scale * rate),
@@ -368,7 +376,8 @@ def build_step(
         correction = correction - ca.mtimes(mass_matrix, omega)  # −M0 Ω (D13), scaled with the feedback
         signals[OMEGA.name] = omega
     tau_command = feedforward + correction
-    tau = priority_saturation(feedforward, correction, p["effort_limit"], mass_matrix)
+    tau = priority_saturation(feedforward, correction, p["effort_limit"], mass_matrix,
+                              lambda matrix, rhs: tree_solve(tree, matrix, rhs))
     acting = sent[-n:] if command_delay else tau  # the torque whose effect the measurement shows
     state_next, observer_signals = advanced(acting)
     signals.update(observer_signals)
