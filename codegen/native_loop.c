@@ -127,28 +127,14 @@ static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows
   }
 }
 
-/* Solve J x = b in place for symmetric positive definite J (row-major, destroyed): Cholesky J = L L',
- * with the reciprocals of L's diagonal kept so that only N divisions are made. */
-static void spd_solve(double *J, double *b) {
-  double inverse[N];
-  for (int j = 0; j < N; ++j) {
-    double d = J[j * N + j];
-    for (int k = 0; k < j; ++k) d -= J[j * N + k] * J[j * N + k];
-    inverse[j] = 1.0 / sqrt(d);
-    for (int i = j + 1; i < N; ++i) {
-      double s = J[i * N + j];
-      for (int k = 0; k < j; ++k) s -= J[i * N + k] * J[j * N + k];
-      J[i * N + j] = s * inverse[j];
-    }
-  }
-  for (int i = 0; i < N; ++i) {
-    for (int k = 0; k < i; ++k) b[i] -= J[i * N + k] * b[k];
-    b[i] *= inverse[i];
-  }
-  for (int i = N - 1; i >= 0; --i) {
-    for (int k = i + 1; k < N; ++k) b[i] -= J[k * N + i] * b[k];
-    b[i] *= inverse[i];
-  }
+/* Solve J x = b in place for symmetric positive definite J (row-major or column-major: it is symmetric)
+ * with the mass matrix's sparsity: the generated tree factorization J = L' D L (FDO_PLANT_SOLVE). */
+static void spd_solve(plant_work *pw, const double *J, double *b) {
+  double x[N];
+  pw->arg[0] = J; pw->arg[1] = b;
+  pw->res[0] = x;
+  FDO_PLANT_SOLVE(pw->arg, pw->res, pw->iw, pw->w, 0);
+  memcpy(b, x, sizeof x);
 }
 
 /* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
@@ -181,7 +167,8 @@ static double friction_potential(const friction_law *r, const double *M, const d
  * the quadratic majorizer with curvatures w_i = eta_i + mu_i tanh(x_i / v_s) / x_i, (M + h diag(w)) m = M v,
  * then x + 2^k (m - x) while the potential falls; x becomes the best point. Returns 0 if the potential
  * did not fall below its value at x in floating point (x is then the minimiser to its rounding; x kept). */
-static int majorized_step(const friction_law *r, const double *M, const double *v, double *x, double h) {
+static int majorized_step(const friction_law *r, plant_work *pw, const double *M, const double *v, double *x,
+                          double h) {
   double J[N * N], minimiser[N], trial[N];
   memcpy(J, M, sizeof J);
   for (int i = 0; i < N; ++i) {
@@ -190,7 +177,7 @@ static int majorized_step(const friction_law *r, const double *M, const double *
     for (int j = 0; j < N; ++j) s += M[i * N + j] * v[j];
     minimiser[i] = s;
   }
-  spd_solve(J, minimiser);
+  spd_solve(pw, J, minimiser);
   double value = friction_potential(r, M, v, minimiser, h), factor = 2.0;
   double start = friction_potential(r, M, v, x, h);
   double best[N];
@@ -208,7 +195,7 @@ static int majorized_step(const friction_law *r, const double *M, const double *
 }
 
 /* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction). */
-static int implicit_friction(const friction_law *r, const double *M, double *v, double h) {
+static int implicit_friction(const friction_law *r, plant_work *pw, const double *M, double *v, double h) {
   double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
   for (int i = 0; i < N; ++i) { /* the decoupled stick-slip solution (v_s -> 0, diagonal M) as the start */
     double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
@@ -223,7 +210,7 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
       J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t[i] * t[i]));
       step[i] = -residual[i];
     }
-    spd_solve(J, step);
+    spd_solve(pw, J, step);
     double largest = 0.0, slope = 0.0;
     for (int i = 0; i < N; ++i) {
       if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
@@ -244,7 +231,7 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
       alpha *= 0.5;
     }
     if (alpha < MIN_NEWTON_FRACTION) { /* the linearization is poor (saturated tanh): a majorized step descends */
-      if (!majorized_step(r, M, v, x, h)) { memcpy(v, x, sizeof x); return 0; } /* x: the minimiser to rounding */
+      if (!majorized_step(r, pw, M, v, x, h)) { memcpy(v, x, sizeof x); return 0; } /* x: the minimiser to rounding */
       norm = friction_residual(r, M, v, x, h, residual, t);
       continue;
     }
@@ -281,8 +268,8 @@ static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
   mass_matrix(r, pw, P2, M);
-  if (implicit_friction(&link, M, V2, g * h)) return 1;
-  if (rows == 2 && implicit_friction(&rotor, rotor_mass, V2 + N, g * h)) return 1;
+  if (implicit_friction(&link, pw, M, V2, g * h)) return 1;
+  if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
   acceleration(r, pw, P2, V2, rows, torque, d, 0, a2);
   for (int i = 0; i < count; ++i) {
     double g2 = (V2[i] - rhs[i]) / (g * h);
@@ -290,8 +277,8 @@ static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int
     V[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
   }
   mass_matrix(r, pw, P, M_end);
-  if (implicit_friction(&link, M_end, V, g * h)) return 1;
-  return rows == 2 && implicit_friction(&rotor, rotor_mass, V + N, g * h);
+  if (implicit_friction(&link, pw, M_end, V, g * h)) return 1;
+  return rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V + N, g * h);
 }
 
 /* Drive.measure (fdo_pin.sim.drive) in place on the sensed qm, vm (noise added): at a refresh, the
@@ -364,7 +351,7 @@ int fdo_native_run(fdo_run *r, int end) {
   plant_work pw;
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
-  double friction[N], J[N * N], q_start[N], v_start[N];
+  double friction[N], q_start[N], v_start[N];
   double M_start[N * N] = {0}, M_next[N * N] = {0}; /* zeroed: gcc cannot see that have_M guards M_start */
   double start_acceleration[2 * N], nominal_acceleration[N], scratch[2 * N];
   double P[2 * N], V[2 * N], delivered[N], zero[N] = {0}, rotor_mass[N * N] = {0};
@@ -436,12 +423,11 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(r->v, V, N * sizeof(double));
     if (rows == 2) { memcpy(r->rotor, P + N, N * sizeof(double)); memcpy(r->rotor + N, V + N, N * sizeof(double)); }
     if (imex) { /* true acceleration at t_k: the first stage lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) */
-      if (have_M) memcpy(J, M_start, sizeof J); /* M(q_k), from the last stage of the previous period */
-      else mass_matrix(r, &pw, q_start, J);
+      if (!have_M) mass_matrix(r, &pw, q_start, M_start); /* else M(q_k) from the last stage of the previous period */
+      friction_torque(&link, v_start, friction);
+      spd_solve(&pw, M_start, friction);
       memcpy(M_start, M_next, sizeof M_start);
       have_M = 1;
-      friction_torque(&link, v_start, friction);
-      spd_solve(J, friction);
       for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
     }
     pw.arg[0] = q_start; pw.arg[1] = v_start; pw.arg[2] = tau;

@@ -44,7 +44,7 @@ from ..deploy.codegen import (
 from ..deploy.compile import cache_key, cached_library, find_compiler
 from ..errors import FdoPinError
 from ..model.catalog import package_data_dir
-from ..model.dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba
+from ..model.dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba, tree_solve
 from ..model.robot import Robot
 from ..model.spatial import SX, Inertia
 from .drive import Drive
@@ -71,13 +71,16 @@ def true_tree(tree: TreeModel, plant: SX) -> TreeModel:
     return tree.with_bodies(inertias, armature)
 
 
-def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function, ca.Function]:
+def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
     """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``):
 
     * ``<prefix>_ddq(q, v, tau, plant)``: the true ``q̈ = M⁻¹(τ − C q̇ − G)`` (rad/s²);
     * ``<prefix>_M(q, plant)``: the true joint-space inertia with armature (kg·m²);
     * ``<prefix>_nominal_ddq(q, v, tau)``: the nominal model's q̈, for ``T_d = q̈_true − q̈_nominal``
-      (rad/s², docs/method.md §1).
+      (rad/s², docs/method.md §1);
+    * ``<prefix>_solve(J, b)``: ``x = J⁻¹ b`` for a symmetric positive definite J with M's sparsity (the
+      friction solve's ``M + h diag(w)``, or M), by :func:`fdo_pin.model.dynamics.tree_solve`: the tree's
+      ``Lᵀ D L`` unrolled into straight-line code, only the ancestor pattern of J read.
 
     Forward dynamics by ABA or the tree solve, whichever has fewer instructions (as
     :func:`fdo_pin.model.dynamics.dynamics_functions` chooses).
@@ -96,7 +99,9 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function
     ddq = fewest(f"{prefix}_ddq", true, [q, v, tau, plant], ["q", "v", "tau", "plant"])
     mass = ca.Function(f"{prefix}_M", [q, plant], [ca.cse(ca.densify(crba(true, q)))], ["q", "plant"], ["M"])
     nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
-    return ddq, mass, nominal_ddq
+    jacobian, rhs = SX.sym("J", n, n), SX.sym("b", n)
+    solve = ca.Function(f"{prefix}_solve", [jacobian, rhs], [ca.cse(tree_solve(nominal, jacobian, rhs))], ["J", "b"], ["x"])
+    return ddq, mass, nominal_ddq, solve
 
 
 class _Run(ctypes.Structure):
@@ -135,6 +140,7 @@ def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.F
         f"#define FDO_PLANT_DDQ {plant_prefix}_ddq",
         f"#define FDO_PLANT_M {plant_prefix}_M",
         f"#define FDO_PLANT_NOMINAL_DDQ {plant_prefix}_nominal_ddq",
+        f"#define FDO_PLANT_SOLVE {plant_prefix}_solve",
         *[f"#define FDO_PLANT_SZ_{key} {max(1, value)}" for key, value in sizes.items()],
         *[f"#define {name} {value!r}" for name, value in SOLVER_CONSTANTS.items()],
         "",
