@@ -80,12 +80,29 @@ static void friction_torque(const friction_law *f, const double *v, double *out)
   for (int i = 0; i < N; ++i) out[i] = f->viscous[i] * v[i] + f->coulomb[i] * tanh(v[i] / f->smoothing);
 }
 
+typedef struct {
+  double trig[2 * N]; /* cos q, sin q: every generated function of q reads them from here */
+  double M[N * N];    /* the true M(q), column-major from CasADi (symmetric) */
+} configuration;
+
+static void trigonometry(const double *q, double *trig) {
+  for (int i = 0; i < N; ++i) { trig[i] = cos(q[i]); trig[N + i] = sin(q[i]); }
+}
+
+/* What every evaluation at the configuration q shares: its sines and cosines, and M(q). */
+static void configure(const fdo_run *r, plant_work *pw, const double *q, configuration *c) {
+  trigonometry(q, c->trig);
+  pw->arg[0] = q; pw->arg[1] = c->trig; pw->arg[2] = r->plant;
+  pw->res[0] = c->M;
+  FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
 /* The accelerations of the state's `rows` rows, P = (q[, theta]), V = (v[, theta_dot]), into A:
- * the links q_dd = M^-1 (link torque - [D(v)] - C v - G) on the true model, whose link torque is
+ * the links q_dd = M^-1 (link torque - [D(v)] - C v - G) on the true model (c: P's configuration), whose link torque is
  * torque - d on rigid joints and s - d on flexible ones (s = K (theta - q) + D (theta_dot - q_dot));
  * with rows = 2 the rotors theta_dd = (torque - s - [F(theta_dot)]) / B (PinocchioPlant._rates). */
 static void acceleration(const fdo_run *r, plant_work *pw, const double *P, const double *V, int rows,
-                         const double *torque, const double *d, int with_friction, double *A) {
+                         const double *torque, const double *d, int with_friction, const configuration *c, double *A) {
   double applied[N], friction[N];
   for (int i = 0; i < N; ++i) applied[i] = torque[i] - d[i];
   if (rows == 2) {
@@ -104,7 +121,7 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
     friction_torque(&link, V, friction);
     for (int i = 0; i < N; ++i) applied[i] -= friction[i];
   }
-  pw->arg[0] = P; pw->arg[1] = V; pw->arg[2] = applied; pw->arg[3] = r->plant;
+  pw->arg[0] = P; pw->arg[1] = c->trig; pw->arg[2] = V; pw->arg[3] = applied; pw->arg[4] = r->plant; pw->arg[5] = c->M;
   pw->res[0] = A;
   FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
@@ -113,14 +130,19 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
 static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *torque,
                 const double *d, double h, double *a1) {
   double a2[2 * N], a3[2 * N], a4[2 * N], P2[2 * N], V2[2 * N], P3[2 * N], V3[2 * N], P4[2 * N], V4[2 * N];
+  configuration c;
   int count = rows * N;
-  acceleration(r, pw, P, V, rows, torque, d, 1, a1);
+  configure(r, pw, P, &c);
+  acceleration(r, pw, P, V, rows, torque, d, 1, &c, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + 0.5 * h * V[i]; V2[i] = V[i] + 0.5 * h * a1[i]; }
-  acceleration(r, pw, P2, V2, rows, torque, d, 1, a2);
+  configure(r, pw, P2, &c);
+  acceleration(r, pw, P2, V2, rows, torque, d, 1, &c, a2);
   for (int i = 0; i < count; ++i) { P3[i] = P[i] + 0.5 * h * V2[i]; V3[i] = V[i] + 0.5 * h * a2[i]; }
-  acceleration(r, pw, P3, V3, rows, torque, d, 1, a3);
+  configure(r, pw, P3, &c);
+  acceleration(r, pw, P3, V3, rows, torque, d, 1, &c, a3);
   for (int i = 0; i < count; ++i) { P4[i] = P[i] + h * V3[i]; V4[i] = V[i] + h * a3[i]; }
-  acceleration(r, pw, P4, V4, rows, torque, d, 1, a4);
+  configure(r, pw, P4, &c);
+  acceleration(r, pw, P4, V4, rows, torque, d, 1, &c, a4);
   for (int i = 0; i < count; ++i) {
     P[i] += h / 6.0 * (V[i] + 2.0 * (V2[i] + V3[i]) + V4[i]);
     V[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
@@ -243,12 +265,6 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
   return 1;
 }
 
-static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, double *M) {
-  pw->arg[0] = q; pw->arg[1] = r->plant;
-  pw->res[0] = M; /* column-major from CasADi; M is symmetric */
-  FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
-}
-
 /* One IMEX step of h in place on the state's rows (ARS(2,2,2), Ascher, Ruuth & Spiteri 1997;
  * fdo_pin.sim.plant): the rigid body (and springs) explicitly, friction implicitly, g = 1 - 1/sqrt(2),
  * e = 1 - 1/(2g):
@@ -257,27 +273,30 @@ static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, doubl
  *   A2 = a(P2, V2)
  *   P3 = P + h (e V + (1-e) V2),  V3 = V + h (e A1 + (1-e) A2) + h (1-g) G2 - g h M(P3)^-1 D(V3)
  *   P <- P3, V <- V3.  M is the links' M(q) on the link row, the rotors' diag(B) (rotor_mass) on the
- * rotor row. The first stage's accelerations go to a1, M(P3) = M(q_new) to M_end. */
+ * rotor row. P's configuration is given (the previous step's end, or the period's q_k); the first stage's
+ * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). */
 static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *rotor_mass,
-                     const double *torque, const double *d, double h, double *a1, double *M_end) {
+                     const double *torque, const double *d, double h, const configuration *start, double *a1,
+                     configuration *end) {
   const double g = IMEX_GAMMA, e = 1.0 - 1.0 / (2.0 * IMEX_GAMMA);
   const friction_law link = {r->viscous, r->coulomb, r->smoothing}, rotor = {r->rotor_viscous, r->rotor_coulomb, r->smoothing};
-  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N], M[N * N];
+  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N];
+  configuration middle;
   int count = rows * N;
-  acceleration(r, pw, P, V, rows, torque, d, 0, a1);
+  acceleration(r, pw, P, V, rows, torque, d, 0, start, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
-  mass_matrix(r, pw, P2, M);
-  if (implicit_friction(&link, pw, M, V2, g * h)) return 1;
+  configure(r, pw, P2, &middle);
+  if (implicit_friction(&link, pw, middle.M, V2, g * h)) return 1;
   if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
-  acceleration(r, pw, P2, V2, rows, torque, d, 0, a2);
+  acceleration(r, pw, P2, V2, rows, torque, d, 0, &middle, a2);
   for (int i = 0; i < count; ++i) {
     double g2 = (V2[i] - rhs[i]) / (g * h);
     P[i] += h * (e * V[i] + (1.0 - e) * V2[i]);
     V[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
   }
-  mass_matrix(r, pw, P, M_end);
-  if (implicit_friction(&link, pw, M_end, V, g * h)) return 1;
+  configure(r, pw, P, end);
+  if (implicit_friction(&link, pw, end->M, V, g * h)) return 1;
   return rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V + N, g * h);
 }
 
@@ -352,14 +371,14 @@ int fdo_native_run(fdo_run *r, int end) {
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
   double friction[N], q_start[N], v_start[N];
-  double M_start[N * N] = {0}, M_next[N * N] = {0}; /* zeroed: gcc cannot see that have_M guards M_start */
+  configuration at_start = {{0}, {0}}, at_end = {{0}, {0}}; /* zeroed: gcc cannot see that have_start guards at_start */
   double start_acceleration[2 * N], nominal_acceleration[N], scratch[2 * N];
   double P[2 * N], V[2 * N], delivered[N], zero[N] = {0}, rotor_mass[N * N] = {0};
   double *vm = qm + N;
   double h = r->dt / r->substeps;
   int imex = r->scheme == 0 && r->has_friction;
   int rows = r->drive_on && r->flexible_on ? 2 : 1;
-  int cursor = 0, have_M = 0;
+  int cursor = 0, have_start = 0;
   const friction_law link = {r->viscous, r->coulomb, r->smoothing};
   if (rows == 2)
     for (int i = 0; i < N; ++i) rotor_mass[i * N + i] = r->rotor_mass[i];
@@ -409,13 +428,16 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(P, r->q, N * sizeof(double));
     memcpy(V, r->v, N * sizeof(double));
     if (rows == 2) { memcpy(P + N, r->rotor, N * sizeof(double)); memcpy(V + N, r->rotor + N, N * sizeof(double)); }
+    if (!imex) trigonometry(q_start, at_start.trig); /* for the nominal model below */
+    else if (!have_start) configure(r, &pw, q_start, &at_start); /* else q_k's: the previous period's last P3 */
     for (int j = 0; j < r->substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor), *torque = tau;
       if (r->drive_on) { drive_torque(r, k, j, h, zero, delivered); torque = delivered; }
       double *a_first = j == 0 ? start_acceleration : scratch;
       if (!imex) {
         rk4(r, &pw, P, V, rows, torque, d, h, a_first);
-      } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, a_first, M_next)) {
+      } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, j == 0 ? &at_start : &at_end, a_first,
+                           &at_end)) {
         r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
     }
@@ -423,17 +445,15 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(r->v, V, N * sizeof(double));
     if (rows == 2) { memcpy(r->rotor, P + N, N * sizeof(double)); memcpy(r->rotor + N, V + N, N * sizeof(double)); }
     if (imex) { /* true acceleration at t_k: the first stage lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) */
-      if (!have_M) mass_matrix(r, &pw, q_start, M_start); /* else M(q_k) from the last stage of the previous period */
       friction_torque(&link, v_start, friction);
-      spd_solve(&pw, M_start, friction);
-      memcpy(M_start, M_next, sizeof M_start);
-      have_M = 1;
+      spd_solve(&pw, at_start.M, friction);
       for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
     }
-    pw.arg[0] = q_start; pw.arg[1] = v_start; pw.arg[2] = tau;
+    pw.arg[0] = q_start; pw.arg[1] = at_start.trig; pw.arg[2] = v_start; pw.arg[3] = tau;
     pw.res[0] = nominal_acceleration;
     FDO_PLANT_NOMINAL_DDQ(pw.arg, pw.res, pw.iw, pw.w, 0);
     for (int i = 0; i < N; ++i) r->rec_td[(size_t)k * N + i] = start_acceleration[i] - nominal_acceleration[i];
+    if (imex) { at_start = at_end; have_start = 1; }
   }
   r->next = end;
   return FDO_FAULT_NONE;

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_URDF, joint, link, needs_c_compiler, robot_xml, tree_urdf
@@ -19,8 +20,11 @@ from fdo_pin.deploy.compile import compiled_controller
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.model.disturbances import Friction
+from fdo_pin.model.dynamics import TreeModel, crba, rnea
 from fdo_pin.model.hardware import parse_hardware
 from fdo_pin.model.robot import load_robot
+from fdo_pin.model.spatial import SX
+from fdo_pin.sim.native import plant_functions, true_tree
 from fdo_pin.sim.plant import Mismatch
 from fdo_pin.sim.scenarios import make_scenario
 from fdo_pin.sim.simulate import MemorySink, RunStopped, simulate
@@ -235,3 +239,34 @@ def test_native_and_pinocchio_agree_where_the_friction_solve_takes_majorized_ste
     assert native.record.status == reference.record.status == "complete"
     for signal in ("q", "v", "tau"):
         assert np.allclose(native.record.signals[signal], reference.record.signals[signal], rtol=0, atol=1e-9), signal
+
+
+def test_the_plant_functions_read_sin_and_cos_of_q_from_their_trig_input(write_urdf):
+    """On a branched tree with a prismatic and a continuous joint: no sin or cos left in the generated
+    plant Functions, which equal the Functions of q they are rewritten from (CRBA and RNEA of the
+    true tree, built here from q), and the tree solve inverts M + diag(w) (M's sparsity)."""
+    robot = load_robot(write_urdf(tree_urdf(), "tree"))
+    n = robot.dof
+    mass, ddq, nominal_ddq, solve = plant_functions(robot, "tree_plant")
+    for function in (mass, ddq, nominal_ddq):
+        ops = {function.instruction_id(k) for k in range(function.n_instructions())}
+        assert not ops & {ca.OP_SIN, ca.OP_COS}, function.name()
+    rng = np.random.default_rng(3)
+    q, v, tau = rng.uniform(-1.5, 1.5, (3, n))
+    plant = np.concatenate([rng.uniform(0.5, 1.5, n), [0.4], rng.uniform(0.5, 1.5, n)])
+    trig = np.concatenate([np.cos(q), np.sin(q)])
+    symbols = SX.sym("q", n), SX.sym("v", n), SX.sym("plant", 2 * n + 1)
+    tree = true_tree(TreeModel.from_robot(robot), symbols[2])
+    expected_mass = ca.Function("m", [symbols[0], symbols[2]], [crba(tree, symbols[0])])(q, plant).full()
+    bias = ca.Function("b", list(symbols), [rnea(tree, symbols[0], symbols[1], SX.zeros(n, 1))])(q, v, plant).full()
+    mass_value = mass(q, trig, plant).full()
+    assert np.allclose(mass_value, expected_mass, rtol=1e-14, atol=1e-14)
+    acceleration = ddq(q, trig, v, tau, plant, mass_value).full().ravel()
+    assert np.allclose(mass_value @ acceleration, tau - bias.ravel(), rtol=1e-12, atol=1e-12)
+    jacobian = mass_value + np.diag(rng.uniform(0.0, 2.0, n))
+    assert np.allclose(jacobian @ solve(jacobian, tau).full().ravel(), tau, rtol=1e-12, atol=1e-12)
+    nominal = TreeModel.from_robot(robot)
+    nominal_mass = ca.Function("m", [symbols[0]], [crba(nominal, symbols[0])])(q).full()
+    nominal_bias = ca.Function("b", list(symbols[:2]), [rnea(nominal, *symbols[:2], SX.zeros(n, 1))])(q, v).full()
+    nominal_acceleration = nominal_ddq(q, trig, v, tau).full().ravel()
+    assert np.allclose(nominal_mass @ nominal_acceleration, tau - nominal_bias.ravel(), rtol=1e-12, atol=1e-12)

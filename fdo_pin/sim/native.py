@@ -44,7 +44,7 @@ from ..deploy.codegen import (
 from ..deploy.compile import cache_key, cached_library, find_compiler
 from ..errors import FdoPinError
 from ..model.catalog import package_data_dir
-from ..model.dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba, tree_solve
+from ..model.dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba, rnea, tree_solve
 from ..model.robot import Robot
 from ..model.spatial import SX, Inertia
 from .drive import Drive
@@ -71,19 +71,59 @@ def true_tree(tree: TreeModel, plant: SX) -> TreeModel:
     return tree.with_bodies(inertias, armature)
 
 
+def with_trigonometry(function: ca.Function) -> ca.Function:
+    """``function(q, ...)`` as ``function(q, trig, ...)`` with ``trig = (cos q, sin q)`` (2n) an input.
+
+    Every ``sin q_i`` and ``cos q_i`` of the expression is read from ``trig`` instead (q stays an input
+    for what uses it otherwise: a prismatic joint's translation), so the loop computes them once per
+    configuration for every Function it evaluates there. Same expression graph, operation for operation.
+    """
+    q = function.sx_in(0)
+    n = q.numel()
+    trig = SX.sym("trig", 2 * n)
+    inputs = [q, trig, *[function.sx_in(i) for i in range(1, function.n_in())]]
+    symbols = [q, *inputs[2:]]
+    outputs = [SX.zeros(function.sparsity_out(i)) for i in range(function.n_out())]
+    work: dict[int, SX] = {}
+    angle: dict[int, int] = {}  # work slot -> i while it holds q_i
+    for k in range(function.n_instructions()):
+        op, args, (slot, *rest) = (function.instruction_id(k), function.instruction_input(k),
+                                   function.instruction_output(k))
+        if op == ca.OP_INPUT:
+            work[slot] = symbols[args[0]].nz[args[1]]
+        elif op == ca.OP_OUTPUT:
+            outputs[slot].nz[rest[0]] = work[args[0]]
+        elif op == ca.OP_CONST:
+            work[slot] = SX(function.instruction_constant(k))
+        elif op in (ca.OP_COS, ca.OP_SIN) and args[0] in angle:
+            work[slot] = trig[angle[args[0]] + (n if op == ca.OP_SIN else 0)]
+        elif len(args) == 1:
+            work[slot] = SX.unary(op, work[args[0]])
+        else:
+            work[slot] = SX.binary(op, work[args[0]], work[args[1]])
+        if op == ca.OP_INPUT and args[0] == 0:
+            angle[slot] = args[1]
+        elif op != ca.OP_OUTPUT:
+            angle.pop(slot, None)
+    names = function.name_in()
+    return ca.Function(function.name(), inputs, outputs, [names[0], "trig", *names[1:]], function.name_out())
+
+
 def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
-    """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``):
+    """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``, ``trig = (cos q, sin q)``,
+    which the loop computes once per configuration: :func:`with_trigonometry`):
 
-    * ``<prefix>_ddq(q, v, tau, plant)``: the true ``q̈ = M⁻¹(τ − C q̇ − G)`` (rad/s²);
-    * ``<prefix>_M(q, plant)``: the true joint-space inertia with armature (kg·m²);
-    * ``<prefix>_nominal_ddq(q, v, tau)``: the nominal model's q̈, for ``T_d = q̈_true − q̈_nominal``
-      (rad/s², docs/method.md §1);
+    * ``<prefix>_M(q, trig, plant)``: the true joint-space inertia with armature (kg·m²);
+    * ``<prefix>_ddq(q, trig, v, tau, plant, M)``: the true ``q̈ = M⁻¹(τ − C q̇ − G)`` (rad/s²) given
+      ``M = <prefix>_M(q, trig, plant)``, which the loop has at every configuration it evaluates q̈ at
+      (the implicit friction solve needs it there): Newton–Euler for ``C q̇ + G`` and the tree's
+      ``Lᵀ D L`` (:func:`fdo_pin.model.dynamics.tree_solve`), no second pass over the inertias;
+    * ``<prefix>_nominal_ddq(q, trig, v, tau)``: the nominal model's q̈, for ``T_d = q̈_true − q̈_nominal``
+      (rad/s², docs/method.md §1), by ABA or the tree solve, whichever has fewer instructions (as
+      :func:`fdo_pin.model.dynamics.dynamics_functions` chooses);
     * ``<prefix>_solve(J, b)``: ``x = J⁻¹ b`` for a symmetric positive definite J with M's sparsity (the
-      friction solve's ``M + h diag(w)``, or M), by :func:`fdo_pin.model.dynamics.tree_solve`: the tree's
-      ``Lᵀ D L`` unrolled into straight-line code, only the ancestor pattern of J read.
-
-    Forward dynamics by ABA or the tree solve, whichever has fewer instructions (as
-    :func:`fdo_pin.model.dynamics.dynamics_functions` chooses).
+      friction solve's ``M + h diag(w)``, or M), by the same tree ``Lᵀ D L`` unrolled into straight-line
+      code, only the ancestor pattern of J read.
     """
     nominal = TreeModel.from_robot(robot)
     n = nominal.dof
@@ -91,17 +131,17 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function
     plant = SX.sym("plant", 2 * n + 1)
     true = true_tree(nominal, plant)
 
-    def fewest(name, tree, inputs, labels):
-        candidates = [ca.Function(name, inputs, [ca.cse(method(tree, q, v, tau))], labels, ["ddq"])
-                      for method in FORWARD_DYNAMICS_METHODS.values()]
-        return min(candidates, key=lambda f: f.n_instructions())
-
-    ddq = fewest(f"{prefix}_ddq", true, [q, v, tau, plant], ["q", "v", "tau", "plant"])
+    mass_matrix, rhs = SX.sym("M", n, n), SX.sym("b", n)
     mass = ca.Function(f"{prefix}_M", [q, plant], [ca.cse(ca.densify(crba(true, q)))], ["q", "plant"], ["M"])
-    nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
-    jacobian, rhs = SX.sym("J", n, n), SX.sym("b", n)
-    solve = ca.Function(f"{prefix}_solve", [jacobian, rhs], [ca.cse(tree_solve(nominal, jacobian, rhs))], ["J", "b"], ["x"])
-    return ddq, mass, nominal_ddq, solve
+    bias = rnea(true, q, v, SX.zeros(n, 1))
+    ddq = ca.Function(f"{prefix}_ddq", [q, v, tau, plant, mass_matrix], [ca.cse(tree_solve(true, mass_matrix, tau - bias))],
+                      ["q", "v", "tau", "plant", "M"], ["ddq"])
+    nominal_ddq = min((ca.Function(f"{prefix}_nominal_ddq", [q, v, tau], [ca.cse(method(nominal, q, v, tau))],
+                                   ["q", "v", "tau"], ["ddq"]) for method in FORWARD_DYNAMICS_METHODS.values()),
+                      key=lambda f: f.n_instructions())
+    solve = ca.Function(f"{prefix}_solve", [mass_matrix, rhs], [ca.cse(tree_solve(nominal, mass_matrix, rhs))],
+                        ["J", "b"], ["x"])
+    return with_trigonometry(mass), with_trigonometry(ddq), with_trigonometry(nominal_ddq), solve
 
 
 class _Run(ctypes.Structure):
