@@ -86,7 +86,11 @@ typedef struct {
 } configuration;
 
 static void trigonometry(const double *q, double *trig) {
-  for (int i = 0; i < N; ++i) { trig[i] = cos(q[i]); trig[N + i] = sin(q[i]); }
+  for (int i = 0; i < N; ++i) { /* one sincos: q is read once (trig might alias it, for all gcc knows) */
+    double angle = q[i];
+    trig[i] = cos(angle);
+    trig[N + i] = sin(angle);
+  }
 }
 
 /* What every evaluation at the configuration q shares: its sines and cosines, and M(q). */
@@ -224,7 +228,7 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
     x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
   }
   double norm = friction_residual(r, M, v, x, h, residual, t), tolerance = 0.0;
-  for (int i = 0; i < N; ++i) tolerance = fmax(tolerance, fabs(v[i]));
+  for (int i = 0; i < N; ++i) tolerance = fabs(v[i]) > tolerance ? fabs(v[i]) : tolerance; /* fmax, inline */
   tolerance = NEWTON_TOLERANCE * fmax(1.0, tolerance);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
     memcpy(J, M, sizeof J);
@@ -236,7 +240,7 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
     double largest = 0.0, slope = 0.0;
     for (int i = 0; i < N; ++i) {
       if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
-      largest = fmax(largest, fabs(step[i]));
+      largest = fabs(step[i]) > largest ? fabs(step[i]) : largest;
       slope += residual[i] * step[i];
     }
     if (largest <= tolerance) { /* converged: take the step (a line search would only see rounding) */
