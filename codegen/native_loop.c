@@ -102,11 +102,13 @@ static void configure(const fdo_run *r, plant_work *pw, const double *q, configu
 }
 
 /* The accelerations of the state's `rows` rows, P = (q[, theta]), V = (v[, theta_dot]), into A:
- * the links q_dd = M^-1 (link torque - [D(v)] - C v - G) on the true model (c: P's configuration), whose link torque is
+ * the links q_dd = M^-1 (link torque - [D(v)] - C v - G) on the true model, whose link torque is
  * torque - d on rigid joints and s - d on flexible ones (s = K (theta - q) + D (theta_dot - q_dot));
+ * trig = (cos q, sin q) and M = M(q) of P's links (M NULL: FDO_PLANT_FORWARD, which needs none);
  * with rows = 2 the rotors theta_dd = (torque - s - [F(theta_dot)]) / B (PinocchioPlant._rates). */
 static void acceleration(const fdo_run *r, plant_work *pw, const double *P, const double *V, int rows,
-                         const double *torque, const double *d, int with_friction, const configuration *c, double *A) {
+                         const double *torque, const double *d, int with_friction, const double *trig,
+                         const double *M, double *A) {
   double applied[N], friction[N];
   for (int i = 0; i < N; ++i) applied[i] = torque[i] - d[i];
   if (rows == 2) {
@@ -125,28 +127,29 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
     friction_torque(&link, V, friction);
     for (int i = 0; i < N; ++i) applied[i] -= friction[i];
   }
-  pw->arg[0] = P; pw->arg[1] = c->trig; pw->arg[2] = V; pw->arg[3] = applied; pw->arg[4] = r->plant; pw->arg[5] = c->M;
+  pw->arg[0] = P; pw->arg[1] = trig; pw->arg[2] = V; pw->arg[3] = applied; pw->arg[4] = r->plant; pw->arg[5] = M;
   pw->res[0] = A;
-  FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
+  if (M) FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
+  else FDO_PLANT_FORWARD(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
 /* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1. */
 static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *torque,
                 const double *d, double h, double *a1) {
   double a2[2 * N], a3[2 * N], a4[2 * N], P2[2 * N], V2[2 * N], P3[2 * N], V3[2 * N], P4[2 * N], V4[2 * N];
-  configuration c;
+  double trig[2 * N];
   int count = rows * N;
-  configure(r, pw, P, &c);
-  acceleration(r, pw, P, V, rows, torque, d, 1, &c, a1);
+  trigonometry(P, trig);
+  acceleration(r, pw, P, V, rows, torque, d, 1, trig, NULL, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + 0.5 * h * V[i]; V2[i] = V[i] + 0.5 * h * a1[i]; }
-  configure(r, pw, P2, &c);
-  acceleration(r, pw, P2, V2, rows, torque, d, 1, &c, a2);
+  trigonometry(P2, trig);
+  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig, NULL, a2);
   for (int i = 0; i < count; ++i) { P3[i] = P[i] + 0.5 * h * V2[i]; V3[i] = V[i] + 0.5 * h * a2[i]; }
-  configure(r, pw, P3, &c);
-  acceleration(r, pw, P3, V3, rows, torque, d, 1, &c, a3);
+  trigonometry(P3, trig);
+  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig, NULL, a3);
   for (int i = 0; i < count; ++i) { P4[i] = P[i] + h * V3[i]; V4[i] = V[i] + h * a3[i]; }
-  configure(r, pw, P4, &c);
-  acceleration(r, pw, P4, V4, rows, torque, d, 1, &c, a4);
+  trigonometry(P4, trig);
+  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig, NULL, a4);
   for (int i = 0; i < count; ++i) {
     P[i] += h / 6.0 * (V[i] + 2.0 * (V2[i] + V3[i]) + V4[i]);
     V[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
@@ -287,13 +290,13 @@ static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int
   double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N];
   configuration middle;
   int count = rows * N;
-  acceleration(r, pw, P, V, rows, torque, d, 0, start, a1);
+  acceleration(r, pw, P, V, rows, torque, d, 0, start->trig, start->M, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
   configure(r, pw, P2, &middle);
   if (implicit_friction(&link, pw, middle.M, V2, g * h)) return 1;
   if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
-  acceleration(r, pw, P2, V2, rows, torque, d, 0, &middle, a2);
+  acceleration(r, pw, P2, V2, rows, torque, d, 0, middle.trig, middle.M, a2);
   for (int i = 0; i < count; ++i) {
     double g2 = (V2[i] - rhs[i]) / (g * h);
     P[i] += h * (e * V[i] + (1.0 - e) * V2[i]);

@@ -247,8 +247,8 @@ def test_the_plant_functions_read_sin_and_cos_of_q_from_their_trig_input(write_u
     true tree, built here from q), and the tree solve inverts M + diag(w) (M's sparsity)."""
     robot = load_robot(write_urdf(tree_urdf(), "tree"))
     n = robot.dof
-    mass, ddq, nominal_ddq, solve = plant_functions(robot, "tree_plant")
-    for function in (mass, ddq, nominal_ddq):
+    mass, ddq, forward, nominal_ddq, solve = plant_functions(robot, "tree_plant")
+    for function in (mass, ddq, forward, nominal_ddq):
         ops = {function.instruction_id(k) for k in range(function.n_instructions())}
         assert not ops & {ca.OP_SIN, ca.OP_COS}, function.name()
     rng = np.random.default_rng(3)
@@ -263,6 +263,7 @@ def test_the_plant_functions_read_sin_and_cos_of_q_from_their_trig_input(write_u
     assert np.allclose(mass_value, expected_mass, rtol=1e-14, atol=1e-14)
     acceleration = ddq(q, trig, v, tau, plant, mass_value).full().ravel()
     assert np.allclose(mass_value @ acceleration, tau - bias.ravel(), rtol=1e-12, atol=1e-12)
+    assert np.allclose(forward(q, trig, v, tau, plant).full().ravel(), acceleration, rtol=1e-12, atol=1e-12)
     jacobian = mass_value + np.diag(rng.uniform(0.0, 2.0, n))
     assert np.allclose(jacobian @ solve(jacobian, tau).full().ravel(), tau, rtol=1e-12, atol=1e-12)
     nominal = TreeModel.from_robot(robot)

@@ -109,7 +109,7 @@ def with_trigonometry(function: ca.Function) -> ca.Function:
     return ca.Function(function.name(), inputs, outputs, [names[0], "trig", *names[1:]], function.name_out())
 
 
-def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
     """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``, ``trig = (cos q, sin q)``,
     which the loop computes once per configuration: :func:`with_trigonometry`):
 
@@ -118,9 +118,10 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function
       ``M = <prefix>_M(q, trig, plant)``, which the loop has at every configuration it evaluates q̈ at
       (the implicit friction solve needs it there): Newton–Euler for ``C q̇ + G`` and the tree's
       ``Lᵀ D L`` (:func:`fdo_pin.model.dynamics.tree_solve`), no second pass over the inertias;
-    * ``<prefix>_nominal_ddq(q, trig, v, tau)``: the nominal model's q̈, for ``T_d = q̈_true − q̈_nominal``
-      (rad/s², docs/method.md §1), by ABA or the tree solve, whichever has fewer instructions (as
-      :func:`fdo_pin.model.dynamics.dynamics_functions` chooses);
+    * ``<prefix>_forward(q, trig, v, tau, plant)``: the same q̈ from q alone, for the explicit scheme's
+      stages (no M there), and ``<prefix>_nominal_ddq(q, trig, v, tau)``: the nominal model's q̈, for
+      ``T_d = q̈_true − q̈_nominal`` (rad/s², docs/method.md §1): each by ABA or the tree solve, whichever
+      has fewer instructions (as :func:`fdo_pin.model.dynamics.dynamics_functions` chooses);
     * ``<prefix>_solve(J, b)``: ``x = J⁻¹ b`` for a symmetric positive definite J with M's sparsity (the
       friction solve's ``M + h diag(w)``, or M), by the same tree ``Lᵀ D L`` unrolled into straight-line
       code, only the ancestor pattern of J read.
@@ -131,17 +132,21 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ca.Function
     plant = SX.sym("plant", 2 * n + 1)
     true = true_tree(nominal, plant)
 
+    def fewest(name, tree, inputs, labels):
+        candidates = [ca.Function(name, inputs, [ca.cse(method(tree, q, v, tau))], labels, ["ddq"])
+                      for method in FORWARD_DYNAMICS_METHODS.values()]
+        return min(candidates, key=lambda f: f.n_instructions())
+
     mass_matrix, rhs = SX.sym("M", n, n), SX.sym("b", n)
     mass = ca.Function(f"{prefix}_M", [q, plant], [ca.cse(ca.densify(crba(true, q)))], ["q", "plant"], ["M"])
-    bias = rnea(true, q, v, SX.zeros(n, 1))
-    ddq = ca.Function(f"{prefix}_ddq", [q, v, tau, plant, mass_matrix], [ca.cse(tree_solve(true, mass_matrix, tau - bias))],
+    given_mass = tree_solve(true, mass_matrix, tau - rnea(true, q, v, SX.zeros(n, 1)))
+    ddq = ca.Function(f"{prefix}_ddq", [q, v, tau, plant, mass_matrix], [ca.cse(given_mass)],
                       ["q", "v", "tau", "plant", "M"], ["ddq"])
-    nominal_ddq = min((ca.Function(f"{prefix}_nominal_ddq", [q, v, tau], [ca.cse(method(nominal, q, v, tau))],
-                                   ["q", "v", "tau"], ["ddq"]) for method in FORWARD_DYNAMICS_METHODS.values()),
-                      key=lambda f: f.n_instructions())
+    forward = fewest(f"{prefix}_forward", true, [q, v, tau, plant], ["q", "v", "tau", "plant"])
+    nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
     solve = ca.Function(f"{prefix}_solve", [mass_matrix, rhs], [ca.cse(tree_solve(nominal, mass_matrix, rhs))],
                         ["J", "b"], ["x"])
-    return with_trigonometry(mass), with_trigonometry(ddq), with_trigonometry(nominal_ddq), solve
+    return (*[with_trigonometry(f) for f in (mass, ddq, forward, nominal_ddq)], solve)
 
 
 class _Run(ctypes.Structure):
@@ -179,6 +184,7 @@ def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.F
         f"#define FDO_WORKSPACE {controller_symbol}_workspace",
         f"#define FDO_PLANT_DDQ {plant_prefix}_ddq",
         f"#define FDO_PLANT_M {plant_prefix}_M",
+        f"#define FDO_PLANT_FORWARD {plant_prefix}_forward",
         f"#define FDO_PLANT_NOMINAL_DDQ {plant_prefix}_nominal_ddq",
         f"#define FDO_PLANT_SOLVE {plant_prefix}_solve",
         *[f"#define FDO_PLANT_SZ_{key} {max(1, value)}" for key, value in sizes.items()],
