@@ -80,12 +80,35 @@ static void friction_torque(const friction_law *f, const double *v, double *out)
   for (int i = 0; i < N; ++i) out[i] = f->viscous[i] * v[i] + f->coulomb[i] * tanh(v[i] / f->smoothing);
 }
 
+typedef struct {
+  double trig[2 * N]; /* cos q, sin q: every generated function of q reads them from here */
+  double M[N * N];    /* the true M(q), column-major from CasADi (symmetric) */
+} configuration;
+
+static void trigonometry(const double *q, double *trig) {
+  for (int i = 0; i < N; ++i) { /* one sincos: q is read once (trig might alias it, for all gcc knows) */
+    double angle = q[i];
+    trig[i] = cos(angle);
+    trig[N + i] = sin(angle);
+  }
+}
+
+/* What every evaluation at the configuration q shares: its sines and cosines, and M(q). */
+static void configure(const fdo_run *r, plant_work *pw, const double *q, configuration *c) {
+  trigonometry(q, c->trig);
+  pw->arg[0] = q; pw->arg[1] = c->trig; pw->arg[2] = r->plant;
+  pw->res[0] = c->M;
+  FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
 /* The accelerations of the state's `rows` rows, P = (q[, theta]), V = (v[, theta_dot]), into A:
  * the links q_dd = M^-1 (link torque - [D(v)] - C v - G) on the true model, whose link torque is
  * torque - d on rigid joints and s - d on flexible ones (s = K (theta - q) + D (theta_dot - q_dot));
+ * trig = (cos q, sin q) and M = M(q) of P's links (M NULL: FDO_PLANT_FORWARD, which needs none);
  * with rows = 2 the rotors theta_dd = (torque - s - [F(theta_dot)]) / B (PinocchioPlant._rates). */
 static void acceleration(const fdo_run *r, plant_work *pw, const double *P, const double *V, int rows,
-                         const double *torque, const double *d, int with_friction, double *A) {
+                         const double *torque, const double *d, int with_friction, const double *trig,
+                         const double *M, double *A) {
   double applied[N], friction[N];
   for (int i = 0; i < N; ++i) applied[i] = torque[i] - d[i];
   if (rows == 2) {
@@ -104,51 +127,43 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
     friction_torque(&link, V, friction);
     for (int i = 0; i < N; ++i) applied[i] -= friction[i];
   }
-  pw->arg[0] = P; pw->arg[1] = V; pw->arg[2] = applied; pw->arg[3] = r->plant;
+  pw->arg[0] = P; pw->arg[1] = trig; pw->arg[2] = V; pw->arg[3] = applied; pw->arg[4] = r->plant; pw->arg[5] = M;
   pw->res[0] = A;
-  FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
+  if (M) FDO_PLANT_DDQ(pw->arg, pw->res, pw->iw, pw->w, 0);
+  else FDO_PLANT_FORWARD(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
 /* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1. */
 static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *torque,
                 const double *d, double h, double *a1) {
   double a2[2 * N], a3[2 * N], a4[2 * N], P2[2 * N], V2[2 * N], P3[2 * N], V3[2 * N], P4[2 * N], V4[2 * N];
+  double trig[2 * N];
   int count = rows * N;
-  acceleration(r, pw, P, V, rows, torque, d, 1, a1);
+  trigonometry(P, trig);
+  acceleration(r, pw, P, V, rows, torque, d, 1, trig, NULL, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + 0.5 * h * V[i]; V2[i] = V[i] + 0.5 * h * a1[i]; }
-  acceleration(r, pw, P2, V2, rows, torque, d, 1, a2);
+  trigonometry(P2, trig);
+  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig, NULL, a2);
   for (int i = 0; i < count; ++i) { P3[i] = P[i] + 0.5 * h * V2[i]; V3[i] = V[i] + 0.5 * h * a2[i]; }
-  acceleration(r, pw, P3, V3, rows, torque, d, 1, a3);
+  trigonometry(P3, trig);
+  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig, NULL, a3);
   for (int i = 0; i < count; ++i) { P4[i] = P[i] + h * V3[i]; V4[i] = V[i] + h * a3[i]; }
-  acceleration(r, pw, P4, V4, rows, torque, d, 1, a4);
+  trigonometry(P4, trig);
+  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig, NULL, a4);
   for (int i = 0; i < count; ++i) {
     P[i] += h / 6.0 * (V[i] + 2.0 * (V2[i] + V3[i]) + V4[i]);
     V[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
   }
 }
 
-/* Solve J x = b in place for symmetric positive definite J (row-major, destroyed): Cholesky J = L L',
- * with the reciprocals of L's diagonal kept so that only N divisions are made. */
-static void spd_solve(double *J, double *b) {
-  double inverse[N];
-  for (int j = 0; j < N; ++j) {
-    double d = J[j * N + j];
-    for (int k = 0; k < j; ++k) d -= J[j * N + k] * J[j * N + k];
-    inverse[j] = 1.0 / sqrt(d);
-    for (int i = j + 1; i < N; ++i) {
-      double s = J[i * N + j];
-      for (int k = 0; k < j; ++k) s -= J[i * N + k] * J[j * N + k];
-      J[i * N + j] = s * inverse[j];
-    }
-  }
-  for (int i = 0; i < N; ++i) {
-    for (int k = 0; k < i; ++k) b[i] -= J[i * N + k] * b[k];
-    b[i] *= inverse[i];
-  }
-  for (int i = N - 1; i >= 0; --i) {
-    for (int k = i + 1; k < N; ++k) b[i] -= J[k * N + i] * b[k];
-    b[i] *= inverse[i];
-  }
+/* Solve J x = b in place for symmetric positive definite J (row-major or column-major: it is symmetric)
+ * with the mass matrix's sparsity: the generated tree factorization J = L' D L (FDO_PLANT_SOLVE). */
+static void spd_solve(plant_work *pw, const double *J, double *b) {
+  double x[N];
+  pw->arg[0] = J; pw->arg[1] = b;
+  pw->res[0] = x;
+  FDO_PLANT_SOLVE(pw->arg, pw->res, pw->iw, pw->w, 0);
+  memcpy(b, x, sizeof x);
 }
 
 /* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
@@ -181,7 +196,8 @@ static double friction_potential(const friction_law *r, const double *M, const d
  * the quadratic majorizer with curvatures w_i = eta_i + mu_i tanh(x_i / v_s) / x_i, (M + h diag(w)) m = M v,
  * then x + 2^k (m - x) while the potential falls; x becomes the best point. Returns 0 if the potential
  * did not fall below its value at x in floating point (x is then the minimiser to its rounding; x kept). */
-static int majorized_step(const friction_law *r, const double *M, const double *v, double *x, double h) {
+static int majorized_step(const friction_law *r, plant_work *pw, const double *M, const double *v, double *x,
+                          double h) {
   double J[N * N], minimiser[N], trial[N];
   memcpy(J, M, sizeof J);
   for (int i = 0; i < N; ++i) {
@@ -190,7 +206,7 @@ static int majorized_step(const friction_law *r, const double *M, const double *
     for (int j = 0; j < N; ++j) s += M[i * N + j] * v[j];
     minimiser[i] = s;
   }
-  spd_solve(J, minimiser);
+  spd_solve(pw, J, minimiser);
   double value = friction_potential(r, M, v, minimiser, h), factor = 2.0;
   double start = friction_potential(r, M, v, x, h);
   double best[N];
@@ -208,14 +224,14 @@ static int majorized_step(const friction_law *r, const double *M, const double *
 }
 
 /* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction). */
-static int implicit_friction(const friction_law *r, const double *M, double *v, double h) {
+static int implicit_friction(const friction_law *r, plant_work *pw, const double *M, double *v, double h) {
   double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
   for (int i = 0; i < N; ++i) { /* the decoupled stick-slip solution (v_s -> 0, diagonal M) as the start */
     double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
     x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
   }
   double norm = friction_residual(r, M, v, x, h, residual, t), tolerance = 0.0;
-  for (int i = 0; i < N; ++i) tolerance = fmax(tolerance, fabs(v[i]));
+  for (int i = 0; i < N; ++i) tolerance = fabs(v[i]) > tolerance ? fabs(v[i]) : tolerance; /* fmax, inline */
   tolerance = NEWTON_TOLERANCE * fmax(1.0, tolerance);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
     memcpy(J, M, sizeof J);
@@ -223,11 +239,11 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
       J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t[i] * t[i]));
       step[i] = -residual[i];
     }
-    spd_solve(J, step);
+    spd_solve(pw, J, step);
     double largest = 0.0, slope = 0.0;
     for (int i = 0; i < N; ++i) {
       if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
-      largest = fmax(largest, fabs(step[i]));
+      largest = fabs(step[i]) > largest ? fabs(step[i]) : largest;
       slope += residual[i] * step[i];
     }
     if (largest <= tolerance) { /* converged: take the step (a line search would only see rounding) */
@@ -244,7 +260,7 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
       alpha *= 0.5;
     }
     if (alpha < MIN_NEWTON_FRACTION) { /* the linearization is poor (saturated tanh): a majorized step descends */
-      if (!majorized_step(r, M, v, x, h)) { memcpy(v, x, sizeof x); return 0; } /* x: the minimiser to rounding */
+      if (!majorized_step(r, pw, M, v, x, h)) { memcpy(v, x, sizeof x); return 0; } /* x: the minimiser to rounding */
       norm = friction_residual(r, M, v, x, h, residual, t);
       continue;
     }
@@ -256,12 +272,6 @@ static int implicit_friction(const friction_law *r, const double *M, double *v, 
   return 1;
 }
 
-static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, double *M) {
-  pw->arg[0] = q; pw->arg[1] = r->plant;
-  pw->res[0] = M; /* column-major from CasADi; M is symmetric */
-  FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
-}
-
 /* One IMEX step of h in place on the state's rows (ARS(2,2,2), Ascher, Ruuth & Spiteri 1997;
  * fdo_pin.sim.plant): the rigid body (and springs) explicitly, friction implicitly, g = 1 - 1/sqrt(2),
  * e = 1 - 1/(2g):
@@ -270,28 +280,31 @@ static void mass_matrix(const fdo_run *r, plant_work *pw, const double *q, doubl
  *   A2 = a(P2, V2)
  *   P3 = P + h (e V + (1-e) V2),  V3 = V + h (e A1 + (1-e) A2) + h (1-g) G2 - g h M(P3)^-1 D(V3)
  *   P <- P3, V <- V3.  M is the links' M(q) on the link row, the rotors' diag(B) (rotor_mass) on the
- * rotor row. The first stage's accelerations go to a1, M(P3) = M(q_new) to M_end. */
+ * rotor row. P's configuration is given (the previous step's end, or the period's q_k); the first stage's
+ * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). */
 static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *rotor_mass,
-                     const double *torque, const double *d, double h, double *a1, double *M_end) {
+                     const double *torque, const double *d, double h, const configuration *start, double *a1,
+                     configuration *end) {
   const double g = IMEX_GAMMA, e = 1.0 - 1.0 / (2.0 * IMEX_GAMMA);
   const friction_law link = {r->viscous, r->coulomb, r->smoothing}, rotor = {r->rotor_viscous, r->rotor_coulomb, r->smoothing};
-  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N], M[N * N];
+  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N];
+  configuration middle;
   int count = rows * N;
-  acceleration(r, pw, P, V, rows, torque, d, 0, a1);
+  acceleration(r, pw, P, V, rows, torque, d, 0, start->trig, start->M, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
-  mass_matrix(r, pw, P2, M);
-  if (implicit_friction(&link, M, V2, g * h)) return 1;
-  if (rows == 2 && implicit_friction(&rotor, rotor_mass, V2 + N, g * h)) return 1;
-  acceleration(r, pw, P2, V2, rows, torque, d, 0, a2);
+  configure(r, pw, P2, &middle);
+  if (implicit_friction(&link, pw, middle.M, V2, g * h)) return 1;
+  if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
+  acceleration(r, pw, P2, V2, rows, torque, d, 0, middle.trig, middle.M, a2);
   for (int i = 0; i < count; ++i) {
     double g2 = (V2[i] - rhs[i]) / (g * h);
     P[i] += h * (e * V[i] + (1.0 - e) * V2[i]);
     V[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
   }
-  mass_matrix(r, pw, P, M_end);
-  if (implicit_friction(&link, M_end, V, g * h)) return 1;
-  return rows == 2 && implicit_friction(&rotor, rotor_mass, V + N, g * h);
+  configure(r, pw, P, end);
+  if (implicit_friction(&link, pw, end->M, V, g * h)) return 1;
+  return rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V + N, g * h);
 }
 
 /* Drive.measure (fdo_pin.sim.drive) in place on the sensed qm, vm (noise added): at a refresh, the
@@ -364,15 +377,15 @@ int fdo_native_run(fdo_run *r, int end) {
   plant_work pw;
   double qm[2 * N], tau[N], state_next[FDO_STATE_SIZE > 0 ? FDO_STATE_SIZE : 1];
   double diagnostics[FDO_DIAGNOSTICS_SIZE > 0 ? FDO_DIAGNOSTICS_SIZE : 1];
-  double friction[N], J[N * N], q_start[N], v_start[N];
-  double M_start[N * N] = {0}, M_next[N * N] = {0}; /* zeroed: gcc cannot see that have_M guards M_start */
+  double friction[N], q_start[N], v_start[N];
+  configuration at_start = {{0}, {0}}, at_end = {{0}, {0}}; /* zeroed: gcc cannot see that have_start guards at_start */
   double start_acceleration[2 * N], nominal_acceleration[N], scratch[2 * N];
   double P[2 * N], V[2 * N], delivered[N], zero[N] = {0}, rotor_mass[N * N] = {0};
   double *vm = qm + N;
   double h = r->dt / r->substeps;
   int imex = r->scheme == 0 && r->has_friction;
   int rows = r->drive_on && r->flexible_on ? 2 : 1;
-  int cursor = 0, have_M = 0;
+  int cursor = 0, have_start = 0;
   const friction_law link = {r->viscous, r->coulomb, r->smoothing};
   if (rows == 2)
     for (int i = 0; i < N; ++i) rotor_mass[i * N + i] = r->rotor_mass[i];
@@ -422,13 +435,16 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(P, r->q, N * sizeof(double));
     memcpy(V, r->v, N * sizeof(double));
     if (rows == 2) { memcpy(P + N, r->rotor, N * sizeof(double)); memcpy(V + N, r->rotor + N, N * sizeof(double)); }
+    if (!imex) trigonometry(q_start, at_start.trig); /* for the nominal model below */
+    else if (!have_start) configure(r, &pw, q_start, &at_start); /* else q_k's: the previous period's last P3 */
     for (int j = 0; j < r->substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor), *torque = tau;
       if (r->drive_on) { drive_torque(r, k, j, h, zero, delivered); torque = delivered; }
       double *a_first = j == 0 ? start_acceleration : scratch;
       if (!imex) {
         rk4(r, &pw, P, V, rows, torque, d, h, a_first);
-      } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, a_first, M_next)) {
+      } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, j == 0 ? &at_start : &at_end, a_first,
+                           &at_end)) {
         r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
     }
@@ -436,18 +452,15 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(r->v, V, N * sizeof(double));
     if (rows == 2) { memcpy(r->rotor, P + N, N * sizeof(double)); memcpy(r->rotor + N, V + N, N * sizeof(double)); }
     if (imex) { /* true acceleration at t_k: the first stage lacks friction, qdd = a1 - M(q_k)^-1 D(v_k) */
-      if (have_M) memcpy(J, M_start, sizeof J); /* M(q_k), from the last stage of the previous period */
-      else mass_matrix(r, &pw, q_start, J);
-      memcpy(M_start, M_next, sizeof M_start);
-      have_M = 1;
       friction_torque(&link, v_start, friction);
-      spd_solve(J, friction);
+      spd_solve(&pw, at_start.M, friction);
       for (int i = 0; i < N; ++i) start_acceleration[i] -= friction[i];
     }
-    pw.arg[0] = q_start; pw.arg[1] = v_start; pw.arg[2] = tau;
+    pw.arg[0] = q_start; pw.arg[1] = at_start.trig; pw.arg[2] = v_start; pw.arg[3] = tau;
     pw.res[0] = nominal_acceleration;
     FDO_PLANT_NOMINAL_DDQ(pw.arg, pw.res, pw.iw, pw.w, 0);
     for (int i = 0; i < N; ++i) r->rec_td[(size_t)k * N + i] = start_acceleration[i] - nominal_acceleration[i];
+    if (imex) { at_start = at_end; have_start = 1; }
   }
   r->next = end;
   return FDO_FAULT_NONE;
