@@ -141,12 +141,15 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
                           -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
         "fuzzy_widths": [0.4, 0.24, 0.2, 0.04]})
     assert_values(NonlinearDisturbanceObserver().default_values(design), {"ndo_gain": [65.0, 65.0]})
-    slowed = replace(design, observer_period=4e-3, command_delay=2)  # a drive that slows the observer: h_o²η = 1
+    slowed = replace(design, observer_period=4e-3, command_delay=2, drive={"latency_s": 0.004})  # slows the observer
     assert_values({key: full.default_values(slowed)[key] for key in ("sigma", "eta")},
                   {"sigma": [125.0, 125.0], "eta": [62_500.0, 62_500.0]})
-    late = replace(design, command_delay=1)  # one sample late at h_o = h: h²η = 1 too
+    late = replace(design, command_delay=1, drive={"latency_s": 0.002})  # one sample late at h_o = h: h²η = 1
     assert_values({key: full.default_values(late)[key] for key in ("sigma", "eta")},
                   {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0]})
+    rippled = replace(design, drive={"latency_s": 0.001, "torque_noise": 0.3})  # half a sample late, d = 0, h_o = h
+    assert_values({key: full.default_values(rippled)[key] for key in ("sigma", "eta")},
+                  {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0]})  # any real drive: h²η = 1
 
 
 @pytest.mark.parametrize("outside", [True, False])  # far outside the sets (‖ξ‖² = 1), their middle (‖ξ‖² ≈ 0.29)

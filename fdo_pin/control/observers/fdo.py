@@ -51,7 +51,7 @@ from .base import OMEGA, Observer, ObserverInputs, StateBlock
 
 SIGMA_TIMES_PERIOD = 0.5  # default σh
 ETA_TIMES_PERIOD_SQUARED = 2.0 - SIGMA_TIMES_PERIOD  # default h²η: no ξ gives the loop a pole with Re λ < 0
-LATE_ETA_TIMES_PERIOD_SQUARED = 1.0  # h_o²η on a late drive (d > 0 or h_o > h): its lag is outside the analysis
+LATE_ETA_TIMES_PERIOD_SQUARED = 1.0  # h_o²η on a real drive (any but the ideal): its lags are outside the analysis
 WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)", "‖ŵ‖",
                      "weight_norm")
 
@@ -86,10 +86,9 @@ class FuzzyDisturbanceObserver(Observer):
 
     def default_values(self, design) -> dict[str, np.ndarray]:
         """Gains sized to the design's observer period h (the control period on the ideal drive,
-        longer on a late one: :mod:`fdo_pin.control.design`): σ = 0.5/h and η = (2 − hσ)/h² = 1.5/h²
-        (500 s⁻¹ and 1.5·10⁶ s⁻² at 1 kHz on the ideal drive), or η = 1/h² on a late drive: one that
-        shows a command's effect d > 0 samples late (``design.command_delay``) or makes h longer than
-        the control period.
+        longer on a late drive: :mod:`fdo_pin.control.design`): σ = 0.5/h and η = (2 − hσ)/h² = 1.5/h²
+        (500 s⁻¹ and 1.5·10⁶ s⁻² at 1 kHz) on the ideal drive, and η = 1/h² on any other (a
+        ``[hardware]`` table: latency, lags, quantization or torque noise).
 
         With x = hσ = 0.5 the discrete loop (module docstring) has its poles at
         ``λ² − (1.5 − y) λ + 0.5``, y = h²η‖ξ‖². η is the largest for which no state puts a pole in
@@ -100,12 +99,14 @@ class FuzzyDisturbanceObserver(Observer):
         sets the estimate rises faster than at h²η = 1 (the middle of the per-joint sets has
         ‖ξ‖² ≈ 0.29: y = 0.44 instead of 0.29; Panda's ``stress``, whose worst error follows the
         wrist's 5 N·m step: 1.71 mrad, 2.16 at h²η = 1). That analysis is the whole loop only where
-        nothing but the sample delays the measurement; on a late drive (the latency and lags of
+        nothing but the sample delays the measurement; on a real drive (the latency, lags and noise of
         :mod:`fdo_pin.control.design`, outside the analysis) the faster rise's overshoot feeds the
-        lag, and h²η = 1 keeps the design's small-gain margin (Talos's ``stress`` on one sample of
-        latency, a differenced 17-bit encoder, 200 Hz filter, 300 Hz current loop: the wrist's HF
-        torque 9.6 % of its limit at h²η = 1, 14 % at 1.5; on the paper's platform, 3 ms late at a
-        3 ms period, FDO-NTSMC's HF torque 58 % above NTSMC's at 1, 91 % at 1.5).
+        lag and the noise, and h²η = 1 keeps the design's small-gain margin (0.3 N·m of torque
+        ripple half a sample late, ``benchmarks/hardware.py`` profile e: kinova, z1 and Baxter's
+        ``stress``/``paper`` chatter at 11–12 % of a joint's limit at 1.5, within 10 % at 1; Talos's
+        ``stress`` one sample late, a differenced 17-bit encoder, 200 Hz filter, 300 Hz current
+        loop: the wrist's HF torque 9.6 % of its limit at 1, 14 % at 1.5; on the paper's platform,
+        3 ms late at a 3 ms period, FDO-NTSMC's HF torque 58 % above NTSMC's at 1, 91 % at 1.5).
 
         The sets span the operating range, and m_w = max(100, 2√R × the joint's acceleration authority) rad/s², so that ŵ can
         express the largest acceleration the actuators (or a disturbance as large) can cause
@@ -114,7 +115,7 @@ class FuzzyDisturbanceObserver(Observer):
         η = 2·10⁵ and m_w = 100 from its sidecar.
         """
         n, h = design.dof, design.observer_period
-        late = design.command_delay > 0 or h > design.control_period
+        late = bool(design.drive)  # any drive but the ideal one: its latency, lags or noise are outside the analysis
         bound = np.maximum(100.0, 2.0 * design.acceleration_authority * np.sqrt(self.rule_base.rules))
         return {
             "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
