@@ -1,6 +1,7 @@
 """Closed-loop simulation speed per plant, and how closely the plants agree.
 
-Run: ``python benchmarks/simulate.py`` (``pip install -e '.[test]'`` brings MuJoCo). Two tables:
+Run: ``python benchmarks/simulate.py [--no-commands]`` (``pip install -e '.[test]'`` brings MuJoCo). Two tables
+(the second skipped with ``--no-commands``):
 
 1. Per case, through ``fdo_pin.experiment.run`` with no log sink: wall time per simulated second
    (the simulator's loop, ``outcome.wall_time_s``; the library is built or loaded before timing)
@@ -172,6 +173,7 @@ def _verdict(value: float, target: float) -> str:
 
 
 def main() -> None:
+    commands = "--no-commands" not in sys.argv[1:]  # --no-commands: the plant table only
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     rows = plant_table()
     print("## Wall time per simulated second and × real time per plant (native: median of 3 runs; "
@@ -182,9 +184,10 @@ def main() -> None:
         ratio, speedup = float(row["native ×RT"]), float(row["native / pinocchio speed"])
         print(f"- {label}: native {ratio:.0f}× real time (target ≥ {target:g}×: {_verdict(ratio, target)}); "
               f"{speedup:.0f}× the pinocchio plant (target ≥ {SPEEDUP_TARGET}×: {_verdict(speedup, SPEEDUP_TARGET)})")
-    print()
-    print("## `fdo-pin sim NAME --scenario stress --no-log`, wall time of the command (s)")
-    print_table(command_table())
+    if commands:
+        print()
+        print("## `fdo-pin sim NAME --scenario stress --no-log`, wall time of the command (s)")
+        print_table(command_table())
     print(f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after; "
           f"total {time.perf_counter() - started:.0f} s")
 
