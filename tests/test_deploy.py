@@ -318,6 +318,19 @@ int main() {
 """
 
 
+def ur5_program(source: str, made: Path, program: Path) -> Path:
+    """``source`` (a C++17 driver naming PREFIX, CLASS and UPPER for UR5's fdo-ntsmc) built against the
+    folder ``made`` with AddressSanitizer and UBSan, every warning an error; the program's path."""
+    prefix = controller_prefix(load_robot("ur5"), "fdo-ntsmc")
+    driver = program.with_suffix(".cpp")
+    driver.write_text(source.replace("PREFIX", prefix).replace("CLASS", cxx_class_name(prefix))
+                      .replace("UPPER", prefix.upper()))
+    subprocess.run(["g++", "-std=c++17", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-fsanitize=address,undefined",
+                    "-fno-sanitize-recover=all", f"-I{made}", str(driver), str(made / "libur5_fdo_pin.a"),
+                    "-o", str(program), "-lm"], check=True, capture_output=True)
+    return program
+
+
 @pytest.mark.slow
 def test_a_cxx17_program_maps_ros2_control_interfaces_by_joint_name_and_matches_the_python_step(ur5_made, tmp_path):
     """Knowing only the generated header: state and command interfaces in a shuffled order (with
@@ -328,13 +341,7 @@ def test_a_cxx17_program_maps_ros2_control_interfaces_by_joint_name_and_matches_
     from fdo_pin.deploy.codegen import INTERFACE_STATUS
 
     robot = load_robot("ur5")
-    prefix = controller_prefix(robot, "fdo-ntsmc")
-    driver, program = tmp_path / "ros2.cpp", tmp_path / "ros2"
-    driver.write_text(ROS2_DRIVER.replace("PREFIX", prefix).replace("CLASS", cxx_class_name(prefix))
-                      .replace("UPPER", prefix.upper()))
-    subprocess.run(["g++", "-std=c++17", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-fsanitize=address,undefined",
-                    "-fno-sanitize-recover=all", f"-I{ur5_made}", str(driver), str(ur5_made / "libur5_fdo_pin.a"),
-                    "-o", str(program), "-lm"], check=True, capture_output=True)
+    program = ur5_program(ROS2_DRIVER, ur5_made, tmp_path / "ros2")
 
     n, steps, rng = robot.dof, 60, np.random.default_rng(7)
     required = [f"{joint}/{kind}" for joint in robot.joint_names for kind in ("position", "velocity")]
@@ -510,12 +517,7 @@ def test_the_cxx_soft_start_blends_from_the_measured_state_as_the_simulator_does
     from fdo_pin.sim.trajectories import soft_start
 
     robot = load_robot("ur5")
-    prefix = controller_prefix(robot, "fdo-ntsmc")
-    driver, program = tmp_path / "soft.cpp", tmp_path / "soft"
-    driver.write_text(SOFT_START_DRIVER.replace("PREFIX", prefix).replace("CLASS", cxx_class_name(prefix))
-                      .replace("UPPER", prefix.upper()))
-    subprocess.run(["g++", "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{ur5_made}", str(driver),
-                    str(ur5_made / "libur5_fdo_pin.a"), "-o", str(program), "-lm"], check=True, capture_output=True)
+    program = ur5_program(SOFT_START_DRIVER, ur5_made, tmp_path / "soft")
 
     dt = make_scenario(robot, "paper").dt
     n, steps, duration, rng = robot.dof, 80, 0.05, np.random.default_rng(3)
