@@ -31,6 +31,15 @@ run(robot, controller_name, scenario, overrides=None, ..., plant=None) -> RunOut
     Simulate one controller on one scenario (the default plant is the compiled native loop where
     a C compiler exists) and summarize it: ``outcome.summary`` is the ``fdo-pin sim --json``
     document. (:func:`fdo_pin.experiment.run`.)
+RunSpec(robot, controller, overrides={}, source="config", where=None, hardware=Hardware(), plant="native", ...)
+    What a run is made of but its scenario (robot, controller, gains, drive, plant, step backend),
+    each field checked when it is made; what ``sim``, ``check``, ``sweep``, ``tune`` and
+    ``codegen`` build their runs from.
+resolve_run(spec, control_period) -> ResolvedRun
+    The spec resolved for one control period (s): the robot, the controller built with its C prefix
+    and the drive's command delay, its checked gains; built once per process and reused.
+run_resolved(resolved, scenario, sinks=(), ...) -> RunOutcome
+    Simulate a resolved run on a scenario (at its period, on its spec's drive), as :func:`run` does.
 simulate(nominal, controller, values, scenario, sinks, ..., plant="pinocchio") -> float
     The closed loop itself, with a built controller and checked gains, writing every sample to
     ``sinks``; returns the wall time (s).
@@ -67,6 +76,9 @@ _API = {
     "controller_values": "fdo_pin.control.gains",
     "make_scenario": "fdo_pin.sim.scenarios",
     "run": "fdo_pin.experiment",
+    "RunSpec": "fdo_pin.sim.runspec",
+    "resolve_run": "fdo_pin.sim.runspec",
+    "run_resolved": "fdo_pin.experiment",
     "simulate": "fdo_pin.sim.simulate",
     "open_run_log": "fdo_pin.runlog.log_files",
     "read_run_log": "fdo_pin.runlog.reader",

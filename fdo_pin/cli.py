@@ -205,11 +205,10 @@ class _Runner:
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
-        from .deploy.compile import BACKENDS
+        from .sim.runspec import check_backend
         from .sim.simulate import choose_plant
 
-        if args.backend not in BACKENDS:
-            raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
+        check_backend(args.backend)
         self.plant, plant_note = choose_plant(args.plant)
         self._notes = [plant_note] if plant_note else []
         self._said: set[str] = set()
@@ -218,24 +217,16 @@ class _Runner:
 
     def __call__(self, robot: Robot, controller_name: str, scenario, overrides=None, source="config", where=None):
         """Simulate one run and return its outcome, with ``log``, ``backend`` and ``plant`` in its summary."""
-        from .control.controllers import build_controller
-        from .control.design import command_delay
-        from .control.gains import controller_values
-        from .deploy.codegen import controller_prefix
-        from .deploy.compile import step_for_backend
-        from .experiment import run
+        from .experiment import run_resolved
+        from .sim.runspec import RunSpec, resolve_run
 
         args, plant = self.args, self.plant
-        controller = build_controller(robot, controller_name, args.rule_base,  # built once, for both backends
-                                      function_name=controller_prefix(robot, controller_name),
-                                      command_delay=command_delay(robot, scenario.dt, scenario.hardware))
-        values = controller_values(robot, controller, scenario.dt, overrides, source, where,  # before any file
-                                   scenario.hardware)
-        step, backend = None, "compiled"
-        if plant != "native":  # the native loop runs the compiled step itself
-            step, backend, note = step_for_backend(robot, controller, args.backend)
-            if note and note not in self._said:
-                self._notes.append(note)
+        spec = RunSpec(robot, controller_name, {} if overrides is None else overrides, source, where,
+                       scenario.hardware, plant, args.backend, args.rule_base)
+        resolved = resolve_run(spec, scenario.dt)  # the gains refused before any file
+        _, backend, note = resolved.step
+        if note and note not in self._said:
+            self._notes.append(note)
         if self.failed and not args.no_log:
             self._notes.append(f"{args.log_dir}: {controller_name} on {robot.name} is not logged (a log before it "
                                "filled the disk)")
@@ -244,8 +235,7 @@ class _Runner:
         log = no_run_log() if self.failed else run_log_for(args, robot.name, controller_name)
         try:
             with log, _progress(f"{robot.name} {controller_name}") as progress:
-                outcome = run(robot, controller_name, scenario, sinks=log.sinks, step_function=step,
-                              backend=backend, controller=controller, plant=plant, progress=progress, values=values)
+                outcome = run_resolved(resolved, scenario, log.sinks, progress=progress)
         except RunStopped as stopped:  # what `--json` prints then: which run, why, and its log
             stopped.document = {"robot": robot.name, "controller": controller_name, "scenario": scenario.name,
                                 "verdict": "stopped", "stopped": str(stopped), "log": log.paths(), "plant": plant, "backend": backend}
@@ -361,19 +351,15 @@ def command_paper(args: argparse.Namespace) -> int:
     return run_one.exit_status()
 
 
-def _joint_report(robot: Robot, name: str, rule_base, config, where, hardware) -> list[dict]:
-    """:func:`fdo_pin.campaigns.check.joint_report` for controller ``name`` at the 1 ms period."""
+def _joint_report(spec, hardware) -> list[dict]:
+    """:func:`fdo_pin.campaigns.check.joint_report` for ``spec`` (:class:`fdo_pin.sim.runspec.RunSpec`)
+    at the 1 ms period."""
     from .campaigns.check import joint_report
-    from .control.controllers import build_controller
-    from .control.design import command_delay
-    from .control.gains import controller_values
     from .sim.metrics import REFERENCE_PERIOD_S
+    from .sim.runspec import resolve_run
 
-    controller = build_controller(robot, name, rule_base,
-                                  command_delay=command_delay(robot, REFERENCE_PERIOD_S, hardware))
-    values = controller_values(robot, controller, REFERENCE_PERIOD_S, config.controller, config.path or "config",
-                               where, hardware)
-    return joint_report(robot, controller, values, hardware, REFERENCE_PERIOD_S)
+    resolved = resolve_run(spec, REFERENCE_PERIOD_S)
+    return joint_report(resolved.robot, resolved.controller, resolved.values, hardware, REFERENCE_PERIOD_S)
 
 
 def _format_check(robot: str, controller: str, results, joints: list[dict], hardware) -> str:
@@ -404,19 +390,17 @@ def _format_check(robot: str, controller: str, results, joints: list[dict], hard
     return "\n".join(lines)
 
 
-def _refuse_bad_battery_input(args, robot: Robot, controllers: list[str], tasks, config, where) -> None:
+def _refuse_bad_battery_input(args, robot: Robot, specs, tasks) -> None:
     """What is wrong for every task is bad input (exit 2), not 13 failed tasks: an unknown rule
     base, a config's gains refused at the battery's shortest control period (a gain refused there,
     say a non-finite one or an FDO with h·σ ≥ 2, is refused at every longer one), an unusable
     ``--log-dir``. Gains refused only at a task's longer period fail that task."""
-    from .control.controllers import build_controller
-    from .control.gains import controller_values
     from .runlog.commands import require_log_folder
+    from .sim.runspec import resolve_run
 
     shortest = min(task.scenario(robot).dt for task in tasks)
-    for name in controllers:
-        controller_values(robot, build_controller(robot, name, args.rule_base), shortest, config.controller,
-                          config.path or "config", where, config.hardware_for(robot))
+    for spec in specs:
+        resolve_run(spec, shortest)
     require_log_folder(args)
 
 
@@ -427,6 +411,7 @@ def command_check(args: argparse.Namespace) -> int:
     from .campaigns.check import TASK_NAMES, TASKS, run_battery
     from .config import load_config
     from .control.controllers import controller_spec
+    from .sim.runspec import RunSpec
 
     controllers = args.controller or ["fdo-ntsmc"]
     for name in controllers:
@@ -442,15 +427,16 @@ def command_check(args: argparse.Namespace) -> int:
     where = config.range_for(robot)
     args.no_log = args.log_dir is None
     run_one = _Runner(args)
-    _refuse_bad_battery_input(args, robot, controllers, tasks, config, where)
-
     hardware = config.hardware_for(robot)
+    specs = [RunSpec(robot, name, config.controller, config.path or "config", where, hardware, run_one.plant,
+                     args.backend, args.rule_base) for name in controllers]
+    _refuse_bad_battery_input(args, robot, specs, tasks)
 
     def run(robot, controller_name, scenario):
         return run_one(robot, controller_name, scenario, config.controller, config.path or "config", where)
 
-    report = [{"controller": name, "results": run_battery(robot, name, run, tasks, hardware),
-               "joints": _joint_report(robot, name, args.rule_base, config, where, hardware)} for name in controllers]
+    report = [{"controller": spec.controller, "results": run_battery(robot, spec.controller, run, tasks, hardware),
+               "joints": _joint_report(spec, hardware)} for spec in specs]
     failed = any(not result.passed for entry in report for result in entry["results"])
     document = {"robot": robot.name, "passed": not failed, "hardware": hardware.table(), "controllers": [
         {"controller": entry["controller"], "passed": all(r.passed for r in entry["results"]),

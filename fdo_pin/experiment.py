@@ -8,13 +8,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from . import __version__
-from .control.controllers import Controller, build_controller, controller_spec
-from .control.design import OperatingRange, command_delay
-from .control.gains import controller_values, require_controller_for, require_values_for
-from .deploy.codegen import controller_prefix
+from .control.controllers import Controller, controller_spec
+from .control.design import OperatingRange
+from .control.gains import require_controller_for
 from .errors import FdoPinError
 from .model.robot import Robot, require_robot
 from .sim.metrics import run_verdict, summarize
+from .sim.runspec import ResolvedRun, RunSpec, resolve_run
 from .sim.scenarios import Scenario
 from .sim.simulate import (
     MemorySink,
@@ -52,14 +52,19 @@ def run(
 ) -> RunOutcome:
     """Simulate one controller on one scenario and summarize it from the record.
 
-    ``where`` is the operating range the default gains are sized over (:mod:`fdo_pin.control.design`);
-    ``plant``, ``friction_scheme`` and ``progress`` go to :func:`fdo_pin.sim.simulate.simulate`.
-    ``plant=None`` is ``native`` where a C compiler exists (else ``pinocchio``), or ``pinocchio``
-    when a ``step_function`` is given (the native loop runs its own compiled step); for the native
-    plant the controller is built with its C symbol prefix (if not given). ``values`` are gains
-    already checked by :func:`fdo_pin.control.gains.controller_values` for this controller and period (a
-    caller that must refuse bad gains before it creates anything); else they are made here from
-    ``overrides`` and ``source``. A bad argument is refused naming it, before anything runs.
+    The run's spec (:class:`fdo_pin.sim.runspec.RunSpec`) is ``robot``, ``controller_name``,
+    ``overrides`` (named ``source`` in a refusal), ``where`` (the operating range the default gains
+    are sized over, :mod:`fdo_pin.control.design`), the scenario's drive, ``plant``, ``backend`` and
+    ``rule_base``; it is resolved (:func:`fdo_pin.sim.runspec.resolve_run`) and run on ``scenario``
+    (:func:`run_resolved`; ``friction_scheme`` and ``progress`` go to
+    :func:`fdo_pin.sim.simulate.simulate`). ``plant=None`` is ``native`` where a C compiler exists
+    (else ``pinocchio``), or ``pinocchio`` when a ``step_function`` is given (the native loop runs
+    its own compiled step). ``step_function`` is a step for the Python plants, reported as
+    ``backend``; without one, ``backend`` (``casadi``, ``compiled`` or ``auto``) chooses it.
+    ``controller`` is one already built (its C symbol prefix for the native plant), ``values``
+    gains already checked by :func:`fdo_pin.control.gains.controller_values` for it and the period
+    (a caller that must refuse bad gains before it creates anything). A bad argument is refused
+    naming it, before anything runs.
     """
     require_robot(robot)
     controller_spec(controller_name)
@@ -70,18 +75,24 @@ def run(
         raise FdoPinError("controller", f"is {controller.name}, not {controller_name}")
     if plant is None:
         plant = "pinocchio" if step_function is not None else choose_plant("native")[0]
-    if controller is None:
-        prefix = controller_prefix(robot, controller_name) if plant == "native" else None
-        controller = build_controller(robot, controller_name, rule_base, function_name=prefix,
-                                      command_delay=command_delay(robot, scenario.dt, scenario.hardware))
-    if values is None:
-        values = controller_values(robot, controller, scenario.dt, overrides, source, where, scenario.hardware)
-    else:
-        require_values_for(robot, controller, values, scenario.dt)
-    memory = MemorySink(scenario.steps + 1, robot.dof)
-    wall = simulate(robot, controller, values, scenario, [memory, *sinks], step_function, backend, plant,
-                    friction_scheme, progress)
-    summary = run_summary(robot, controller, values, scenario, memory)
+    spec = RunSpec(robot, controller_name, {} if overrides is None else overrides, source, where, scenario.hardware,
+                   plant, "casadi" if step_function is not None else backend, rule_base)
+    resolved = resolve_run(spec, scenario.dt, controller, values)
+    return run_resolved(resolved, scenario, sinks, friction_scheme, progress,
+                        None if step_function is None else (step_function, backend))
+
+
+def run_resolved(resolved: ResolvedRun, scenario: Scenario, sinks: list[Sink] = (), friction_scheme: str = "auto",
+                 progress: Progress | None = None,
+                 step: tuple[StepFunction, str] | None = None) -> RunOutcome:
+    """Simulate a resolved run (:func:`fdo_pin.sim.runspec.resolve_run`) on ``scenario`` (at its
+    control period, on its spec's drive) and summarize it from the record; ``step`` is a
+    ``(step function, backend)`` for the Python plants in place of the resolved one."""
+    function, backend, _ = resolved.step if step is None else (*step, None)
+    memory = MemorySink(scenario.steps + 1, resolved.robot.dof)
+    wall = simulate(resolved.robot, resolved.controller, resolved.values, scenario, [memory, *sinks], function,
+                    backend, resolved.spec.plant, friction_scheme, progress)
+    summary = run_summary(resolved.robot, resolved.controller, resolved.values, scenario, memory)
     return RunOutcome(summary, memory, wall)
 
 

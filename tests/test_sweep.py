@@ -22,17 +22,18 @@ from test_output import strict_loads
 from fdo_pin.campaigns import sweep as sweep_module
 from fdo_pin.campaigns.results import check_new_file
 from fdo_pin.campaigns.sweep import RowWriter, statistics, summarize
-from fdo_pin.campaigns.work import ROW_COLUMNS, RobotSource, RunSpec, run_row
+from fdo_pin.campaigns.work import ROW_COLUMNS, RunFamily, run_row
 from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError, OutputError
 from fdo_pin.model.robot import load_robot
+from fdo_pin.sim.runspec import RobotSource, RunSpec, clear_caches
 
 DASK = Path(sys.executable).parent / "dask"
 PAPER_SOURCE = RobotSource("paper_2dof")
 
 
 def test_a_run_row_has_the_seed_what_was_drawn_and_the_worst_joint_figures():
-    row = run_row(RunSpec(PAPER_SOURCE, "fdo-ntsmc", scenario_settings={"duration": 2.0}), 5)
+    row = run_row(RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc"), scenario_settings={"duration": 2.0}), 5)
     assert row["status"] == "ok" and row["seed"] == 5 and set(row) == set(ROW_COLUMNS)
     assert 0.7 <= row["last_link_scale"] <= 1.3 and 0.0 <= row["friction_scale"] <= 3.0
     assert 0 < row["max_abs_error_steady"] <= row["max_abs_error_after_1s"] < 1.0
@@ -41,12 +42,12 @@ def test_a_run_row_has_the_seed_what_was_drawn_and_the_worst_joint_figures():
 
 
 def test_a_run_that_raises_or_diverges_is_a_failed_row_with_its_seed_and_message():
-    refused = run_row(RunSpec(PAPER_SOURCE, "fdo-ntsmc", overrides={"sigma": 1e9}, source="gains.toml"), 3)
+    refused = run_row(RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc", overrides={"sigma": 1e9}, source="gains.toml")), 3)
     assert refused["status"] == "failed" and refused["seed"] == 3
     assert "gains.toml" in refused["message"] and "sigma" in refused["message"]
     assert math.isnan(refused["rms_worst"])
-    diverged = run_row(RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 0.0, "kd": 0.0},
-                               scenario_settings={"duration": 3.0}), 1)  # no feedback: the arm falls
+    diverged = run_row(RunFamily(RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 0.0, "kd": 0.0}),
+                                 scenario_settings={"duration": 3.0}), 1)  # no feedback: the arm falls
     assert diverged["status"] == "failed" and diverged["message"].startswith("diverged")
 
 
@@ -373,7 +374,7 @@ def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, gate
 
 
 def test_sim_with_the_seed_reproduces_a_sweep_row_exactly(capfd):
-    row = run_row(RunSpec(PAPER_SOURCE, "fdo-ntsmc"), 17)
+    row = run_row(RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc")), 17)
     assert main(["sim", "paper_2dof", "--scenario", "random", "--seed", "17", "--no-log", "--json"]) == 0
     summary = strict_loads(capfd.readouterr().out)
     assert max(summary["max_abs_error_after_1s"]) == row["max_abs_error_after_1s"]
@@ -432,27 +433,29 @@ def test_a_campaign_runs_on_the_configs_drive_with_gains_designed_for_it():
     from dataclasses import replace
 
     from fdo_pin.campaigns.work import build_scenario
+    from fdo_pin.config import RunConfig
     from fdo_pin.experiment import run
     from fdo_pin.model.hardware import Hardware
     from fdo_pin.sim.scenarios import make_scenario
 
     robot = load_robot("paper_2dof")
     drive = {"latency_s": 2e-3, "velocity": "difference", "encoder_bits": 16}
-    spec = RunSpec(RobotSource.of("paper_2dof", robot, {}, None), "fdo-ntsmc", "stress", plant="pinocchio",
-                   backend="casadi", hardware=drive)
-    assert build_scenario(spec, robot, 0).hardware == Hardware(**drive)
-    row = run_row(spec, 0)
+    family = RunFamily(RunSpec(RobotSource.of("paper_2dof", robot, {}, None), "fdo-ntsmc",
+                             hardware=RunConfig(hardware=drive).hardware_for(robot), plant="pinocchio",
+                             backend="casadi"), "stress")
+    assert build_scenario(family, robot, 0).hardware == Hardware(**drive)
+    row = run_row(family, 0)
     direct = run(robot, "fdo-ntsmc", replace(make_scenario(robot, "stress"), hardware=Hardware(**drive)),
                  plant="pinocchio").summary
     assert row["status"] == "ok" and row["max_abs_error_after_1s"] == max(direct["max_abs_error_after_1s"])
-    ideal = run_row(replace(spec, hardware={}), 0)
+    ideal = run_row(replace(family, spec=replace(family.spec, hardware=Hardware())), 0)
     assert ideal["max_abs_error_after_1s"] != row["max_abs_error_after_1s"]
 
 
 def test_runs_go_in_batches_of_one_spec_about_four_per_worker_and_at_most_32():
     from fdo_pin.campaigns.cluster import batches
 
-    one, two = RunSpec(PAPER_SOURCE, "fdo-ntsmc"), RunSpec(PAPER_SOURCE, "pd")
+    one, two = RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc")), RunFamily(RunSpec(PAPER_SOURCE, "pd"))
     # 20 runs on 2 workers: ceil(20 / (4 × 2)) = 3 per batch
     assert batches([(one, seed) for seed in range(20)], 2) == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11],
                                                                [12, 13, 14], [15, 16, 17], [18, 19]]
@@ -506,17 +509,16 @@ def test_a_batch_designs_the_gains_once_and_its_rows_are_the_runs_alone(monkeypa
     import fdo_pin.campaigns.work as work
     import fdo_pin.control.gains as gains
 
-    spec = RunSpec(PAPER_SOURCE, "fdo-ntsmc", scenario_settings={"duration": 1.5})
-    work._DESIGNS.clear()
+    family = RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc"), scenario_settings={"duration": 1.5})
     alone = []
     for seed in (3, 4, 5):
-        work._DESIGNS.clear()
-        alone.append(run_row(spec, seed))
-    work._DESIGNS.clear()
+        clear_caches()
+        alone.append(run_row(family, seed))
+    clear_caches()
     designs = []
     design = gains.controller_values
     monkeypatch.setattr(gains, "controller_values", lambda *args: designs.append(args) or design(*args))
-    batch = work.run_batch(spec, [3, 4, 5], [0, 1, 2], None)
+    batch = work.run_batch(family, [3, 4, 5], [0, 1, 2], None)
     assert len(designs) == 1  # three runs, one design
     figures = [*work.DRAWN_COLUMNS, *work.FIGURE_COLUMNS, "seed", "status"]
     assert [[row[key] for key in figures] for row in batch] == [[row[key] for key in figures] for row in alone]

@@ -1,14 +1,14 @@
-"""Dask for campaigns: a client, and the loop that turns (spec, seed) tasks into rows.
+"""Dask for campaigns: a client, and the loop that turns (run family, seed) tasks into rows.
 
 * :func:`dask_client`: an embedded ``distributed.LocalCluster`` (one single-threaded worker
   *process* per core, so runs do not share an interpreter lock; no dashboard, and so no worker
   profiler; its HTTP server on a free local port, so that campaigns run side by side), or the
   scheduler at ``tcp://HOST:PORT`` of a real cluster, whose workers need fdo-pin installed (nothing
-  else: the robot travels with the task, :class:`~fdo_pin.campaigns.work.RobotSource`). Every
+  else: the robot travels with the task, :class:`~fdo_pin.sim.runspec.RobotSource`). Every
   scheduler problem is one line within a bounded time: unreachable, silent
   (:data:`CONNECT_TIMEOUT_S`), no worker (:data:`WORKER_WAIT_S`), or lost mid-campaign.
 * :func:`run_rows`: runs in batches of seeds, one Dask task each (:func:`batches`) carrying its
-  spec (a catalog name, or a URDF's and its sidecar's bytes: tens of kB for a URDF, sent once per
+  run family (its robot a catalog name, or a URDF's and its sidecar's bytes: tens of kB for a URDF, sent once per
   batch; never scattered data, which is lost with the last worker holding it); a worker publishes
   each row as it finishes, so rows arrive one by one. Failure semantics:
 
@@ -40,7 +40,7 @@ from collections.abc import Callable, Iterator, Sequence
 from urllib.parse import urlsplit
 
 from ..errors import FdoPinError
-from .work import RunSpec, failed_row, run_batch
+from .work import RunFamily, failed_row, run_batch
 
 CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer within this is refused (and one lost for this long)
 WORKER_WAIT_S = 30.0  # a scheduler without a worker for this long: refused at the start, a stop later
@@ -226,23 +226,23 @@ def worker_count(client) -> int:
     return len(client.scheduler_info()["workers"])
 
 
-def batches(tasks: Sequence[tuple[RunSpec, int]], workers: int) -> list[list[int]]:
-    """The task indexes of ``tasks`` grouped into batches: consecutive tasks of one spec, at most
+def batches(tasks: Sequence[tuple[RunFamily, int]], workers: int) -> list[list[int]]:
+    """The task indexes of ``tasks`` grouped into batches: consecutive tasks of one family, at most
     :data:`MAX_BATCH` each and about :data:`BATCHES_PER_WORKER` batches per worker, so that every
     worker stays busy to the end while the scheduler handles far fewer tasks than runs."""
     size = max(1, min(MAX_BATCH, math.ceil(len(tasks) / (BATCHES_PER_WORKER * max(1, workers)))))
     groups: list[list[int]] = []
-    for index, (spec, _) in enumerate(tasks):
-        if groups and len(groups[-1]) < size and tasks[groups[-1][0]][0] is spec:
+    for index, (family, _) in enumerate(tasks):
+        if groups and len(groups[-1]) < size and tasks[groups[-1][0]][0] is family:
             groups[-1].append(index)
         else:
             groups.append([index])
     return groups
 
 
-def run_rows(client, tasks: Sequence[tuple[RunSpec, int]], on_row: Callable[[int, dict], None],
+def run_rows(client, tasks: Sequence[tuple[RunFamily, int]], on_row: Callable[[int, dict], None],
              label: str) -> str | None:
-    """Run every ``(spec, seed)`` of ``tasks`` on the cluster and hand each row to
+    """Run every ``(family, seed)`` of ``tasks`` on the cluster and hand each row to
     ``on_row(task index, row)`` once, as it arrives (in completion order), with a progress bar on
     stderr when it is a terminal. Runs go in :func:`batches`; each row is published by the worker as
     it finishes (:func:`~fdo_pin.campaigns.work.run_batch`) and comes back again with its batch's

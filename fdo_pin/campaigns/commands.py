@@ -63,48 +63,44 @@ def _tolerance(text: str) -> float:
 
 
 def _campaign(args: argparse.Namespace, controllers: list[str], scenario: str):
-    """``(robot, specs, start values, dt)``: the robot loaded, one :class:`RunSpec` and the checked
-    starting gains per controller (in the order of ``controllers``), the plant chosen, the control
-    period of the runs, and the config's gains, operating range and scenario settings checked
-    against every controller here, with the size of a run (:func:`fdo_pin.config.check_run_size`),
-    so that a bad input is one line (exit 2) and not N failed runs."""
+    """``(robot, families, start runs, dt)``: the robot loaded, one
+    :class:`~fdo_pin.campaigns.work.RunFamily` and its run spec resolved at the runs' period (the
+    controller and its checked starting gains, :func:`fdo_pin.sim.runspec.resolve_run`) per controller
+    (in the order of ``controllers``), the plant chosen, the control period of the runs, and the
+    config's gains, operating range and scenario settings checked against every controller here,
+    with the size of a run (:func:`fdo_pin.config.check_run_size`), so that a bad input is one line
+    (exit 2) and not N failed runs."""
     from ..config import check_run_size, load_config
-    from ..control.controllers import build_controller, controller_spec
-    from ..control.design import command_delay
-    from ..control.gains import controller_values
-    from ..deploy.compile import BACKENDS
+    from ..control.controllers import controller_spec
     from ..model.robot import load_robot
     from ..sim.drive import resolve
+    from ..sim.runspec import RobotSource, RunSpec, check_backend, resolve_run
     from ..sim.scenarios import require_scenario
     from ..sim.simulate import choose_plant, plant_friction_scheme
-    from .work import RobotSource, RunSpec, build_scenario
+    from .work import RunFamily, build_scenario
 
     for name in controllers:
         controller_spec(name)
     require_scenario(scenario)
-    if args.backend not in BACKENDS:
-        raise FdoPinError(args.backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
+    check_backend(args.backend)
     plant, note = choose_plant(args.plant)
     if note:
         print(f"fdo-pin: {note}", file=sys.stderr)
     config = load_config(args.config)
     robot = load_robot(args.target, lock=dict(args.lock), chain=args.chain)
-    where = config.range_for(robot)
     source = RobotSource.of(args.target, robot, dict(args.lock), args.chain)
-    specs, starts = [], []
+    label = str(config.path or "config")
+    families, starts = [], []
     for name in controllers:
-        spec = RunSpec(source, name, scenario, dict(config.controller), dict(config.operating_range),
-                       dict(config.scenario), str(config.path or "config"), plant, args.backend, args.rule_base,
-                       dict(config.hardware))
-        run = build_scenario(spec, robot, 0)
-        check_run_size(robot, run, spec.source, plant_friction_scheme(plant))
+        family = RunFamily(RunSpec(source, name, dict(config.controller), label, config.range_for(robot),
+                                   config.hardware_for(robot), plant, args.backend, args.rule_base),
+                           scenario, dict(config.scenario))
+        run = build_scenario(family, robot, 0)
+        check_run_size(robot, run, label, plant_friction_scheme(plant))
         resolve(run.hardware, robot, run.dt, 1, 0)  # a drive that does not fit the arm or the period: refused now
-        controller = build_controller(robot, name, args.rule_base,
-                                      command_delay=command_delay(robot, run.dt, run.hardware))
-        starts.append(controller_values(robot, controller, run.dt, config.controller, spec.source, where,
-                                        run.hardware))
-        specs.append(spec)
-    return robot, specs, starts, run.dt
+        starts.append(resolve_run(family.spec, run.dt))
+        families.append(family)
+    return robot, families, starts, run.dt
 
 
 def _check_campaign_size(runs_in_memory: float, what: str, source: str, workers: int | None,
@@ -163,7 +159,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     controllers = list(dict.fromkeys(args.controller or ["fdo-ntsmc"]))
     _check_campaign_size(args.runs * len(controllers), f"{args.runs} runs × {len(controllers)} controller(s)",
                          "--runs", args.workers, args.scheduler)
-    robot, specs, _, dt = _campaign(args, controllers, "random")
+    robot, families, _, dt = _campaign(args, controllers, "random")
     tolerance = args.tolerance if args.tolerance is not None else tracking_tolerance(dt)
     seeds = range(args.first_seed, args.first_seed + args.runs)
     problems: list[str] = []
@@ -171,7 +167,7 @@ def command_sweep(args: argparse.Namespace) -> int:
         workers = worker_count(client)
         writer = RowWriter(args.out) if args.out is not None else None
         try:
-            rows, stopped, wall = sweep(client, specs, seeds, writer)
+            rows, stopped, wall = sweep(client, families, seeds, writer)
         except BaseException:
             if writer is not None and writer.abandon():
                 print(f"fdo-pin: note: removed {writer.partial} (the sweep stopped before its first row)",
@@ -186,7 +182,7 @@ def command_sweep(args: argparse.Namespace) -> int:
             out = writer.partial
         if writer.problem:
             problems.append(f"{writer.partial}: {writer.problem}")
-    document = sweep_document(robot.name, specs, seeds, rows, stopped, wall, workers, out, args.scheduler,
+    document = sweep_document(robot.name, families, seeds, rows, stopped, wall, workers, out, args.scheduler,
                               tolerance)
     if args.png is not None and rows:
         written, plot_problems = write_plots(rows, controllers, robot.name, args.png, stopped is None)
@@ -203,7 +199,6 @@ def command_sweep(args: argparse.Namespace) -> int:
 
 def command_tune(args: argparse.Namespace) -> int:
     """Search the controller's gains with Optuna on Dask; write the best; compare on held-out seeds."""
-    from ..control.controllers import build_controller
     from .cluster import check_cluster_options, dask_client, interruptible, worker_count
     from .results import check_new_file, write_text_result
     from .tune import (
@@ -229,8 +224,8 @@ def command_tune(args: argparse.Namespace) -> int:
                          "--runs-per-trial", args.workers, args.scheduler)
     _check_campaign_size(2 * held_runs, f"2 × {held_runs} held-out runs", "--held-out", args.workers, args.scheduler)
     _check_campaign_size(0, f"{args.trials} trials", "--trials", args.workers, args.scheduler, trials=args.trials)
-    robot, (spec,), (start,), _ = _campaign(args, [args.controller], args.scenario)
-    controller = build_controller(robot, args.controller, args.rule_base)
+    robot, (family,), (resolved,), _ = _campaign(args, [args.controller], args.scenario)
+    controller, start = resolved.controller, resolved.values
     space = search_space(controller, start)
     seeds = list(range(runs_per_trial))
     held_seeds = [0] if fixed else list(range(HELD_OUT_FIRST_SEED, HELD_OUT_FIRST_SEED + args.held_out))
@@ -238,11 +233,11 @@ def command_tune(args: argparse.Namespace) -> int:
     held, stopped = None, None
     with interruptible(), dask_client(args.scheduler, args.workers) as client:
         workers = worker_count(client)
-        result = search(client, spec, controller, start, space, args.trials, seeds, args.chatter_weight,
+        result = search(client, family, controller, start, space, args.trials, seeds, args.chatter_weight,
                         args.batch, args.seed)
         stopped = result.stopped
         if result.best is not None and stopped is None:
-            start_eval, tuned_eval, stopped = held_out(client, spec, controller.layout, result.best_values,
+            start_eval, tuned_eval, stopped = held_out(client, family, controller.layout, result.best_values,
                                                        held_seeds, args.chatter_weight)
             if stopped is None:
                 better = tuned_eval.rejected is None and (start_eval.rejected is not None

@@ -32,7 +32,7 @@ from ..errors import FdoPinError, OutputError
 from ..files import probe_folder
 from .cluster import run_rows
 from .results import check_new_file, create_new, partial_path, publish, taken
-from .work import FAILED, ROW_COLUMNS, RunSpec
+from .work import FAILED, ROW_COLUMNS, RunFamily
 
 SUMMARY_FIGURES = (  # (row column, label, unit)
     ("rms_worst", "worst-joint RMS", "rad"),
@@ -176,9 +176,9 @@ class RowWriter:
         return True
 
 
-def sweep(client, specs: Sequence[RunSpec], seeds: Sequence[int],
+def sweep(client, families: Sequence[RunFamily], seeds: Sequence[int],
           writer: RowWriter | None = None) -> tuple[list[dict], str | None, float]:
-    """Run every spec on every seed: ``(rows, why it stopped early or None, wall time s)``
+    """Run every family on every seed: ``(rows, why it stopped early or None, wall time s)``
     (:func:`~fdo_pin.campaigns.cluster.run_rows`), each row also written to ``writer`` as it arrives."""
     rows: list[dict] = []
     started = time.perf_counter()
@@ -188,8 +188,8 @@ def sweep(client, specs: Sequence[RunSpec], seeds: Sequence[int],
         if writer is not None:
             writer.write(row)
 
-    tasks = [(spec, seed) for spec in specs for seed in seeds]
-    stopped = run_rows(client, tasks, keep, f"sweep {specs[0].robot.target}")
+    tasks = [(family, seed) for family in families for seed in seeds]
+    stopped = run_rows(client, tasks, keep, f"sweep {families[0].spec.robot.target}")
     return rows, stopped, time.perf_counter() - started
 
 
@@ -211,19 +211,19 @@ def summarize(rows: Sequence[Mapping], controllers: Sequence[str], tolerance: fl
     return out
 
 
-def sweep_document(robot: str, specs: Sequence[RunSpec], seeds: Sequence[int], rows, stopped: str | None,
+def sweep_document(robot: str, families: Sequence[RunFamily], seeds: Sequence[int], rows, stopped: str | None,
                    wall_time_s: float, workers: int, out: Path | None, scheduler: str | None,
                    tolerance: float) -> dict:
     """The ``sweep --json`` document (schema in docs/cli.md); ``stopped`` is why the sweep ended
     early (None: every run came back), ``out`` where the rows are (the partial name then)."""
     return {
-        "robot": robot, "scenario": specs[0].scenario, "plant": specs[0].plant,
+        "robot": robot, "scenario": families[0].scenario, "plant": families[0].spec.plant,
         "runs": len(seeds), "first_seed": seeds[0], "scheduler": scheduler or "local",
         "workers": workers, "wall_time_s": wall_time_s,
         "runs_per_second": len(rows) / wall_time_s if wall_time_s > 0 else None,
         "completed": len(rows), "interrupted": stopped is not None, "stopped": stopped, "out": None if out is None else str(out),
         "tolerance_rad": tolerance,
-        "controllers": summarize(rows, [spec.controller for spec in specs], tolerance),
+        "controllers": summarize(rows, [family.spec.controller for family in families], tolerance),
     }
 
 

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..errors import FdoPinError
 from .cluster import run_rows
-from .work import FAILED, RunSpec
+from .work import FAILED, RunFamily
 
 if TYPE_CHECKING:
     from ..control.parameters import ParameterLayout
@@ -191,7 +191,7 @@ class SearchResult:
     stopped: str | None = None  # why the search ended early (run_rows' reason), or None
 
 
-def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], space: Sequence[Dimension],
+def search(client, family: RunFamily, controller, start: Mapping[str, np.ndarray], space: Sequence[Dimension],
            trials: int, seeds: Sequence[int], weight: float, batch: int, sampler_seed: int) -> SearchResult:
     """``trials`` trials in lockstep batches of ``batch`` (module docstring), each run on ``seeds``."""
     import optuna
@@ -224,10 +224,10 @@ def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], s
                 if result.invalid > MAX_INVALID_PER_TRIAL * trials:
                     raise FdoPinError("tune", f"the controller refused {result.invalid} proposals ({refused.problem})")
                 continue
-            overrides = {spec.controller: gain_table(values, controller.layout)}
-            proposals.append((trial, values, replace(spec, overrides=overrides)))
+            overrides = {family.spec.controller: gain_table(values, controller.layout)}
+            proposals.append((trial, values, replace(family, spec=replace(family.spec, overrides=overrides))))
             asked += 1
-        tasks = [(trial_spec, seed) for _, _, trial_spec in proposals for seed in seeds]
+        tasks = [(trial_family, seed) for _, _, trial_family in proposals for seed in seeds]
         rows: list[list[dict]] = [[] for _ in proposals]
         label = f"trials {proposals[0][0].number}-{proposals[-1][0].number}"
         result.stopped = run_rows(client, tasks, lambda task, row: rows[task // len(seeds)].append(row), label)
@@ -250,13 +250,14 @@ def search(client, spec: RunSpec, controller, start: Mapping[str, np.ndarray], s
     return result
 
 
-def held_out(client, spec: RunSpec, layout: ParameterLayout, tuned: Mapping[str, np.ndarray], seeds: Sequence[int],
-             weight: float) -> tuple[Evaluation, Evaluation, str | None]:
-    """The starting gains (``spec`` as given) and the ``tuned`` gains (of the controller's ``layout``)
+def held_out(client, family: RunFamily, layout: ParameterLayout, tuned: Mapping[str, np.ndarray],
+             seeds: Sequence[int], weight: float) -> tuple[Evaluation, Evaluation, str | None]:
+    """The starting gains (``family`` as given) and the ``tuned`` gains (of the controller's ``layout``)
     on ``seeds``, run together: ``(start, tuned, why it stopped early or None)``."""
-    specs = (spec, replace(spec, overrides={spec.controller: gain_table(tuned, layout)}))
+    tuned_spec = replace(family.spec, overrides={family.spec.controller: gain_table(tuned, layout)})
+    families = (family, replace(family, spec=tuned_spec))
     rows: list[list[dict]] = [[], []]
-    tasks = [(one, seed) for one in specs for seed in seeds]
+    tasks = [(one, seed) for one in families for seed in seeds]
     stopped = run_rows(client, tasks, lambda task, row: rows[task // len(seeds)].append(row), "held-out")
     return Evaluation.of(rows[0], weight), Evaluation.of(rows[1], weight), stopped
 

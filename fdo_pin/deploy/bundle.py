@@ -26,15 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..control.controllers import build_controller
-from ..control.design import OperatingRange, command_delay, full_range
-from ..control.gains import controller_values
+from ..control.design import OperatingRange, full_range
 from ..errors import FdoPinError, OutputError
 from ..model.catalog import package_data_dir
 from ..model.hardware import Hardware
 from ..model.robot import Robot
 from ..sim.drive import resolve
 from ..sim.plant import explicit_substeps
+from ..sim.runspec import RunSpec, loaded_robot, resolve_run
 from ..sim.scenarios import Scenario, make_scenario
 from ..sim.trajectories import Sinusoid
 from .codegen import (
@@ -43,7 +42,6 @@ from .codegen import (
     c_array_initializer,
     c_comment,
     c_identifier,
-    controller_prefix,
     generate_controller,
     generate_dynamics,
 )
@@ -108,18 +106,19 @@ def _controller_mapping(robot: Robot, name: str, generated: GeneratedController)
             "LIBRARY": library_name(robot)}
 
 
-def defaults_design(robot: Robot, control_period: float, overrides: Mapping | None, source: object,
-                    where: OperatingRange | None, hardware: Hardware) -> DefaultsDesign:
-    """What the headers' default gains are sized for, in the words the headers print."""
+def defaults_design(spec: RunSpec, control_period: float) -> DefaultsDesign:
+    """What the headers' default gains (those of ``spec``, :class:`fdo_pin.sim.runspec.RunSpec`, at
+    ``control_period``) are sized for, in the words the headers print."""
+    robot, where = loaded_robot(spec.robot), spec.where
     whole = full_range(robot)
     narrowed = where is not None and any(not np.array_equal(a, b) for a, b in zip(vars(where).values(),
                                                                                   vars(whole).values()))
     gains = "the design's defaults"
-    for table, origin in ((robot.controller_defaults, robot.sidecar_path), (overrides, source)):
+    for table, origin in ((robot.controller_defaults, robot.sidecar_path), (spec.overrides, spec.source)):
         if table:
             gains += f", then the [controller] table of {origin}"
-    return DefaultsDesign(control_period, f"the [operating_range] of {source}" if narrowed else "the joints' full range",
-                          gains, hardware)
+    return DefaultsDesign(control_period, f"the [operating_range] of {spec.source}" if narrowed
+                          else "the joints' full range", gains, spec.hardware)
 
 
 def write_deployment(robot: Robot, controller_names: list[str], folder: Path, force: bool = False,
@@ -127,12 +126,16 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
                      where: OperatingRange | None = None, hardware: Hardware | None = None) -> list[Path]:
     """Generate everything into ``folder``; return the files written. The headers' default gains are
     the robot's (sized over ``where``), then ``overrides`` (a ``[controller]`` table, :mod:`fdo_pin.control.gains`);
-    ``hardware`` (default: the sidecar's) is the drive the headers name, checked against the robot first."""
+    ``hardware`` (default: the sidecar's) is the drive the headers name, checked against the robot first.
+    Each controller is that of the run spec (:func:`fdo_pin.sim.runspec.resolve_run`) at the ``paper``
+    scenario's period."""
     existing = _check_output(folder, force)
     scenario = make_scenario(robot, "paper")
     hardware = robot.hardware if hardware is None else hardware
     resolve(hardware, robot, scenario.dt, 1, scenario.seed)  # per-joint sizes, feedback period: refused now
-    design = defaults_design(robot, scenario.dt, overrides, source, where, hardware)
+    specs = [RunSpec(robot, name, {} if overrides is None else overrides, source, where, hardware, rule_base=rule_base)
+             for name in dict.fromkeys(controller_names)]
+    design = defaults_design(specs[0], scenario.dt)
     substeps = explicit_substeps(robot, scenario.friction, scenario.q0, scenario.dt)
     try:
         scratch = Path(tempfile.mkdtemp(prefix=".fdo-pin-codegen-", dir=existing))
@@ -142,13 +145,11 @@ def write_deployment(robot: Robot, controller_names: list[str], folder: Path, fo
     try:
         dynamics, paths = generate_dynamics(robot, scratch)
         generated: list[tuple[str, GeneratedController]] = []
-        for name in dict.fromkeys(controller_names):
-            controller = build_controller(robot, name, rule_base, function_name=controller_prefix(robot, name),
-                                          command_delay=command_delay(robot, scenario.dt, hardware))
-            defaults = controller.layout.pack(controller_values(robot, controller, scenario.dt, overrides, source,
-                                                                where, hardware))
-            description, controller_paths = generate_controller(robot, controller, defaults, scratch, design)
-            generated.append((name, description))
+        for spec in specs:
+            resolved = resolve_run(spec, scenario.dt)
+            defaults = resolved.controller.layout.pack(resolved.values)
+            description, controller_paths = generate_controller(robot, resolved.controller, defaults, scratch, design)
+            generated.append((spec.controller, description))
             paths += controller_paths
         for name, description in generated:
             header = scratch / f"{description.prefix}_controller.hpp"
