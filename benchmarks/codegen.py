@@ -26,8 +26,6 @@ import numpy as np
 from common import benchmark_robots, print_table
 from pinocchio_bench import pinocchio_cpp_timings
 
-from fdo_pin.control.controllers import build_controller
-from fdo_pin.control.gains import controller_values
 from fdo_pin.deploy.codegen import (
     C_FLAGS,
     c_identifier,
@@ -37,6 +35,7 @@ from fdo_pin.deploy.codegen import (
 )
 from fdo_pin.deploy.compile import find_compiler
 from fdo_pin.errors import FdoPinError
+from fdo_pin.sim.runspec import RunSpec, resolve_run
 from fdo_pin.sim.scenarios import make_scenario
 
 HARNESS_SRC = Path(__file__).resolve().parent / "codegen_harness.c"
@@ -97,9 +96,9 @@ def measure(name: str, robot, folder: Path, compiler: str) -> dict:
     gen_dyn = time.perf_counter() - started
     started = time.perf_counter()
     scenario = make_scenario(robot, "paper")
-    controller = build_controller(robot, CONTROLLER, function_name=prefix)
-    params = controller.layout.pack(controller_values(robot, controller, scenario.dt))
-    _, ctrl_paths = generate_controller(robot, controller, params, out)
+    resolved = resolve_run(RunSpec(robot, CONTROLLER, hardware=robot.hardware), scenario.dt)
+    controller = resolved.controller
+    _, ctrl_paths = generate_controller(robot, controller, controller.layout.pack(resolved.values), out)
     gen_step = time.perf_counter() - started
 
     dyn_c = [p for p in dyn_paths if p.suffix == ".c"]

@@ -21,8 +21,6 @@ import numpy as np
 from common import print_table
 
 from fdo_pin.campaigns.check import TASKS, run_battery
-from fdo_pin.control.controllers import build_controller
-from fdo_pin.deploy.codegen import controller_prefix
 from fdo_pin.experiment import run
 from fdo_pin.model.catalog import CATALOG
 from fdo_pin.model.robot import load_robot
@@ -38,10 +36,9 @@ def main(names: list[str]) -> None:
     cells, battery = [], []
     for name in names:
         robot = load_robot(name)
-        built = {c: build_controller(robot, c, function_name=controller_prefix(robot, c)) for c in ("fdo-ntsmc", "ntsmc")}
 
-        def runner(robot, controller, scenario):
-            return run(robot, controller, scenario, plant="native", controller=built[controller])
+        def runner(robot, controller, scenario):  # each controller built once per robot (fdo_pin.sim.runspec)
+            return run(robot, controller, scenario, plant="native")
 
         for scenario_name in SCENARIOS:
             scenario = make_scenario(robot, scenario_name)

@@ -22,7 +22,8 @@ from common import print_table
 
 from fdo_pin.campaigns.cluster import dask_client
 from fdo_pin.campaigns.sweep import sweep
-from fdo_pin.campaigns.work import RobotSource, RunSpec, prepared, run_row
+from fdo_pin.campaigns.work import RunFamily, run_row
+from fdo_pin.sim.runspec import RobotSource, RunSpec
 
 BIG_SWEEP = 10_000
 
@@ -37,8 +38,7 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     for plant, runs in (("native", args.native_runs), ("pinocchio", args.pinocchio_runs)):
-        spec = RunSpec(RobotSource(args.robot), args.controller, plant=plant, backend="compiled")
-        prepared(spec.robot, spec.controller, spec.rule_base, spec.plant, spec.backend)
+        spec = RunFamily(RunSpec(RobotSource(args.robot), args.controller, plant=plant, backend="compiled"))
         run_row(spec, 0)  # warm: this process builds and loads everything once
         started = time.perf_counter()
         for seed in range(runs):

@@ -59,10 +59,11 @@ DRIVE = Hardware(latency_s=2e-3, velocity="difference", encoder_bits=16, source=
 
 
 def _spec(robot, **changes) -> RunSpec:
-    """FDO-NTSMC on ``robot`` (the paper's arm), with a [controller] table, a narrowed operating range and a late drive."""
+    """FDO-NTSMC on ``robot`` (the paper's arm), with a [controller] table, a narrowed operating
+    range and a late drive."""
     where = operating_range(load_robot("paper_2dof"), {"velocity_max": 1.5}, "range.toml")
-    fields = {"robot": robot, "controller": "fdo-ntsmc", "overrides": {"fdo-ntsmc": {"k": 30.0}}, "source": "gains.toml",
-              "where": where, "hardware": DRIVE, "plant": "pinocchio", "backend": "casadi"}
+    fields = {"robot": robot, "controller": "fdo-ntsmc", "overrides": {"fdo-ntsmc": {"k": 30.0}},
+              "source": "gains.toml", "where": where, "hardware": DRIVE, "plant": "pinocchio", "backend": "casadi"}
     return RunSpec(**{**fields, **changes})
 
 

@@ -123,7 +123,8 @@ class RunSpec:
             raise FdoPinError("where", f"must be an OperatingRange (see operating_range), got "
                                        f"{type(self.where).__name__}")
         if not isinstance(self.hardware, Hardware):
-            raise FdoPinError("hardware", f"must be a Hardware (see parse_hardware), got {type(self.hardware).__name__}")
+            raise FdoPinError("hardware", f"must be a Hardware (see parse_hardware), got "
+                                          f"{type(self.hardware).__name__}")
         if self.plant not in PLANTS:
             raise FdoPinError(self.plant, f"unknown plant; choose from {', '.join(PLANTS)}")
         check_backend(self.backend)
