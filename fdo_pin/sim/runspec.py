@@ -176,15 +176,15 @@ def resolve_run(spec: RunSpec, control_period: float, controller: Controller | N
     """
     robot = loaded_robot(spec.robot)
     if controller is None:
-        delay = command_delay(robot, control_period, spec.hardware)
-        controller = _controller(robot, spec.controller, spec.rule_base, delay)
-        if values is None:
-            values = _designed(spec, robot, controller, control_period)
+        controller = _controller(robot, spec.controller, spec.rule_base,
+                                 command_delay(robot, control_period, spec.hardware))
     elif require_controller_for(robot, controller).name != spec.controller:
         raise FdoPinError("controller", f"is {controller.name}, not {spec.controller}")
+    else:  # not one built here: its gains are its own
+        values = values if values is not None else gains.controller_values(
+            robot, controller, control_period, spec.overrides, spec.source, spec.where, spec.hardware)
     if values is None:
-        values = gains.controller_values(robot, controller, control_period, spec.overrides, spec.source, spec.where,
-                                         spec.hardware)
+        values = _designed(spec, robot, controller, control_period)
     else:
         require_values_for(robot, controller, values, control_period)
     return ResolvedRun(spec, robot, controller, dict(values), control_period)
