@@ -477,12 +477,13 @@ def _modes(robot: Robot, configurations: np.ndarray, drive: DriveInputs | None) 
 
 
 def explicit_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,
-                      drive: DriveInputs | None = None) -> int:
+                      drive: DriveInputs | None = None, modes: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """RK4 substeps per period with friction explicit: ``|λ| h ≤ 0.25`` for ``λ = (η_v + μ_c/v_s)(M⁻¹)_ii``
     at the worst of ``configurations`` (a light wrist gets lighter as the arm moves), ``1/B`` in
     place of ``(M⁻¹)_ii`` on a flexible joint's rotor, and for the spring modes of ``drive``
-    (:func:`_modes`; RK4 takes ``(ωh)⁶/72`` of a resolved oscillation's energy per step: 3e-6 at 0.25)."""
-    inverse_mass, spring = _modes(robot, configurations, drive)
+    (:func:`_modes`; RK4 takes ``(ωh)⁶/72`` of a resolved oscillation's energy per step: 3e-6 at 0.25).
+    ``modes``: :func:`_modes` of these arguments, where the caller has them already."""
+    inverse_mass, spring = modes or _modes(robot, configurations, drive)
     rate = float(np.max(spring))
     if friction is not None:
         rate = max(rate, float(np.max(friction.stiffness() * inverse_mass)))
@@ -490,7 +491,7 @@ def explicit_substeps(robot: Robot, friction: Friction | None, configurations: n
 
 
 def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,
-                  drive: DriveInputs | None = None) -> int:
+                  drive: DriveInputs | None = None, modes: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """Substeps per period with implicit friction, from the friction modes that stay stiff and the
     spring modes of ``drive``.
 
@@ -509,8 +510,9 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     slaved): ``rate · h ≤ 0.1`` (:data:`SPRING_IMEX_TARGET`, :func:`_modes`). ARS(2,2,2)'s explicit
     part is second order and grows an undamped oscillation by ``(ωh)⁴/8`` per step, 0.08 % per
     spring period at 0.1; the rotor's friction and the joint damping D take more than that out.
+    ``modes``: :func:`_modes` of these arguments, where the caller has them already.
     """
-    inverse_mass, spring = _modes(robot, configurations, drive)
+    inverse_mass, spring = modes or _modes(robot, configurations, drive)
     count = max(1, math.ceil(float(np.max(spring)) * dt / SPRING_IMEX_TARGET))
     if friction is None:
         return count
@@ -530,8 +532,9 @@ def integration(robot: Robot, friction: Friction | None, configurations: np.ndar
     ``scheme`` raises :class:`fdo_pin.errors.FdoPinError`."""
     if scheme not in FRICTION_SCHEMES:
         raise FdoPinError("friction_scheme", f"{scheme!r} is not one of {', '.join(FRICTION_SCHEMES)}")
+    modes = _modes(robot, configurations, drive) if scheme == "auto" or not substeps else None  # once: M⁻¹ per q
     if scheme == "auto":
-        explicit = explicit_substeps(robot, friction, configurations, dt, drive)
-        scheme = "explicit" if explicit <= imex_substeps(robot, friction, configurations, dt, drive) else "imex"
+        explicit = explicit_substeps(robot, friction, configurations, dt, drive, modes)
+        scheme = "explicit" if explicit <= imex_substeps(robot, friction, configurations, dt, drive, modes) else "imex"
     automatic = imex_substeps if scheme == "imex" else explicit_substeps
-    return scheme, substeps or automatic(robot, friction, configurations, dt, drive)
+    return scheme, substeps or automatic(robot, friction, configurations, dt, drive, modes)
