@@ -43,7 +43,7 @@ from ..model.robot import Robot, load_robot, require_robot
 from ..model.sidecar import sidecar_path_for
 from .simulate import PLANTS, StepFunction
 
-CACHED_DESIGNS = 64  # gain sets a process keeps (a sweep needs one per controller, period and drive)
+KEPT = 64  # gain sets, and steps, a process keeps (a sweep needs one per controller, period and drive)
 
 
 @dataclass(frozen=True)
@@ -175,18 +175,19 @@ def resolve_run(spec: RunSpec, control_period: float, controller: Controller | N
     controller of one (robot, name, rule base, delay) once, for every later call.
     """
     robot = loaded_robot(spec.robot)
-    if controller is None:
+    built = controller is None
+    if built:
         controller = _controller(robot, spec.controller, spec.rule_base,
                                  command_delay(robot, control_period, spec.hardware))
     elif require_controller_for(robot, controller).name != spec.controller:
         raise FdoPinError("controller", f"is {controller.name}, not {spec.controller}")
-    else:  # not one built here: its gains are its own
-        values = values if values is not None else gains.controller_values(
-            robot, controller, control_period, spec.overrides, spec.source, spec.where, spec.hardware)
-    if values is None:
-        values = _designed(spec, robot, controller, control_period)
-    else:
+    if values is not None:
         require_values_for(robot, controller, values, control_period)
+    elif built:
+        values = _designed(spec, robot, controller, control_period)
+    else:  # a caller's controller: its gains are designed for it, not kept
+        values = gains.controller_values(robot, controller, control_period, spec.overrides, spec.source, spec.where,
+                                         spec.hardware)
     return ResolvedRun(spec, robot, controller, dict(values), control_period)
 
 
@@ -208,7 +209,7 @@ _STEPS: dict[tuple[int, str], tuple] = {}  # (id(controller), backend) -> (contr
 def _step(robot: Robot, controller: Controller, backend: str) -> tuple[StepFunction | None, str, str | None]:
     key = (id(controller), backend)
     if key not in _STEPS or _STEPS[key][0] is not controller:
-        if len(_STEPS) >= CACHED_DESIGNS:
+        if len(_STEPS) >= KEPT:
             _STEPS.clear()
         _STEPS[key] = (controller, *step_for_backend(robot, controller, backend))
     return _STEPS[key][1:]
@@ -228,7 +229,7 @@ def _designed(spec: RunSpec, robot: Robot, controller: Controller, control_perio
     if values is None:
         values = gains.controller_values(robot, controller, control_period, spec.overrides, spec.source, spec.where,
                                          spec.hardware)
-        if len(_DESIGNS) >= CACHED_DESIGNS:
+        if len(_DESIGNS) >= KEPT:
             _DESIGNS.clear()
         _DESIGNS[key] = values
     return values
