@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -230,3 +231,58 @@ def test_every_law_gets_the_same_bandwidth_on_the_same_drive():
     inertia = design_point(robot, 1e-3, hardware=hardware).inertia_scale
     assert np.allclose(values["pd"]["kp"], inertia * omega**2, rtol=1e-12, atol=0)
     assert np.all(omega < 0.3 / 1e-3)
+
+
+def test_a_design_point_on_a_drive_carries_its_table_observer_period_and_command_delay():
+    """The drive's keys as given, h_o = T_o/2 and d = round((T_o − h/2)/h) by hand (the drive of
+    test_the_drive_lag_adds_each_part_by_hand), and no warning on a drive without an encoder bound."""
+    robot, h = load_robot(PAPER_URDF), 1e-3
+    hardware = Hardware(latency_s=1.5e-3, feedback_period_s=2e-3, velocity="difference", encoder_bits=12,
+                        velocity_filter_hz=100.0, actuator_bandwidth_hz=250.0)
+    design = design_point(robot, h, hardware=hardware)
+    assert design.drive == {"latency_s": 1.5e-3, "feedback_period_s": 2e-3, "encoder_bits": 12, "velocity": "difference",
+                            "velocity_filter_hz": 100.0, "actuator_bandwidth_hz": 250.0}
+    effect = 3.5e-3 + 1 / (200 * math.pi) + 1 / (500 * math.pi)
+    assert design.observer_period == pytest.approx(effect / 2, rel=1e-14) and design.command_delay == 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no count to divide by: the count bound is absent, not a division by zero
+        late = design_point(robot, h, hardware=Hardware(latency_s=2e-3))
+    assert late.drive == {"latency_s": 2e-3} and late.command_delay == round((2.5e-3 - h / 2) / h) == 2
+    assert late.observer_period == 2.5e-3 / 2
+
+
+def test_the_bandwidth_uses_the_phase_budget_to_the_last_bit_and_goes_below_1_rad_s():
+    """ω_c is the largest double whose crossover phase ω_x (h/2 + L) stays within φ₀ − 45°: on the
+    boundary exactly, one ulp above it beyond; a second of latency gives the closed form's 0.27 rad/s."""
+    with pytest.warns(FdoPinWarning):
+        robot = load_robot("double_pendulum")  # no effort limit: the phase alone bounds ω_c
+    h, budget = 1e-3, PHASE_MARGIN_IDEAL_RAD - math.radians(PHASE_MARGIN_DEG)
+    for latency in (2e-3, 1.25e-3):
+        omega = design_point(robot, h, hardware=Hardware(latency_s=latency)).bandwidth
+        phase = CROSSOVER_PER_BANDWIDTH * omega * (h / 2 + latency)
+        above = CROSSOVER_PER_BANDWIDTH * np.nextafter(omega, np.inf) * (h / 2 + latency)
+        assert np.all(phase == budget) and np.all(above > budget)
+    slow = design_point(robot, h, hardware=Hardware(latency_s=1.0)).bandwidth
+    assert slow == pytest.approx([budget / (CROSSOVER_PER_BANDWIDTH * (h / 2 + 1.0))] * 2, rel=1e-12)
+    assert np.all(slow < 0.3)
+
+
+def test_a_fine_encoder_still_bounds_the_bandwidth_below_1_rad_s_of_count():
+    """14 bits differenced over 1 ms: a count of 2π/2¹⁴/1 ms = 0.38 rad/s, and ω_c = 2.5 % τ_max / (2 M0_ii · count)
+    (0.4-0.6 rad/s on the paper arm, below its phase and torque bounds)."""
+    robot = load_robot(PAPER_URDF)
+    design = design_point(robot, 1e-3, hardware=Hardware(encoder_bits=14, velocity="difference"))
+    count = 2 * math.pi / 2**14 / 1e-3
+    assert count < 1
+    assert design.bandwidth == pytest.approx(0.025 * 100.0 / (2 * design.inertia_scale * count), rel=1e-12)
+
+
+def test_the_ideal_drive_is_bounded_by_0_3_over_h_to_the_bit_at_10_khz_and_1024_hz():
+    """0.3/h itself, not the double below it that a bisection capped there ends on (0.3/10⁻⁴ has an odd
+    last bit); the ideal drive's observer period is h and it delays no command."""
+    with pytest.warns(FdoPinWarning):
+        robot = load_robot("double_pendulum")  # no effort limit: the sample-rate bound alone
+    for h in (1e-4, 1 / 1024):
+        design = design_point(robot, h)
+        assert np.array_equal(design.bandwidth, [0.3 / h] * 2)
+        assert design.observer_period == h and design.command_delay == 0 and design.drive == {}

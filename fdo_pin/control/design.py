@@ -182,13 +182,12 @@ def drive_lag(robot: Robot, control_period: float, hardware: Hardware, inertia: 
     current_rad_s = 2 * math.pi * hardware.actuator_bandwidth_hz if hardware.actuator_bandwidth_hz > 0 else math.inf
     count = hardware.encoder_counts(robot.joint_kinds)
     if difference:  # one count over the refresh period, through the filter's first-sample gain
-        gain = 1 - math.exp(-filter_rad_s * every * h) if math.isfinite(filter_rad_s) else 1.0
+        gain = 1 - math.exp(-filter_rad_s * every * h)  # 1 without a filter (ω_v = inf)
         count = count / (every * h) * gain
     else:
         count = np.zeros(n)
-    stiffness = np.broadcast_to(np.asarray(hardware.joint_stiffness, dtype=float), (n,))
-    rotor = np.broadcast_to(np.asarray(robot.armature if hardware.rotor_inertia is None else hardware.rotor_inertia,
-                                       dtype=float), (n,))
+    stiffness = np.broadcast_to(hardware.joint_stiffness, (n,))
+    rotor = np.broadcast_to(robot.armature if hardware.rotor_inertia is None else hardware.rotor_inertia, (n,))
     mode = np.where(np.isfinite(stiffness) & (rotor > 0), np.sqrt(stiffness / inertia), math.inf)
     return DriveLag(delay, filter_rad_s, current_rad_s, count, mode)
 
@@ -216,9 +215,8 @@ def bandwidth(robot: Robot, control_period: float, inertia: np.ndarray, lag: Dri
         middle = 0.5 * (low + high)
         low, high = (middle, high) if lag.phase(CROSSOVER_PER_BANDWIDTH * middle) <= budget else (low, middle)
     omega = np.minimum(omega, low)
-    with np.errstate(divide="ignore"):
-        count_bound = np.where(lag.count_rad_s > 0, COUNT_TORQUE_FRACTION * effort
-                               / (2 * inertia * np.where(lag.count_rad_s > 0, lag.count_rad_s, 1)), math.inf)
+    with np.errstate(divide="ignore"):  # no count (0): no bound (inf), the effort limit being > 0
+        count_bound = COUNT_TORQUE_FRACTION * effort / (2 * inertia * lag.count_rad_s)
     return np.minimum(np.minimum(omega, count_bound), JOINT_MODE_FRACTION * lag.joint_mode_rad_s)
 
 
