@@ -521,3 +521,148 @@ def test_a_batch_designs_the_gains_once_and_its_rows_are_the_runs_alone(monkeypa
     figures = [*work.DRAWN_COLUMNS, *work.FIGURE_COLUMNS, "seed", "status"]
     assert [[row[key] for key in figures] for row in batch] == [[row[key] for key in figures] for row in alone]
     assert len({row["max_abs_error_after_1s"] for row in batch}) == 3  # three different runs
+
+
+class _Future:
+    """A finished task: its rows, or the error Dask gave it up with."""
+
+    def __init__(self, rows=None, error=None):
+        self.rows, self.error, self.released = rows, error, False
+
+    def cancelled(self):
+        return False
+
+    def result(self):
+        if self.error is not None:
+            raise self.error
+        return self.rows
+
+    def release(self):
+        self.released = True
+
+
+class _Client:
+    """A scheduler with ``workers`` workers that runs a task at once: a batch holding ``killer`` publishes
+    the rows before it (and a stray row of another call), then is given up; the others return their rows."""
+
+    status = "running"
+
+    def __init__(self, killer, workers=1):
+        self.killer, self.workers, self.submitted, self.futures, self.topics = killer, workers, [], [], {}
+
+    def scheduler_info(self):
+        return {"workers": {f"tcp://w{i}": {} for i in range(self.workers)}}
+
+    def subscribe_topic(self, topic, handler):
+        self.topics[topic] = handler
+
+    def unsubscribe_topic(self, topic):
+        del self.topics[topic]
+
+    def submit(self, function, spec, seeds, indexes, topic, token, pure=True):
+        assert function.__name__ == "run_batch" and not pure and len(seeds) == len(indexes)
+        self.submitted.append(list(indexes))
+        rows = [{"seed": seed, "status": "ok", "index": index} for index, seed in zip(indexes, seeds)]
+        if self.killer in seeds:
+            for row in rows[:seeds.index(self.killer)]:
+                self.topics[topic]((0.0, [token, row["index"], row]))
+            self.topics[topic]((0.0, ["an earlier call", indexes[-1], {"seed": -1}]))
+            future = _Future(error=RuntimeError("worker died"))
+        else:
+            future = _Future(rows)
+        self.futures.append(future)
+        return future
+
+    def cancel(self, futures, force=False):
+        raise AssertionError("nothing to cancel")
+
+
+def test_a_lost_batch_is_split_into_the_runs_not_yet_handed_and_a_lost_run_is_a_failed_row(monkeypatch):
+    """6 runs on one worker go in batches of ceil(6/4) = 2; the batch of seeds 12 and 13 publishes 12's
+    row, then dies with 13: only 13 is sent again, alone, and dies again: its row is failed with the
+    loss; every row is handed over once, none of another call's."""
+    import distributed
+
+    from fdo_pin.campaigns.cluster import ROWS_TOPIC, run_rows
+
+    monkeypatch.setattr(distributed, "wait", lambda pending, timeout, return_when: (set(pending), set()))
+    spec = RunSpec(PAPER_SOURCE, "pd")
+    client, handed = _Client(killer=13), []
+    stopped = run_rows(client, [(spec, seed) for seed in range(10, 16)], lambda index, row: handed.append((index, row)),
+                       "test")
+    assert stopped is None and client.topics == {}  # finished, and unsubscribed from ROWS_TOPIC
+    assert client.submitted == [[0, 1], [2, 3], [4, 5], [3]]
+    assert sorted(index for index, _ in handed) == [0, 1, 2, 3, 4, 5]
+    rows = dict(handed)
+    assert [rows[index]["seed"] for index in range(6)] == list(range(10, 16))
+    assert rows[3]["status"] == "failed" and rows[3]["message"] == "task lost: RuntimeError: worker died"
+    assert [row["status"] for index, row in sorted(rows.items()) if index != 3] == ["ok"] * 5
+    assert all(future.released for future in client.futures)
+    assert ROWS_TOPIC == "fdo-pin-rows"
+
+
+def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_in_order(monkeypatch):
+    """On a worker, run_batch publishes ``[token, index, row]`` on the topic as each run ends; a row
+    msgpack cannot carry (TypeError) comes with the result only; off a worker, or without a topic,
+    nothing is published."""
+    import fdo_pin.campaigns.work as work
+
+    published = []
+
+    class Worker:
+        def log_event(self, topic, message):
+            if message[1] == 8:
+                raise TypeError("cannot serialize")
+            published.append((topic, message))
+
+    monkeypatch.setattr(work, "run_row", lambda spec, seed: {"seed": seed})
+    monkeypatch.setattr(work, "_current_worker", lambda: Worker())
+    spec = RunSpec(PAPER_SOURCE, "pd")
+    rows = work.run_batch(spec, [3, 1, 2], [7, 8, 9], "topic", "tok")
+    assert rows == [{"seed": 3}, {"seed": 1}, {"seed": 2}]
+    assert published == [("topic", ["tok", 7, {"seed": 3}]), ("topic", ["tok", 9, {"seed": 2}])]
+    assert all(type(message[1]) is int for _, message in published)
+    published.clear()
+    assert work.run_batch(spec, [5], [0], None) == [{"seed": 5}] and published == []
+    monkeypatch.setattr(work, "_current_worker", lambda: None)
+    assert work.run_batch(spec, [5], [0], "topic") == [{"seed": 5}] and published == []
+
+
+def test_the_design_cache_keys_on_the_spec_the_period_and_the_drive_holds_64_and_hands_out_copies(monkeypatch):
+    """One design per (spec, period, drive): the same three share it, another period, drive or spec
+    gets its own; a caller changing its copy leaves the cached one; at 64 designs the cache starts
+    afresh (the 65th is then alone)."""
+    from types import SimpleNamespace
+
+    import fdo_pin.campaigns.work as work
+    import fdo_pin.control.gains as gains
+    from fdo_pin.model.hardware import Hardware
+
+    designs = []
+
+    def design(robot, controller, dt, overrides, source, where, hardware):
+        designs.append((dt, hardware))
+        return {"k": np.array([dt])}
+
+    monkeypatch.setattr(gains, "controller_values", design)
+    monkeypatch.setattr(work, "_DESIGNS", {})
+    robot = load_robot("paper_2dof")
+    spec, late = RunSpec(PAPER_SOURCE, "pd"), Hardware(latency_s=1e-3)
+
+    def designed(spec, dt, hardware=Hardware()):
+        return work._designed(spec, robot, None, SimpleNamespace(dt=dt, hardware=hardware))
+
+    first = designed(spec, 1e-3)
+    first["k"] = "changed"
+    assert designed(spec, 1e-3) == {"k": np.array([1e-3])} and len(designs) == 1
+    designed(spec, 2e-3), designed(spec, 1e-3, late), designed(RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 1.0}), 1e-3)
+    assert designs == [(1e-3, Hardware()), (2e-3, Hardware()), (1e-3, late), (1e-3, Hardware())]
+    for index in range(60):
+        designed(spec, 1.0 + index)
+    assert len(work._DESIGNS) == 64 and len(designs) == 64
+    designed(spec, 1e-3)  # still cached
+    assert len(designs) == 64
+    designed(spec, 100.0)  # the 65th design: the cache starts afresh with it alone
+    assert list(work._DESIGNS.values()) == [{"k": np.array([100.0])}]
+    designed(spec, 1e-3)
+    assert len(designs) == 66
