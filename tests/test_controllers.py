@@ -851,3 +851,53 @@ def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ag
         assert np.array_equal(state_next[2:], np.concatenate([tau, (sent[-1] if sent else np.zeros(2))]))
         sent.append(tau)
         state = state_next
+
+
+def test_priority_saturation_on_its_boundaries_by_hand():
+    """M = [[2, 1], [1, 2]] unless diagonal. A feedforward exactly at its limit binds λ* to 0 (τ_2 = 3.5 from
+    a*_2 = 7/3 with τ_1 = 10); a correction of exactly 1 binds too (λ* = 0.5, τ_2 = 0.25 − 0.4); λ* stops at 1
+    where the one joint over is over by its feedforward alone (τ_1 = 12 − 1.5, clipped, not 12 − 2·1.5); a joint
+    the whole correction takes exactly to its limit is not over (τ_2 = 5 − 5λ at λ = 1, not λ* · 10)."""
+    from fdo_pin.control.controllers.base import priority_saturation
+
+    ff, fb, limit, mass = ca.SX.sym("ff", 2), ca.SX.sym("fb", 2), ca.SX.sym("limit", 2), ca.SX.sym("M", 2, 2)
+    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
+    coupled, diagonal = np.array([[2.0, 1.0], [1.0, 2.0]]), np.eye(2)
+    cases = [
+        (coupled, [10.0, 0.0], [1.0, 4.0], [10.0, 10.0], [10.0, 3.5]),
+        (coupled, [0.0, 0.0], [1.0, 0.1], [0.5, 10.0], [0.5, -0.15]),
+        (diagonal, [12.0, 0.0], [-1.5, 1.0], [10.0, 10.0], [10.0, 1.0]),
+        (coupled, [0.0, 0.0], [30.0, 10.0], [10.0, 10.0], [10.0, 0.0]),
+    ]
+    for mass_matrix, feedforward, feedback, limits, expected in cases:
+        tau = np.asarray(function(feedforward, feedback, limits, mass_matrix)).ravel()
+        assert np.allclose(tau, expected, rtol=1e-12, atol=1e-12), (feedforward, feedback, tau)
+        assert np.allclose(tau, priority_by_hand(*map(np.asarray, (feedforward, feedback, limits)), mass_matrix),
+                           rtol=1e-12, atol=1e-12)
+
+
+def test_priority_saturation_hands_its_solver_spd_matrices_only():
+    """The solves go through ``spd_solve`` on SPD matrices (M0 and ``P_S M0 P_S + P_U``): a Cholesky
+    solve, NaN on any other matrix, gives the torques of numpy's blocks on random coupled arms."""
+    from fdo_pin.control.controllers.base import priority_saturation
+
+    def cholesky_solve(matrix, rhs):
+        upper = ca.chol(matrix)  # matrix = Rᵀ R; a negative pivot is a NaN
+        return ca.solve(upper, ca.solve(upper.T, rhs))
+
+    n = 4
+    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
+    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass, cholesky_solve)])
+    rng = np.random.default_rng(5)
+    partial = 0
+    for _ in range(40):
+        root = rng.normal(size=(n, n))
+        mass_matrix = root @ root.T + 0.1 * np.eye(n)
+        lim = rng.uniform(1.0, 100.0, n)
+        feedforward = rng.uniform(-0.9, 0.9, n) * lim
+        feedback = rng.normal(0.0, 1.0, n) * lim * rng.choice([0.1, 1.0, 20.0], n)
+        tau = np.asarray(function(feedforward, feedback, lim, mass_matrix)).ravel()
+        assert np.allclose(tau, priority_by_hand(feedforward, feedback, lim, mass_matrix), rtol=1e-9, atol=1e-9 * lim)
+        over = np.abs(feedforward + feedback) > lim
+        partial += bool(0 < over.sum() < n)
+    assert partial > 10
