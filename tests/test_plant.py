@@ -173,3 +173,70 @@ def test_the_substep_rules_resolve_a_flexible_joints_spring_mode(write_urdf):
     assert imex_substeps(robot, friction, q, dt, drive) == 2
     rigid = explicit_substeps(robot, friction, q, dt)  # the same friction on the 0.01 kg·m² link instead
     assert rigid == math.ceil(106.0 / 0.01 * dt / 0.25)
+
+
+def test_the_friction_potential_by_hand():
+    """Φ(x) = ½(x − v)ᵀM(x − v) + h Σ(½η x² + μ v_s log cosh(x/v_s)), log cosh by math.cosh where it is
+    finite and |y| − log 2 where cosh overflows (e^{−2|y|} = 0 there)."""
+    from fdo_pin.sim.plant import friction_potential
+
+    mass_matrix, v, h = np.array([[2.0, 0.5], [0.5, 1.0]]), np.array([1.0, -2.0]), 1e-3
+    friction = Friction(np.array([0.5, 0.2]), np.array([2.0, 1.0]), 0.01)
+    for x, log_cosh in ((np.array([0.3, -0.004]), [math.log(math.cosh(30.0)), math.log(math.cosh(-0.4))]),
+                        (np.array([-100.0, 0.0]), [1e4 - math.log(2.0), 0.0])):
+        e = x - v
+        by_hand = 0.5 * (2.0 * e[0] ** 2 + 2 * 0.5 * e[0] * e[1] + 1.0 * e[1] ** 2) + h * (
+            0.5 * 0.5 * x[0] ** 2 + 0.5 * 0.2 * x[1] ** 2 + 2.0 * 0.01 * log_cosh[0] + 1.0 * 0.01 * log_cosh[1])
+        assert friction_potential(mass_matrix, v, x, h, friction) == pytest.approx(by_hand, rel=1e-14)
+
+
+def test_the_majorized_step_minimises_the_majorizer_and_stretches_it_six_times_at_most():
+    """From x, weights w_i = η_i + μ_i tanh(x_i/v_s)/x_i (η_i + μ_i/v_s at a stuck joint, x_i = 0), the
+    majorizer's minimiser m = (M + h diag(w))⁻¹ M v by hand; then x + 2^k (m − x) while Φ falls. One joint
+    nearly stuck (x = 10⁻⁶, v = 1, v_s = 10⁻⁵): m = 1/(1 + h w) ≈ 0.0099 and Φ ≈ ½(1 − t)² + h|t| falls
+    past t = 64 m, so the step stops at the 6th stretch. At v = x = 0 nothing lowers Φ: (x, False)."""
+    from fdo_pin.sim.plant import _majorized_step, friction_potential
+
+    h = 1e-3
+    one = Friction(np.zeros(1), np.ones(1), 1e-5)
+    x, v = np.array([1e-6]), np.array([1.0])
+    weight = 1.0 / 1e-5 * math.tanh(0.1) / 0.1
+    minimiser = 1.0 / (1.0 + h * weight)
+    point, lowered = _majorized_step(np.eye(1), v, x, h, one)
+    assert lowered and point[0] == pytest.approx(1e-6 + 64 * (minimiser - 1e-6), rel=1e-13)
+    beyond = 1e-6 + 128 * (minimiser - 1e-6)  # Φ still falls there: the stretch is capped, not stopped
+    assert friction_potential(np.eye(1), v, np.array([beyond]), h, one) < friction_potential(np.eye(1), v, point, h, one)
+
+    mass_matrix, v = np.array([[2.0, 0.5], [0.5, 1.0]]), np.array([0.3, 0.8])
+    friction = Friction(np.array([0.5, 0.2]), np.array([2.0, 1.0]), 0.01)
+    x = np.array([0.0, 0.5])  # joint 1 stuck, joint 2 slipping: tanh(50)/0.5
+    weights = np.array([0.5 + 2.0 / 0.01, 0.2 + 1.0 * math.tanh(50.0) / 0.5])
+    minimiser = np.linalg.solve(mass_matrix + h * np.diag(weights), mass_matrix @ v)
+    point, lowered = _majorized_step(mass_matrix, v, x, h, friction)
+    stretch = (point - x) / (minimiser - x)
+    assert lowered and np.allclose(stretch, stretch[0], rtol=1e-12) and stretch[0] in (1, 2, 4, 8, 16, 32, 64)
+    assert friction_potential(mass_matrix, v, point, h, friction) <= friction_potential(mass_matrix, v, minimiser, h,
+                                                                                         friction)
+    still, lowered = _majorized_step(mass_matrix, np.zeros(2), np.zeros(2), h, friction)
+    assert not lowered and np.array_equal(still, np.zeros(2))
+
+
+def test_the_stick_slip_start_is_the_solution_on_a_diagonal_mass_matrix_one_newton_step_even_at_2e6_rad_s(
+        monkeypatch):
+    """Joints slipping far beyond v_s (tanh = 1 in floating point) on a diagonal M: the start
+    x_i = sgn(v_i)(|v_i| − hμ_i/M_ii)/(1 + hη_i/M_ii) solves M(x − v) + h(ηx + μ sgn x) = 0, so one
+    Newton step, below the tolerance 10⁻⁸ · max(1, ‖v‖∞) (2·10⁻² rad/s here: the rounding of a
+    2·10⁶ rad/s joint is far above 10⁻⁸), ends the solve."""
+    solves = []
+    solve = np.linalg.solve
+    monkeypatch.setattr(np.linalg, "solve", lambda a, b: solves.append(1) or solve(a, b))
+    mass_matrix, v, h = np.diag([1.0, 2.0]), np.array([0.6, -2e6]), 1e-3
+    friction = Friction(np.array([10.0, 4.0]), np.array([100.0, 50.0]), 1e-3)
+    x = implicit_friction(mass_matrix, v, h, friction)
+    assert len(solves) == 1
+    assert x == pytest.approx([(0.6 - 0.1) / 1.01, -(2e6 - 0.025) / 1.002], rel=1e-15)
+
+
+def test_implicit_friction_says_why_it_gives_up_on_a_non_finite_mass_matrix():
+    with pytest.raises(FrictionSolveFailed, match="^implicit friction step did not converge$"):
+        implicit_friction(np.array([[np.nan]]), np.array([1.0]), 1e-3, Friction(np.array([0.5]), np.array([2.0])))
