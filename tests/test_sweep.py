@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -526,11 +527,11 @@ def test_a_batch_designs_the_gains_once_and_its_rows_are_the_runs_alone(monkeypa
 class _Future:
     """A finished task: its rows, or the error Dask gave it up with."""
 
-    def __init__(self, rows=None, error=None):
-        self.rows, self.error, self.released = rows, error, False
+    def __init__(self, rows=None, error=None, cancelled=False):
+        self.rows, self.error, self.was_cancelled, self.released = rows, error, cancelled, False
 
     def cancelled(self):
-        return False
+        return self.was_cancelled
 
     def result(self):
         if self.error is not None:
@@ -543,12 +544,14 @@ class _Future:
 
 class _Client:
     """A scheduler with ``workers`` workers that runs a task at once: a batch holding ``killer`` publishes
-    the rows before it (and a stray row of another call), then is given up; the others return their rows."""
+    the rows before it (and a row of the previous call, under its token), then is given up; the others
+    return their rows. ``wait`` hands back the oldest pending task, after the errors of ``waits``."""
 
     status = "running"
 
-    def __init__(self, killer, workers=1):
-        self.killer, self.workers, self.submitted, self.futures, self.topics = killer, workers, [], [], {}
+    def __init__(self, killer=None, workers=1, waits=()):
+        self.killer, self.workers, self.waits = killer, workers, list(waits)
+        self.submitted, self.specs, self.tokens, self.futures, self.topics, self.cancelled = [], [], [], [], {}, []
 
     def scheduler_info(self):
         return {"workers": {f"tcp://w{i}": {} for i in range(self.workers)}}
@@ -558,47 +561,140 @@ class _Client:
 
     def unsubscribe_topic(self, topic):
         del self.topics[topic]
+        raise OSError("the scheduler went")  # said by nobody: the rows are in
 
     def submit(self, function, spec, seeds, indexes, topic, token, pure=True):
-        assert function.__name__ == "run_batch" and not pure and len(seeds) == len(indexes)
+        assert function.__name__ == "run_batch" and not pure and len(seeds) == len(indexes) < 50
         self.submitted.append(list(indexes))
+        self.specs.append(spec)
+        if token not in self.tokens:
+            self.tokens.append(token)
         rows = [{"seed": seed, "status": "ok", "index": index} for index, seed in zip(indexes, seeds)]
         if self.killer in seeds:
             for row in rows[:seeds.index(self.killer)]:
                 self.topics[topic]((0.0, [token, row["index"], row]))
-            self.topics[topic]((0.0, ["an earlier call", indexes[-1], {"seed": -1}]))
+            earlier = self.tokens[-2] if len(self.tokens) > 1 else "an earlier call"
+            self.topics[topic]((0.0, [earlier, indexes[-1], {"seed": -1}]))
             future = _Future(error=RuntimeError("worker died"))
         else:
             future = _Future(rows)
         self.futures.append(future)
         return future
 
+    def wait(self, pending, timeout, return_when):
+        from fdo_pin.campaigns.cluster import POLL_S
+
+        assert timeout == POLL_S and return_when == "FIRST_COMPLETED"
+        if self.waits:
+            raise self.waits.pop(0)
+        oldest = min(pending, key=self.futures.index)
+        return {oldest}, set(pending) - {oldest}
+
     def cancel(self, futures, force=False):
-        raise AssertionError("nothing to cancel")
+        self.cancelled.append((list(futures), force))
 
 
 def test_a_lost_batch_is_split_into_the_runs_not_yet_handed_and_a_lost_run_is_a_failed_row(monkeypatch):
     """6 runs on one worker go in batches of ceil(6/4) = 2; the batch of seeds 12 and 13 publishes 12's
     row, then dies with 13: only 13 is sent again, alone, and dies again: its row is failed with the
-    loss; every row is handed over once, none of another call's."""
+    loss, while the batch after it still comes back; every row is handed over once, none of another
+    call's (run twice: the second call ignores the first's row)."""
     import distributed
 
-    from fdo_pin.campaigns.cluster import ROWS_TOPIC, run_rows
+    from fdo_pin.campaigns.cluster import run_rows
 
-    monkeypatch.setattr(distributed, "wait", lambda pending, timeout, return_when: (set(pending), set()))
     spec = RunSpec(PAPER_SOURCE, "pd")
-    client, handed = _Client(killer=13), []
-    stopped = run_rows(client, [(spec, seed) for seed in range(10, 16)], lambda index, row: handed.append((index, row)),
-                       "test")
-    assert stopped is None and client.topics == {}  # finished, and unsubscribed from ROWS_TOPIC
-    assert client.submitted == [[0, 1], [2, 3], [4, 5], [3]]
-    assert sorted(index for index, _ in handed) == [0, 1, 2, 3, 4, 5]
-    rows = dict(handed)
-    assert [rows[index]["seed"] for index in range(6)] == list(range(10, 16))
-    assert rows[3]["status"] == "failed" and rows[3]["message"] == "task lost: RuntimeError: worker died"
-    assert [row["status"] for index, row in sorted(rows.items()) if index != 3] == ["ok"] * 5
-    assert all(future.released for future in client.futures)
-    assert ROWS_TOPIC == "fdo-pin-rows"
+    client = _Client(killer=13, waits=[TimeoutError()])  # a first poll with nothing done
+    monkeypatch.setattr(distributed, "wait", client.wait)
+    for call in range(2):
+        handed = []
+        stopped = run_rows(client, [(spec, seed) for seed in range(10, 16)],
+                           lambda index, row: handed.append((index, row)), "test")
+        assert stopped is None and client.topics == {} and client.cancelled == []
+        assert client.submitted == [[0, 1], [2, 3], [4, 5], [3]] * (call + 1)
+        assert sorted(index for index, _ in handed) == [0, 1, 2, 3, 4, 5]
+        rows = dict(handed)
+        assert [rows[index]["seed"] for index in range(6)] == list(range(10, 16))
+        assert rows[3]["status"] == "failed" and rows[3]["message"] == "task lost: RuntimeError: worker died"
+        assert [row["status"] for index, row in sorted(rows.items()) if index != 3] == ["ok"] * 5
+    assert all(future.released for future in client.futures) and all(sent is spec for sent in client.specs)
+    assert len(client.tokens) == 2
+
+
+def test_run_rows_draws_its_progress_on_a_terminal_only_and_clears_it(monkeypatch, capsys):
+    import io
+
+    import distributed
+    from tqdm import tqdm
+
+    from fdo_pin.campaigns.cluster import run_rows
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    spec, client = RunSpec(PAPER_SOURCE, "pd"), _Client()
+    monkeypatch.setattr(distributed, "wait", client.wait)
+    assert run_rows(client, [(spec, seed) for seed in range(3)], lambda index, row: None, "sweeping") is None
+    assert capsys.readouterr().err == ""  # not a terminal: no bar
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    monkeypatch.setattr(tqdm, "monitor_interval", 0)  # no monitor thread left behind (a fork of this process would inherit its lock)
+    assert run_rows(client, [(spec, seed) for seed in range(3)], lambda index, row: None, "sweeping") is None
+    drawn = terminal.getvalue()
+    assert "sweeping:" in drawn and "0/3" in drawn and "run/s" in drawn
+    *_, last, end = drawn.split("\r")
+    assert last.strip() == "" and end == ""  # the bar is wiped at the end, not left behind
+
+
+@pytest.mark.parametrize("how", ["lost", "cancelled", "no worker", "ctrl-c", "submit"])
+def test_run_rows_stops_in_one_line_and_cancels_what_is_left(monkeypatch, how):
+    """A wait that raises (every future cancelled), a future the client cancelled itself, a cluster
+    without a worker for more than 30 s (the clock moves 10 s a poll), Ctrl-C, a scheduler gone while
+    submitting: one line, and what is pending is cancelled (forced)."""
+    import distributed
+
+    import fdo_pin.campaigns.cluster as cluster
+
+    spec = RunSpec(PAPER_SOURCE, "pd")
+    waits = {"lost": [RuntimeError("cancelled")], "ctrl-c": [KeyboardInterrupt()],
+             "no worker": [TimeoutError()] * 6}.get(how, [])
+    client = _Client(workers=0 if how == "no worker" else 2, waits=waits)
+    if how == "cancelled":
+        submit = client.submit
+        client.submit = lambda *args, **kwargs: (future := submit(*args, **kwargs), setattr(
+            future, "was_cancelled", len(client.futures) == 1))[0]
+    if how == "submit":
+        client.submit = lambda *args, **kwargs: (_ for _ in ()).throw(OSError("gone"))
+    clock = iter(range(0, 1000, 10))
+    monkeypatch.setattr(cluster, "time", SimpleNamespace(monotonic=lambda: float(next(clock))))  # its clock alone
+    monkeypatch.setattr(distributed, "wait", client.wait)
+    stopped = cluster.run_rows(client, [(spec, seed) for seed in range(16)], lambda index, row: None, "test")
+    expected = {"lost": cluster.LOST_SCHEDULER, "cancelled": cluster.LOST_SCHEDULER, "ctrl-c": cluster.INTERRUPTED,
+                "no worker": "the Dask cluster has had no worker for 30 s", "submit": f"{cluster.LOST_SCHEDULER} (OSError)"}
+    assert stopped == expected[how]
+    if how == "submit":
+        return
+    ((futures, force),) = client.cancelled
+    left = client.futures[1:] if how == "cancelled" else client.futures
+    assert force and sorted(map(id, futures)) == sorted(map(id, left)) and len(left) >= 1
+
+
+def test_rows_arriving_keep_a_campaign_going_while_the_scheduler_lists_no_worker(monkeypatch):
+    """Progress resets the no-worker clock: 8 batches over 80 s of a scheduler listing none, every poll
+    bringing a row, finish."""
+    import distributed
+
+    import fdo_pin.campaigns.cluster as cluster
+
+    spec, client = RunSpec(PAPER_SOURCE, "pd"), _Client(workers=0)
+    clock = iter(range(0, 1000, 10))
+    monkeypatch.setattr(cluster, "time", SimpleNamespace(monotonic=lambda: float(next(clock))))  # its clock alone
+    monkeypatch.setattr(distributed, "wait", client.wait)
+    handed = []
+    assert cluster.run_rows(client, [(spec, seed) for seed in range(8)], lambda index, row: handed.append(index),
+                            "test") is None
+    assert sorted(handed) == list(range(8)) and client.cancelled == []
 
 
 def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_in_order(monkeypatch):
@@ -623,6 +719,8 @@ def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_i
     assert published == [("topic", ["tok", 7, {"seed": 3}]), ("topic", ["tok", 9, {"seed": 2}])]
     assert all(type(message[1]) is int for _, message in published)
     published.clear()
+    assert work.run_batch(spec, [5], [0], "topic") == [{"seed": 5}] and published == [("topic", ["", 0, {"seed": 5}])]
+    published.clear()
     assert work.run_batch(spec, [5], [0], None) == [{"seed": 5}] and published == []
     monkeypatch.setattr(work, "_current_worker", lambda: None)
     assert work.run_batch(spec, [5], [0], "topic") == [{"seed": 5}] and published == []
@@ -632,16 +730,15 @@ def test_the_design_cache_keys_on_the_spec_the_period_and_the_drive_holds_64_and
     """One design per (spec, period, drive): the same three share it, another period, drive or spec
     gets its own; a caller changing its copy leaves the cached one; at 64 designs the cache starts
     afresh (the 65th is then alone)."""
-    from types import SimpleNamespace
-
     import fdo_pin.campaigns.work as work
     import fdo_pin.control.gains as gains
     from fdo_pin.model.hardware import Hardware
 
-    designs = []
+    designs, given = [], []
 
     def design(robot, controller, dt, overrides, source, where, hardware):
         designs.append((dt, hardware))
+        given.append((overrides, source, where.velocity_max.tolist()))
         return {"k": np.array([dt])}
 
     monkeypatch.setattr(gains, "controller_values", design)
@@ -655,8 +752,12 @@ def test_the_design_cache_keys_on_the_spec_the_period_and_the_drive_holds_64_and
     first = designed(spec, 1e-3)
     first["k"] = "changed"
     assert designed(spec, 1e-3) == {"k": np.array([1e-3])} and len(designs) == 1
-    designed(spec, 2e-3), designed(spec, 1e-3, late), designed(RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 1.0}), 1e-3)
+    narrow = RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 1.0}, operating_range={"velocity_max": 0.5}, source="c.toml")
+    designed(spec, 2e-3), designed(spec, 1e-3, late), designed(narrow, 1e-3)
     assert designs == [(1e-3, Hardware()), (2e-3, Hardware()), (1e-3, late), (1e-3, Hardware())]
+    assert given[0] == ({}, "config", [2 * math.pi] * 2) and given[-1] == ({"kp": 1.0}, "c.toml", [0.5, 0.5])
+    with pytest.raises(FdoPinError, match=r"^c.toml: \[operating_range\] velocity_max must be positive"):
+        designed(RunSpec(PAPER_SOURCE, "pd", operating_range={"velocity_max": 0.0}, source="c.toml"), 1e-3)
     for index in range(60):
         designed(spec, 1.0 + index)
     assert len(work._DESIGNS) == 64 and len(designs) == 64
