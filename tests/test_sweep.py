@@ -564,7 +564,8 @@ class _Client:
         raise OSError("the scheduler went")  # said by nobody: the rows are in
 
     def submit(self, function, spec, seeds, indexes, topic, token, pure=True):
-        assert function.__name__ == "run_batch" and not pure and len(seeds) == len(indexes) < 50
+        assert function.__name__ == "run_batch" and not pure and len(seeds) == len(indexes)
+        assert len(self.submitted) < 50, "resubmitting without end"
         self.submitted.append(list(indexes))
         self.specs.append(spec)
         if token not in self.tokens:
@@ -681,20 +682,20 @@ def test_run_rows_stops_in_one_line_and_cancels_what_is_left(monkeypatch, how):
 
 
 def test_rows_arriving_keep_a_campaign_going_while_the_scheduler_lists_no_worker(monkeypatch):
-    """Progress resets the no-worker clock: 8 batches over 80 s of a scheduler listing none, every poll
-    bringing a row, finish."""
+    """Progress resets the no-worker clock: 8 batches (two specs in turn: one run each) over 80 s of a
+    scheduler listing none, every poll bringing a row, finish."""
     import distributed
 
     import fdo_pin.campaigns.cluster as cluster
 
-    spec, client = RunSpec(PAPER_SOURCE, "pd"), _Client(workers=0)
+    specs, client = (RunSpec(PAPER_SOURCE, "pd"), RunSpec(PAPER_SOURCE, "fdo-ntsmc")), _Client(workers=0)
     clock = iter(range(0, 1000, 10))
     monkeypatch.setattr(cluster, "time", SimpleNamespace(monotonic=lambda: float(next(clock))))  # its clock alone
     monkeypatch.setattr(distributed, "wait", client.wait)
     handed = []
-    assert cluster.run_rows(client, [(spec, seed) for seed in range(8)], lambda index, row: handed.append(index),
-                            "test") is None
-    assert sorted(handed) == list(range(8)) and client.cancelled == []
+    assert cluster.run_rows(client, [(specs[seed % 2], seed) for seed in range(8)],
+                            lambda index, row: handed.append(index), "test") is None
+    assert sorted(handed) == list(range(8)) and client.cancelled == [] and len(client.submitted) == 8
 
 
 def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_in_order(monkeypatch):
@@ -711,9 +712,9 @@ def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_i
                 raise TypeError("cannot serialize")
             published.append((topic, message))
 
-    monkeypatch.setattr(work, "run_row", lambda spec, seed: {"seed": seed})
-    monkeypatch.setattr(work, "_current_worker", lambda: Worker())
     spec = RunSpec(PAPER_SOURCE, "pd")
+    monkeypatch.setattr(work, "run_row", lambda given, seed: {"seed": seed} if given is spec else {})
+    monkeypatch.setattr(work, "_current_worker", lambda: Worker())
     rows = work.run_batch(spec, [3, 1, 2], [7, 8, 9], "topic", "tok")
     assert rows == [{"seed": 3}, {"seed": 1}, {"seed": 2}]
     assert published == [("topic", ["tok", 7, {"seed": 3}]), ("topic", ["tok", 9, {"seed": 2}])]
@@ -736,18 +737,19 @@ def test_the_design_cache_keys_on_the_spec_the_period_and_the_drive_holds_64_and
 
     designs, given = [], []
 
-    def design(robot, controller, dt, overrides, source, where, hardware):
+    def design(given_robot, controller, dt, overrides, source, where, hardware):
+        assert given_robot is robot and controller is built
         designs.append((dt, hardware))
         given.append((overrides, source, where.velocity_max.tolist()))
         return {"k": np.array([dt])}
 
     monkeypatch.setattr(gains, "controller_values", design)
     monkeypatch.setattr(work, "_DESIGNS", {})
-    robot = load_robot("paper_2dof")
+    robot, built = load_robot("paper_2dof"), object()  # the controller is only handed on
     spec, late = RunSpec(PAPER_SOURCE, "pd"), Hardware(latency_s=1e-3)
 
     def designed(spec, dt, hardware=Hardware()):
-        return work._designed(spec, robot, None, SimpleNamespace(dt=dt, hardware=hardware))
+        return work._designed(spec, robot, built, SimpleNamespace(dt=dt, hardware=hardware))
 
     first = designed(spec, 1e-3)
     first["k"] = "changed"
