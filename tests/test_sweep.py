@@ -606,7 +606,7 @@ def test_a_lost_batch_is_split_into_the_runs_not_yet_handed_and_a_lost_run_is_a_
 
     from fdo_pin.campaigns.cluster import run_rows
 
-    spec = RunSpec(PAPER_SOURCE, "pd")
+    spec = RunFamily(RunSpec(PAPER_SOURCE, "pd"))
     client = _Client(killer=13, waits=[TimeoutError()])  # a first poll with nothing done
     monkeypatch.setattr(distributed, "wait", client.wait)
     for call in range(2):
@@ -636,7 +636,7 @@ def test_run_rows_draws_its_progress_on_a_terminal_only_and_clears_it(monkeypatc
         def isatty(self):
             return True
 
-    spec, client = RunSpec(PAPER_SOURCE, "pd"), _Client()
+    spec, client = RunFamily(RunSpec(PAPER_SOURCE, "pd")), _Client()
     monkeypatch.setattr(distributed, "wait", client.wait)
     assert run_rows(client, [(spec, seed) for seed in range(3)], lambda index, row: None, "sweeping") is None
     assert capsys.readouterr().err == ""  # not a terminal: no bar
@@ -659,7 +659,7 @@ def test_run_rows_stops_in_one_line_and_cancels_what_is_left(monkeypatch, how):
 
     import fdo_pin.campaigns.cluster as cluster
 
-    spec = RunSpec(PAPER_SOURCE, "pd")
+    spec = RunFamily(RunSpec(PAPER_SOURCE, "pd"))
     waits = {"lost": [RuntimeError("cancelled")], "ctrl-c": [KeyboardInterrupt()],
              "no worker": [TimeoutError()] * 6}.get(how, [])
     client = _Client(workers=0 if how == "no worker" else 2, waits=waits)
@@ -690,7 +690,8 @@ def test_rows_arriving_keep_a_campaign_going_while_the_scheduler_lists_no_worker
 
     import fdo_pin.campaigns.cluster as cluster
 
-    specs, client = (RunSpec(PAPER_SOURCE, "pd"), RunSpec(PAPER_SOURCE, "fdo-ntsmc")), _Client(workers=0)
+    specs = (RunFamily(RunSpec(PAPER_SOURCE, "pd")), RunFamily(RunSpec(PAPER_SOURCE, "fdo-ntsmc")))
+    client = _Client(workers=0)
     clock = iter(range(0, 1000, 10))
     monkeypatch.setattr(cluster, "time", SimpleNamespace(monotonic=lambda: float(next(clock))))  # its clock alone
     monkeypatch.setattr(distributed, "wait", client.wait)
@@ -714,7 +715,7 @@ def test_a_batch_publishes_each_row_under_its_token_and_index_and_returns_them_i
                 raise TypeError("cannot serialize")
             published.append((topic, message))
 
-    spec = RunSpec(PAPER_SOURCE, "pd")
+    spec = RunFamily(RunSpec(PAPER_SOURCE, "pd"))
     monkeypatch.setattr(work, "run_row", lambda given, seed: {"seed": seed} if given is spec else {})
     monkeypatch.setattr(work, "_current_worker", lambda: Worker())
     rows = work.run_batch(spec, [3, 1, 2], [7, 8, 9], "topic", "tok")
@@ -733,41 +734,45 @@ def test_the_design_cache_keys_on_the_spec_the_period_and_the_drive_holds_64_and
     """One design per (spec, period, drive): the same three share it, another period, drive or spec
     gets its own; a caller changing its copy leaves the cached one; at 64 designs the cache starts
     afresh (the 65th is then alone)."""
-    import fdo_pin.campaigns.work as work
+    from dataclasses import replace
+
     import fdo_pin.control.gains as gains
+    import fdo_pin.sim.runspec as runspec
+    from fdo_pin.control.design import operating_range
     from fdo_pin.model.hardware import Hardware
 
     designs, given = [], []
 
     def design(given_robot, controller, dt, overrides, source, where, hardware):
-        assert given_robot is robot and controller is built
+        assert given_robot is robot and controller.name == "pd"
         designs.append((dt, hardware))
-        given.append((overrides, source, where.velocity_max.tolist()))
+        given.append((overrides, source, None if where is None else where.velocity_max.tolist()))
         return {"k": np.array([dt])}
 
     monkeypatch.setattr(gains, "controller_values", design)
-    monkeypatch.setattr(work, "_DESIGNS", {})
-    robot, built = load_robot("paper_2dof"), object()  # the controller is only handed on
-    spec, late = RunSpec(PAPER_SOURCE, "pd"), Hardware(latency_s=1e-3)
+    monkeypatch.setattr(runspec, "_DESIGNS", {})
+    robot, late = load_robot("paper_2dof"), Hardware(latency_s=1e-3)
+    spec = RunSpec(robot, "pd")
 
     def designed(spec, dt, hardware=Hardware()):
-        return work._designed(spec, robot, built, SimpleNamespace(dt=dt, hardware=hardware))
+        return runspec.resolve_run(replace(spec, hardware=hardware), dt).values
 
     first = designed(spec, 1e-3)
     first["k"] = "changed"
     assert designed(spec, 1e-3) == {"k": np.array([1e-3])} and len(designs) == 1
-    narrow = RunSpec(PAPER_SOURCE, "pd", overrides={"kp": 1.0}, operating_range={"velocity_max": 0.5}, source="c.toml")
+    narrow = RunSpec(robot, "pd", overrides={"kp": 1.0}, where=operating_range(robot, {"velocity_max": 0.5}, "c.toml"),
+                     source="c.toml")
     designed(spec, 2e-3), designed(spec, 1e-3, late), designed(narrow, 1e-3)
     assert designs == [(1e-3, Hardware()), (2e-3, Hardware()), (1e-3, late), (1e-3, Hardware())]
-    assert given[0] == ({}, "config", [2 * math.pi] * 2) and given[-1] == ({"kp": 1.0}, "c.toml", [0.5, 0.5])
+    assert given[0] == ({}, "config", None) and given[-1] == ({"kp": 1.0}, "c.toml", [0.5, 0.5])
     with pytest.raises(FdoPinError, match=r"^c.toml: \[operating_range\] velocity_max must be positive"):
-        designed(RunSpec(PAPER_SOURCE, "pd", operating_range={"velocity_max": 0.0}, source="c.toml"), 1e-3)
+        operating_range(robot, {"velocity_max": 0.0}, "c.toml")  # refused before a spec holds it
     for index in range(60):
         designed(spec, 1.0 + index)
-    assert len(work._DESIGNS) == 64 and len(designs) == 64
+    assert len(runspec._DESIGNS) == 64 and len(designs) == 64
     designed(spec, 1e-3)  # still cached
     assert len(designs) == 64
     designed(spec, 100.0)  # the 65th design: the cache starts afresh with it alone
-    assert list(work._DESIGNS.values()) == [{"k": np.array([100.0])}]
+    assert list(runspec._DESIGNS.values()) == [{"k": np.array([100.0])}]
     designed(spec, 1e-3)
     assert len(designs) == 66
