@@ -24,10 +24,15 @@ from fdo_pin.runlog.cdr import (
     STRING_SCHEMA_NAME,
     TF_MESSAGE_SCHEMA,
     TF_MESSAGE_SCHEMA_NAME,
+    clock_rows,
+    encode_clocks,
     encode_joint_states,
     encode_string,
     encode_tf_messages,
     float64_multi_array_rows,
+    joint_state_rows,
+    tf_message_rows,
+    time_bytes,
 )
 from fdo_pin.runlog.cdr_decode import decode_float64_arrays
 
@@ -378,3 +383,30 @@ def test_float64_arrays_of_another_layout_are_refused_naming_the_topic():
     relabelled = float64_multi_array_rows("a,c", np.zeros((1, 2)))
     with pytest.raises(FdoPinError, match="names or labels change"):
         decode_float64_arrays([rows[0].tobytes(), relabelled[0].tobytes()], "/fdo_pin/x/e")
+
+
+def test_rows_written_into_kept_rows_equal_fresh_ones() -> None:
+    """``out`` rows that hold another batch's messages (what the MCAP writer keeps between batches) and
+    stamps given as ``time_bytes`` end up the very bytes of a fresh encoding; a wrong shape is refused."""
+    rng = np.random.default_rng(3)
+    names, parents, children = ["a", "joint_b"], ["base", "l1"], ["l1", "l2"]
+    first, second = STAMPS_NS[:4], STAMPS_NS[4:]
+
+    def encoders(stamps, values, out):
+        return [
+            clock_rows(stamps, out=out[0]),
+            joint_state_rows(stamps, names, values, values + 1, None, out=out[1]),
+            float64_multi_array_rows("a,joint_b", values, out=out[2]),
+            tf_message_rows(stamps, parents, children, np.stack([values] * 3, -1)[:, :, :3] * 2,
+                            np.stack([values] * 4, -1), out=out[3]),
+        ]
+
+    kept = encoders(first, rng.normal(size=(4, 2)), [None] * 4)
+    values = rng.normal(size=(4, 2))
+    fresh = encoders(second, values, [None] * 4)
+    reused = encoders(time_bytes(second), values, kept)
+    for ours, expected, rows in zip(reused, fresh, kept):
+        assert ours is rows and ours.tobytes() == expected.tobytes()
+    assert fresh[0][1].tobytes() == encode_clocks(second[1:2])[0]
+    with pytest.raises(FdoPinError, match="out"):
+        float64_multi_array_rows("a,joint_b", values[:3], out=kept[2])

@@ -345,28 +345,32 @@ def _joint_state_layout(
     )
 
 
-def _float64_rows(
-    values: npt.ArrayLike, source: str, row_count: int, column_count: int
-) -> npt.NDArray[np.uint8]:
-    """Return ``values`` (row_count, column_count) as little-endian float64 bytes per row."""
+def _put_float64(
+    messages: npt.NDArray[np.uint8], offset: int, values: npt.ArrayLike, source: str, column_count: int
+) -> None:
+    """Write ``values`` (N, column_count) as little-endian float64 into bytes ``offset ..`` of each of
+    the N rows of ``messages``."""
     array = np.asarray(values)
+    row_count = messages.shape[0]
     if array.shape != (row_count, column_count):
         raise FdoPinError(
             source, f"shape {array.shape} is not ({row_count}, {column_count}) (steps, columns)"
         )
     if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
         raise FdoPinError(source, f"dtype {array.dtype} is not a real number type")
-    little_endian = np.ascontiguousarray(array, dtype="<f8")
-    return little_endian.view(np.uint8).reshape(row_count, 8 * column_count)
+    messages[:, offset : offset + 8 * column_count].view("<f8")[...] = array
 
 
-def _stamp_bytes(stamps_ns: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+def time_bytes(stamps_ns: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     """Return (N, 8) bytes of builtin_interfaces/Time (int32 sec, uint32 nanosec) per stamp.
 
     ``stamps_ns`` are integer nanoseconds; negative stamps floor, so nanosec stays in
-    [0, 1e9) as ROS 2 requires (-1.7 s -> sec -2, nanosec 3e8).
+    [0, 1e9) as ROS 2 requires (-1.7 s -> sec -2, nanosec 3e8). Every encoder below takes
+    these bytes in place of its stamps (one conversion for all the topics of a batch).
     """
     stamps = np.asarray(stamps_ns)
+    if stamps.ndim == 2 and stamps.dtype == np.uint8 and stamps.shape[1] == 8:  # converted already
+        return stamps
     if stamps.ndim != 1:
         raise FdoPinError("stamps_ns", f"shape {stamps.shape} is not (N,)")
     if stamps.size and not np.issubdtype(stamps.dtype, np.integer):
@@ -378,6 +382,20 @@ def _stamp_bytes(stamps_ns: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     time_fields[:, 0] = sec.astype("<i4").view("<u4")
     time_fields[:, 1] = nanosec
     return time_fields.view(np.uint8).reshape(stamps.size, 8)
+
+
+def _message_rows(out: npt.NDArray[np.uint8] | None, count: int, template: npt.NDArray[np.uint8]
+                  ) -> npt.NDArray[np.uint8]:
+    """``count`` rows of ``template`` to fill, or ``out``: an (N, message_length) array whose rows hold
+    this layout's template already (a previous call's rows, kept), where only the variable slots
+    are written."""
+    if out is None:
+        messages = np.empty((count, template.size), dtype=np.uint8)
+        messages[:] = template
+        return messages
+    if out.shape != (count, template.size):
+        raise FdoPinError("out", f"shape {out.shape} is not ({count}, {template.size}) (steps, message length)")
+    return out
 
 
 def _split_rows(messages: npt.NDArray[np.uint8]) -> list[bytes]:
@@ -394,37 +412,36 @@ def joint_state_rows(
     velocity: npt.ArrayLike | None,
     effort: npt.ArrayLike | None,
     frame_id: str = "",
+    out: npt.NDArray[np.uint8] | None = None,
 ) -> npt.NDArray[np.uint8]:
     """Encode one ``sensor_msgs/msg/JointState`` CDR_LE message per row, as row k of one
     ``(N, message_length)`` byte array (every message of a layout has the same length).
 
-    :param stamps_ns: (N,) integer header stamps, ns (a run log's: its log times).
+    :param stamps_ns: (N,) integer header stamps, ns (a run log's: its log times), or their
+        :func:`time_bytes`.
     :param names: the n joint names, in column order.
     :param position: (N, n) joint positions, rad or m.
     :param velocity: (N, n) joint velocities, rad/s or m/s; ``None`` -> empty array.
     :param effort: (N, n) joint efforts, N m or N; ``None`` -> empty array.
     :param frame_id: ``header.frame_id`` of every message.
+    :param out: rows to write into, holding this layout's messages already (see :func:`_message_rows`).
     :return: (N, message_length) uint8, each row a message with the 4-byte encapsulation header,
         ready for MCAP (schema :data:`JOINT_STATE_SCHEMA`, message encoding ``cdr``).
     """
     names = tuple(names)
-    stamp_bytes = _stamp_bytes(stamps_ns)
+    stamp_bytes = time_bytes(stamps_ns)
     step_count, joint_count = stamp_bytes.shape[0], len(names)
     layout = _joint_state_layout(names, frame_id, velocity is not None, effort is not None)
 
-    messages = np.empty((step_count, layout.template.size), dtype=np.uint8)
-    messages[:] = layout.template
+    messages = _message_rows(out, step_count, layout.template)
     messages[:, layout.stamp_offset : layout.stamp_offset + 8] = stamp_bytes
-    float_width = 8 * joint_count
     slots = [("position", position, layout.position_offset)]
     if velocity is not None:
         slots.append(("velocity", velocity, layout.velocity_offset))
     if effort is not None:
         slots.append(("effort", effort, layout.effort_offset))
     for source, values, offset in slots:
-        messages[:, offset : offset + float_width] = _float64_rows(
-            values, source, step_count, joint_count
-        )
+        _put_float64(messages, offset, values, source, joint_count)
     return messages
 
 
@@ -452,13 +469,15 @@ def _float64_array_layout(label: str, count: int) -> tuple[npt.NDArray[np.uint8]
     return builder.template(), data_offset
 
 
-def float64_multi_array_rows(label: str, values: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+def float64_multi_array_rows(label: str, values: npt.ArrayLike, out: npt.NDArray[np.uint8] | None = None
+                             ) -> npt.NDArray[np.uint8]:
     """Encode one ``std_msgs/msg/Float64MultiArray`` CDR_LE message per row of ``values``, as row k of
     one ``(N, message_length)`` byte array: one dimension (``layout.dim[0]``: ``label``, size = stride
     = n, ``data_offset`` 0) and ``data`` = row k.
 
     :param label: ``layout.dim[0].label`` of every message (a run log's: the joint names).
     :param values: (N, n) values, in the unit the topic declares.
+    :param out: rows to write into, holding this layout's messages already (see :func:`_message_rows`).
     :return: (N, message_length) uint8, each row a message with the 4-byte encapsulation header,
         ready for MCAP (schema :data:`FLOAT64_MULTI_ARRAY_SCHEMA`, message encoding ``cdr``).
     """
@@ -466,10 +485,23 @@ def float64_multi_array_rows(label: str, values: npt.ArrayLike) -> npt.NDArray[n
     if values.ndim != 2:
         raise FdoPinError("values", f"shape {values.shape} is not (N, n) (steps, columns)")
     template, data_offset = _float64_array_layout(label, values.shape[1])
-    messages = np.empty((values.shape[0], template.size), dtype=np.uint8)
-    messages[:] = template
-    messages[:, data_offset:] = _float64_rows(values, "values", *values.shape)
+    messages = _message_rows(out, values.shape[0], template)
+    _put_float64(messages, data_offset, values, "values", values.shape[1])
     return messages
+
+
+@functools.lru_cache(maxsize=64)  # one layout per robot, reused for every batch
+def _tf_message_layout(parents: tuple[str, ...], children: tuple[str, ...]
+                       ) -> tuple[npt.NDArray[np.uint8], list[int], list[int]]:
+    builder = _TemplateBuilder()
+    builder.uint32(len(parents))
+    stamp_offsets, pose_offsets = [], []
+    for parent, child in zip(parents, children):
+        stamp_offsets.append(builder.reserve(8, 4))  # header.stamp: int32 sec, uint32 nanosec
+        builder.string(parent, "parent frame")
+        builder.string(child, "child frame")
+        pose_offsets.append(builder.reserve(8 * 7, 8))  # translation x y z, rotation x y z w
+    return builder.template(), stamp_offsets, pose_offsets
 
 
 def tf_message_rows(
@@ -478,6 +510,7 @@ def tf_message_rows(
     children: Sequence[str],
     translations: npt.ArrayLike,
     rotations: npt.ArrayLike,
+    out: npt.NDArray[np.uint8] | None = None,
 ) -> npt.NDArray[np.uint8]:
     """Encode one ``tf2_msgs/msg/TFMessage`` CDR_LE message per stamp, m transforms each, as row k
     of one ``(N, message_length)`` byte array.
@@ -485,36 +518,28 @@ def tf_message_rows(
     Transform j of every message goes from frame ``parents[j]`` (``header.frame_id``) to frame
     ``children[j]`` (``child_frame_id``) and is stamped with the message's stamp.
 
-    :param stamps_ns: (N,) integer stamps, ns (a run log's: its log times).
+    :param stamps_ns: (N,) integer stamps, ns (a run log's: its log times), or their :func:`time_bytes`.
     :param translations: (N, m, 3) translation of the child frame in the parent frame, m.
     :param rotations: (N, m, 4) unit quaternion (x, y, z, w) of the child frame in the parent frame.
+    :param out: rows to write into, holding this layout's messages already (see :func:`_message_rows`).
     :return: (N, message_length) uint8, each row a message with the 4-byte encapsulation header,
         ready for MCAP (schema :data:`TF_MESSAGE_SCHEMA`, message encoding ``cdr``).
     """
     parents, children = list(parents), list(children)
     if len(parents) != len(children):
         raise FdoPinError("children", f"{len(children)} child frames for {len(parents)} parent frames")
-    stamp_bytes = _stamp_bytes(stamps_ns)
+    stamp_bytes = time_bytes(stamps_ns)
     step_count, transform_count = stamp_bytes.shape[0], len(parents)
-    builder = _TemplateBuilder()
-    builder.uint32(transform_count)
-    stamp_offsets, pose_offsets = [], []
-    for parent, child in zip(parents, children):
-        stamp_offsets.append(builder.reserve(8, 4))  # header.stamp: int32 sec, uint32 nanosec
-        builder.string(parent, "parent frame")
-        builder.string(child, "child frame")
-        pose_offsets.append(builder.reserve(8 * 7, 8))  # translation x y z, rotation x y z w
-    template = builder.template()
+    template, stamp_offsets, pose_offsets = _tf_message_layout(tuple(parents), tuple(children))
     translations, rotations = np.asarray(translations), np.asarray(rotations)
     if translations.shape != (step_count, transform_count, 3) or rotations.shape != (step_count, transform_count, 4):
         raise FdoPinError("translations", f"shapes {translations.shape} and {rotations.shape} are not "
                                           f"({step_count}, {transform_count}, 3) and (..., 4)")
-    poses = np.concatenate([translations, rotations], axis=-1)
-    messages = np.empty((step_count, template.size), dtype=np.uint8)
-    messages[:] = template
+    messages = _message_rows(out, step_count, template)
     for j, (stamp_offset, pose_offset) in enumerate(zip(stamp_offsets, pose_offsets)):
         messages[:, stamp_offset : stamp_offset + 8] = stamp_bytes
-        messages[:, pose_offset : pose_offset + 56] = _float64_rows(poses[:, j], "poses", step_count, 7)
+        _put_float64(messages, pose_offset, translations[:, j], "translations", 3)
+        _put_float64(messages, pose_offset + 24, rotations[:, j], "rotations", 4)
     return messages
 
 
@@ -529,16 +554,17 @@ def encode_tf_messages(
     return _split_rows(tf_message_rows(stamps_ns, parents, children, translations, rotations))
 
 
-def clock_rows(stamps_ns: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+def clock_rows(stamps_ns: npt.ArrayLike, out: npt.NDArray[np.uint8] | None = None) -> npt.NDArray[np.uint8]:
     """Encode one ``rosgraph_msgs/msg/Clock`` CDR_LE message per stamp (schema :data:`CLOCK_SCHEMA`),
     as row k of one ``(N, 12)`` byte array: the encapsulation header, then ``clock`` (int32 sec,
     uint32 nanosec).
 
-    :param stamps_ns: (N,) integer times, ns since the Unix epoch.
+    :param stamps_ns: (N,) integer times, ns since the Unix epoch, or their :func:`time_bytes`.
+    :param out: rows to write into, holding these messages already (see :func:`_message_rows`).
     """
-    stamp_bytes = _stamp_bytes(stamps_ns)
-    messages = np.empty((stamp_bytes.shape[0], _ENCAPSULATION_BYTES + 8), dtype=np.uint8)
-    messages[:, :_ENCAPSULATION_BYTES] = np.frombuffer(_ENCAPSULATION_CDR_LE, dtype=np.uint8)
+    stamp_bytes = time_bytes(stamps_ns)
+    template = np.frombuffer(_ENCAPSULATION_CDR_LE + bytes(8), dtype=np.uint8)
+    messages = _message_rows(out, stamp_bytes.shape[0], template)
     messages[:, _ENCAPSULATION_BYTES:] = stamp_bytes
     return messages
 

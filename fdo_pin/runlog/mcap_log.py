@@ -61,6 +61,7 @@ from .cdr import (
     float64_multi_array_rows,
     joint_state_rows,
     tf_message_rows,
+    time_bytes,
 )
 from .integrity import seal
 from .schema import (
@@ -108,6 +109,8 @@ class McapWriter:
         self._bulk_chunks: tuple[Any, Statistics] | None = None
         self._complete_size = 0  # bytes up to the end of the last complete chunk (and its indexes)
         self._origin_ns = 0  # log time of simulation time 0 (RunInfo.start_time_ns)
+        self._rows: np.ndarray | None = None  # (B, sample bytes) message records of B samples, kept between batches
+        self._messages: list[tuple[int, int, int]] = []  # per message of a sample: channel, column, length
 
     bulk = True  # lay each batch's chunk out at once with numpy (False: Writer.add_message per message)
 
@@ -165,27 +168,58 @@ class McapWriter:
         self._complete_size = self._file.tell()
         self._bulk_chunks = _bulk_internals(writer) if self.bulk else None
 
+    def _encode(self, stamps: np.ndarray, signals: dict[str, np.ndarray], out: list[np.ndarray] | None
+                ) -> list[np.ndarray]:
+        """Every message of the samples (one (B, length) byte array per topic, one message a row), in
+        the order of a sample's records: the clock, the joint states, the signals, the TF; written into
+        ``out`` (arrays holding these messages already: only stamps and values are written) if given."""
+        stamp_bytes = time_bytes(stamps)
+        into = iter(out) if out is not None else None
+        encoded = [clock_rows(stamp_bytes, out=next(into, None) if into else None)]
+        for position, velocity, effort in JOINT_STATE_TOPICS.values():
+            encoded.append(joint_state_rows(stamp_bytes, self._joint_names, signals[position], signals[velocity],
+                                            None if effort is None else signals[effort],
+                                            out=next(into, None) if into else None))
+        for signal in self._topics:
+            encoded.append(float64_multi_array_rows(self._joint_label, topic_values(signals, signal.signal),
+                                                    out=next(into, None) if into else None))
+        translations, rotations = self._tf.moving(signals["q"])
+        encoded.append(tf_message_rows(stamp_bytes, self._tf.parents, self._tf.children, translations, rotations,
+                                       out=next(into, None) if into else None))
+        return encoded
+
+    def _sample_rows(self, count: int, signals: dict[str, np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(count, sample bytes) rows of message records, the constant bytes in place (kept from the
+        last batch, or laid out here from one sample of zeros), and each topic's message bytes in them."""
+        if self._rows is None or self._rows.shape[0] < count:
+            channels = [self._channels[topic] for topic in (
+                CLOCK_TOPIC, *JOINT_STATE_TOPICS, *(signal.topic for signal in self._topics), TF_TOPIC)]
+            zeros = {name: np.zeros((1, values.shape[1])) for name, values in signals.items()}
+            records, self._messages, column = [], [], 0
+            for channel, message in zip(channels, self._encode(np.zeros(1, dtype=np.int64), zeros, None)):
+                length = message.shape[1]
+                records += [struct.pack("<BQH", Opcode.MESSAGE, _MESSAGE_HEADER - 9 + length, channel),
+                            bytes(_MESSAGE_HEADER - 11), message.tobytes()]
+                self._messages.append((channel, column, length))
+                column += _MESSAGE_HEADER + length
+            self._rows = np.tile(np.frombuffer(b"".join(records), dtype=np.uint8), (count, 1))
+        rows = self._rows[:count]
+        return rows, [rows[:, column + _MESSAGE_HEADER : column + _MESSAGE_HEADER + length]
+                      for _, column, length in self._messages]
+
     def write_batch(self, batch: SampleBatch) -> None:
         """Encode the batch in bulk and write it as one chunk, flushed to the OS."""
-        stamps, signals = batch.stamps_ns + self._origin_ns, batch.signals
-        encoded: list[tuple[int, np.ndarray]] = [(self._channels[CLOCK_TOPIC], clock_rows(stamps))]  # one message a row
-        for topic, (position, velocity, effort) in JOINT_STATE_TOPICS.items():
-            rows = joint_state_rows(stamps, self._joint_names, signals[position], signals[velocity],
-                                    None if effort is None else signals[effort])
-            encoded.append((self._channels[topic], rows))
-        for signal in self._topics:
-            rows = float64_multi_array_rows(self._joint_label, topic_values(signals, signal.signal))
-            encoded.append((self._channels[signal.topic], rows))
-        translations, rotations = self._tf.moving(signals["q"])
-        encoded.append((self._channels[TF_TOPIC],
-                        tf_message_rows(stamps, self._tf.parents, self._tf.children, translations, rotations)))
+        stamps = batch.stamps_ns + self._origin_ns
+        rows, messages = self._sample_rows(batch.size, batch.signals)
+        self._encode(stamps, batch.signals, messages)
         writer = self._writer
         with os_errors_as_fdo_pin_errors(self.path):
-            if not (self._bulk_chunks and _add_chunk_in_bulk(*self._bulk_chunks, stamps, batch.first_index, encoded)):
+            if not (self._bulk_chunks and _add_chunk_in_bulk(*self._bulk_chunks, stamps, batch.first_index, rows,
+                                                             self._messages)):
                 for row, stamp in enumerate(stamps.tolist()):
                     sequence = batch.first_index + row
-                    for channel, messages in encoded:
-                        writer.add_message(channel, stamp, messages[row].tobytes(), stamp, sequence)
+                    for (channel, _, _), encoded in zip(self._messages, messages):
+                        writer.add_message(channel, stamp, encoded[row].tobytes(), stamp, sequence)
             writer.flush()  # the chunk (compressed, CRC, chunk index) and its message indexes
         self._complete_size = self._file.tell()
         self._samples += batch.size
@@ -269,49 +303,40 @@ class _MessageIndexBytes:
 
 
 def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray, first_index: int,
-                       encoded: Sequence[tuple[int, np.ndarray]]) -> bool:
+                       rows: np.ndarray, messages: Sequence[tuple[int, int, int]]) -> bool:
     """Put one batch's messages into the writer's empty chunk builder, as ``add_message`` would.
 
-    ``encoded`` holds per channel a (B, message length) byte array, one message a row. Row by row
-    (sample order, so log time order), each channel's message in ``encoded`` order; the statistics
-    and the chunk's time range and message indexes updated alike. ``False`` (nothing done) if the
-    batch does not fit the fast layout (a time or sequence out of the u64/u32 range, a chunk already
-    holding messages).
+    ``rows`` (B, sample bytes) holds row by row (sample order, so log time order) each sample's
+    message records, laid out as ``messages`` says, (channel, column, message length) per record:
+    opcode, record length and channel in place, the message after the header; the sequence and
+    both times are written here. The statistics and the chunk's time range and message indexes are
+    updated as ``add_message`` would. ``False`` (nothing done) if the batch does not fit the fast
+    layout (a time or sequence out of the u64/u32 range, a chunk already holding messages).
     """
     count = stamps.size
     if count == 0 or builder.num_messages or builder.message_indices:
         return False
     stamps = np.asarray(stamps, dtype=np.int64)
-    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32:
+    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32 or rows.shape[0] != count:
         return False
-    if any(messages.shape[0] != count for _, messages in encoded):
-        return False
-    lengths = [messages.shape[1] for _, messages in encoded]
 
-    row_size = sum(_MESSAGE_HEADER + length for length in lengths)
-    rows = np.empty((count, row_size), dtype=np.uint8)
     stamp_bytes = stamps.astype("<u8").view(np.uint8).reshape(count, 8)
     sequence_bytes = np.arange(first_index, first_index + count, dtype="<u4").view(np.uint8).reshape(count, 4)
     base = builder.record_writer.count  # schema and channel records before the first chunk's messages
-    row_offsets = base + row_size * np.arange(count, dtype=np.uint64)
+    row_offsets = base + rows.shape[1] * np.arange(count, dtype=np.uint64)
     indexes = []
-    column = 0
-    for (channel, messages), length in zip(encoded, lengths):
-        record = rows[:, column : column + _MESSAGE_HEADER + length]
-        record[:, :11] = np.frombuffer(struct.pack("<BQH", Opcode.MESSAGE, _MESSAGE_HEADER - 9 + length, channel),
-                                       dtype=np.uint8)
+    for channel, column, _ in messages:
+        record = rows[:, column : column + _MESSAGE_HEADER]
         record[:, 11:15] = sequence_bytes
         record[:, 15:23] = stamp_bytes  # log time
         record[:, 23:31] = stamp_bytes  # publish time
-        record[:, 31:] = messages
         indexes.append(_MessageIndexBytes(channel, stamps, row_offsets + np.uint64(column)))
-        column += _MESSAGE_HEADER + length
     builder.record_writer.write(rows.data)
 
     start, end = int(stamps.min()), int(stamps.max())
     builder.message_start_time = start
     builder.message_end_time = max(builder.message_end_time, end)
-    builder.num_messages = count * len(encoded)
+    builder.num_messages = count * len(messages)
     for index in indexes:
         builder.message_indices[index.channel_id] = index
     if statistics.message_count == 0:
@@ -319,9 +344,9 @@ def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray,
     else:
         statistics.message_start_time = min(start, statistics.message_start_time)
     statistics.message_end_time = max(end, statistics.message_end_time)
-    for channel, _ in encoded:
+    for channel, _, _ in messages:
         statistics.channel_message_counts[channel] += count
-    statistics.message_count += count * len(encoded)
+    statistics.message_count += count * len(messages)
     return True
 
 

@@ -18,6 +18,7 @@ in its parent link, from Pinocchio's model of the robot, as ``robot_state_publis
 
 from __future__ import annotations
 
+import functools
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -31,8 +32,15 @@ if TYPE_CHECKING:
 
 def quaternion_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q of (..., 4) quaternions stored (x, y, z, w), broadcast."""
-    pv, pw, qv, qw = p[..., :3], p[..., 3:], q[..., :3], q[..., 3:]
-    return np.concatenate([pw * qv + qw * pv + np.cross(pv, qv), pw * qw - np.sum(pv * qv, -1, keepdims=True)], -1)
+    return np.stack(_product(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
+
+
+def _product(p, q) -> tuple[np.ndarray, ...]:
+    """p ⊗ q on quaternions given as their components (x, y, z, w), each an array (broadcast):
+    (p_w q_v + q_w p_v + p_v × q_v, p_w q_w − p_v · q_v), one numpy operation per term."""
+    (px, py, pz, pw), (qx, qy, qz, qw) = p, q
+    return (pw * qx + qw * px + (py * qz - pz * qy), pw * qy + qw * py + (pz * qx - px * qz),
+            pw * qz + qw * pz + (px * qy - py * qx), pw * qw - (px * qx + py * qy + pz * qz))
 
 
 def _quaternion(placement: pin.SE3) -> np.ndarray:
@@ -103,13 +111,25 @@ class TfTree:
         """Poses of the moving joints' child links for positions ``q`` (N, n) (rad or m):
         translations (N, n, 3) in m and quaternions (N, n, 4) (x, y, z, w)."""
         q = np.asarray(q, dtype=float)
-        angle = np.where(self._prismatic, 0.0, q)[..., None]  # (N, n, 1)
+        angle = np.where(self._prismatic, 0.0, q)  # (N, n)
         slide = np.where(self._prismatic, q, 0.0)[..., None]
         axis = self._axes
-        motion = np.concatenate([axis * np.sin(angle / 2), np.cos(angle / 2)], -1)  # (N, n, 4)
+        half_sine = np.sin(angle / 2)
+        motion = (*(axis.T[:, None] * half_sine), np.cos(angle / 2))  # components (x, y, z, w), each (N, n)
+        angle = angle[..., None]
         b = self._right_translation  # R_M b by Rodrigues: b cos θ + (a × b) sin θ + a (a · b)(1 − cos θ)
-        rotated = (b * np.cos(angle) + np.cross(axis, b) * np.sin(angle)
-                   + axis * np.sum(axis * b, -1, keepdims=True) * (1 - np.cos(angle)))
+        rotated = (b * np.cos(angle) + self._axis_cross_right * np.sin(angle)
+                   + self._axis_dot_right * (1 - np.cos(angle)))
         translation = self._left_translation + np.einsum("nij,Nnj->Nni", self._left_rotation, rotated + axis * slide)
-        rotation = quaternion_product(quaternion_product(self._left_quaternion, motion), self._right_quaternion)
+        rotation = np.stack(_product(_product(self._left_quaternion.T, motion), self._right_quaternion.T), -1)
         return translation, rotation
+
+    @functools.cached_property
+    def _axis_cross_right(self) -> np.ndarray:
+        """(n, 3) a_i × b_i (b_i: B_i's translation)."""
+        return np.cross(self._axes, self._right_translation)
+
+    @functools.cached_property
+    def _axis_dot_right(self) -> np.ndarray:
+        """(n, 3) a_i (a_i · b_i)."""
+        return self._axes * np.sum(self._axes * self._right_translation, -1, keepdims=True)
