@@ -229,7 +229,7 @@ class _Model:
             stream.send_columns(joint.path, indexes=[time], columns=joint.columns(positions[:, index]))
 
 
-SEND_SPAN_S = 2.0  # simulation time gathered per send (memory stays bounded by it)
+SEND_SPAN_S = 5.0  # simulation time gathered per send (memory stays bounded by it; rerun costs per call)
 # rerun's flush can wait forever when its file writer died (a full disk); bounded, it raises instead
 FLUSH_TIMEOUT_S = 60.0
 
