@@ -169,14 +169,15 @@ static void spd_solve(plant_work *pw, const double *J, double *b) {
 /* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
 static double friction_residual(const friction_law *r, const double *M, const double *v, const double *x, double h,
                                 double *out, double *slope_tanh) {
-  double norm = 0.0;
+  double dx[N], slope[N], norm = 0.0; /* locals: the outputs might alias the inputs, for all gcc knows */
+  for (int j = 0; j < N; ++j) { dx[j] = x[j] - v[j]; slope[j] = tanh(x[j] / r->smoothing); }
   for (int i = 0; i < N; ++i) {
-    slope_tanh[i] = tanh(x[i] / r->smoothing);
-    double s = h * (r->viscous[i] * x[i] + r->coulomb[i] * slope_tanh[i]);
-    for (int j = 0; j < N; ++j) s += M[i * N + j] * (x[j] - v[j]);
+    double s = h * (r->viscous[i] * x[i] + r->coulomb[i] * slope[i]);
+    for (int j = 0; j < N; ++j) s += M[i * N + j] * dx[j];
     out[i] = s;
     norm += s * s;
   }
+  memcpy(slope_tanh, slope, sizeof slope);
   return sqrt(norm);
 }
 
