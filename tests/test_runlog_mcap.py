@@ -394,6 +394,33 @@ def test_bulk_chunks_match_add_message_one_by_one(robot, tmp_path):
     assert np.array_equal(read_run_log(bulk.path).stamps_ns, np.array(stamps) - origin)  # simulation time
 
 
+def test_kept_rows_grow_with_the_batch_and_write_the_same_file(robot, tmp_path):
+    """A batch longer than the last one (the kept records are laid out again), one shorter, one longer:
+    the file is still the one ``add_message`` writes, and reads back the run's own samples."""
+    from fdo_pin.runlog import mcap_log
+    from fdo_pin.runlog.batching import SampleBatch, stamps_from_seconds
+    from fdo_pin.sim.simulate import MemorySink
+
+    scenario = dataclasses.replace(make_scenario(robot, "paper"), duration=0.023)  # 24 samples
+    memory = MemorySink(scenario.steps + 1, robot.dof)
+    run(robot, CONTROLLER, scenario, sinks=[memory])
+    stamps = stamps_from_seconds(memory.t)
+    bulk, one_by_one = mcap_log.McapWriter(tmp_path / "bulk.mcap"), mcap_log.McapWriter(tmp_path / "single.mcap")
+    one_by_one.bulk = False
+    for writer in (bulk, one_by_one):
+        writer.open(memory.info)
+        start = 0
+        for size in (3, 9, 2, 10):
+            rows = slice(start, start + size)
+            writer.write_batch(SampleBatch(stamps[rows], {k: v[rows] for k, v in memory.signals.items()}, start))
+            start += size
+        writer.close("complete")
+    assert start == stamps.size and bulk._bulk_chunks is not None
+    assert bulk.path.read_bytes() == one_by_one.path.read_bytes()
+    record = read_run_log(bulk.path)
+    assert np.array_equal(record.stamps_ns, stamps) and np.array_equal(record.signals["q"], memory.signals["q"])
+
+
 class _Unseekable:
     """A file read front to back only: make_reader then uses its non-seeking reader."""
 

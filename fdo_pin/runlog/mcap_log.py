@@ -22,6 +22,7 @@ disk), :meth:`McapWriter.salvage` cuts the file back to its last complete chunk 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import struct
 from collections.abc import Iterator, Sequence
@@ -174,18 +175,18 @@ class McapWriter:
         the order of a sample's records: the clock, the joint states, the signals, the TF; written into
         ``out`` (arrays holding these messages already: only stamps and values are written) if given."""
         stamp_bytes = time_bytes(stamps)
-        into = iter(out) if out is not None else None
-        encoded = [clock_rows(stamp_bytes, out=next(into, None) if into else None)]
+        into = iter(out) if out is not None else itertools.repeat(None)
+        encoded = [clock_rows(stamp_bytes, out=next(into))]
         for position, velocity, effort in JOINT_STATE_TOPICS.values():
             encoded.append(joint_state_rows(stamp_bytes, self._joint_names, signals[position], signals[velocity],
                                             None if effort is None else signals[effort],
-                                            out=next(into, None) if into else None))
+                                            out=next(into)))
         for signal in self._topics:
             encoded.append(float64_multi_array_rows(self._joint_label, topic_values(signals, signal.signal),
-                                                    out=next(into, None) if into else None))
+                                                    out=next(into)))
         translations, rotations = self._tf.moving(signals["q"])
         encoded.append(tf_message_rows(stamp_bytes, self._tf.parents, self._tf.children, translations, rotations,
-                                       out=next(into, None) if into else None))
+                                       out=next(into)))
         return encoded
 
     def _sample_rows(self, count: int, signals: dict[str, np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
