@@ -53,11 +53,13 @@ def fuzzy_basis(kind, q, v, centres, widths):
 
 def fdo_weights(p, kind, q, v, q_ref, v_ref, mu, weights):
     """Eq. 12 with the newest innovation, then D10: ``(ς, Ξ, Ŵ_{k+1}, Ω_k = Ŵ_{k+1}ᵀ ξ)``; Ξ on the reference
-    (q_ref, q̇_ref) where ``basis_on_reference`` is 1, on the measured (q, q̇) as eq. 6 prints it where 0."""
+    (q_ref, q̇_ref) where ``basis_on_reference`` is 1, on the measured (q, q̇) as eq. 6 prints it where 0; the
+    rate divided by ‖ξ_i‖² where ``normalized_adaptation`` is 1."""
     on_reference = p["basis_on_reference"][0] == 1
     basis = fuzzy_basis(kind, *((q_ref, v_ref) if on_reference else (q, v)), p["fuzzy_centres"], p["fuzzy_widths"])
     varsigma = v - mu
-    weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :]
+    energy = np.sum(basis**2, axis=0) if p["normalized_adaptation"][0] == 1 else 1.0
+    weights_next = weights + p["control_period"] * p["eta"] * basis * varsigma[None, :] / energy
     norms = np.linalg.norm(weights_next, axis=0)
     weights_next = weights_next * np.minimum(1, p["weight_bound"] / norms)[None, :]
     return varsigma, basis, weights_next, (weights_next * basis).sum(axis=0)

@@ -520,7 +520,8 @@ PD_LAW = [("kp", "N·m/rad", "nonnegative", 2), ("kd", "N·m·s/rad", "nonnegati
 COMPUTED_TORQUE = [("natural_frequency", "rad/s", "nonnegative", 2), ("damping_ratio", "-", "nonnegative", 2)]
 # the FDO over the paper arm's full-state rule base: 4 inputs × 3 sets, 81 rules
 FDO = ([("sigma", "1/s", "positive", 2), ("eta", "1/s²", "positive", 2), ("weight_bound", "rad/s²", "positive", 2),
-        ("basis_on_reference", "-", "flag", 1), ("fuzzy_centres", "rad | rad/s", "any", 12),
+        ("basis_on_reference", "-", "flag", 1), ("normalized_adaptation", "-", "flag", 1),
+        ("fuzzy_centres", "rad | rad/s", "any", 12),
         ("fuzzy_widths", "rad | rad/s", "positive", 4)],
        [("mu", "2", "rad/s"), ("weights", "81x2", "rad/s²")], [("omega", "rad/s²"), ("weight_norm", "rad/s²")])
 NDO = ([("ndo_gain", "1/s", "positive", 2)], [("z", "2", "rad/s²")], [("omega", "rad/s²")])

@@ -100,12 +100,14 @@ def test_the_ndo_step_by_itself_is_forward_euler_of_d21():
     assert np.allclose(z_next, expected_z, rtol=1e-14, atol=0)
 
 
+@pytest.mark.parametrize("normalized", [0.0, 1.0])  # eq. 12 as printed, or its rate divided by ‖ξ_i‖²
 @pytest.mark.parametrize("on_reference", [0.0, 1.0])  # Ξ(q, q̇) as eq. 6 prints it, or Ξ(q_ref, q̇_ref)
-def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_and_above_the_bound(on_reference):
+def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_and_above_the_bound(on_reference,
+                                                                                                normalized):
     rule_base = RuleBase("per-joint", 2)
     values = {"control_period": np.array([2e-3]), "sigma": np.array([200.0, 300.0]), "eta": np.array([4e4, 9e4]),
               "weight_bound": np.array([0.5, 0.5]),  # below 1: a projection that divides by max(‖ŵ‖, 1) would show
-              "basis_on_reference": np.array([on_reference]),
+              "basis_on_reference": np.array([on_reference]), "normalized_adaptation": np.array([normalized]),
               **default_sets(np.array([-1.0, 0.2]), np.array([1.0, 1.4]), np.array([0.5, 0.1]))}
     rng = np.random.default_rng(7)
     weights = np.stack([rng.normal(0, 0.05, 9), rng.normal(0, 1.0, 9)], axis=1)  # ‖ŵ_1‖ < 0.5 < ‖ŵ_2‖
@@ -129,14 +131,15 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
     design = design_by_hand()  # h = 2 ms; acceleration authority (4, 300) rad/s²; the sets of test_fuzzy's hand case
     full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
     assert_values(full.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [375_000.0, 375_000.0], "weight_bound": [100.0, 5400.0],  # (2 − hσ)/h²
+        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 5400.0],  # 1/h²
         "basis_on_reference": [1.0],  # Ξ on the reference by default
+        "normalized_adaptation": [1.0],  # on the ideal drive, the rate η‖ξ‖²/‖ξ‖² = η in every state
         "fuzzy_centres": [-1.0, 0.0, 1.0, 0.2, 0.8, 1.4, -0.5, 0.0, 0.5, -0.1, 0.0, 0.1],
         "fuzzy_widths": [0.8, 0.48, 0.4, 0.08]})
     five = FuzzyDisturbanceObserver(RuleBase("per-joint", 2, sets=5))  # 25 rules: m_w = max(100, 2 · 5 · authority)
     assert_values(five.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [375_000.0, 375_000.0], "weight_bound": [100.0, 3000.0],
-        "basis_on_reference": [1.0],
+        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 3000.0],
+        "basis_on_reference": [1.0], "normalized_adaptation": [1.0],
         "fuzzy_centres": [-1.0, -0.5, 0.0, 0.5, 1.0, 0.2, 0.5, 0.8, 1.1, 1.4,
                           -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
         "fuzzy_widths": [0.4, 0.24, 0.2, 0.04]})
@@ -145,22 +148,26 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
     assert_values({key: full.default_values(slowed)[key] for key in ("sigma", "eta")},
                   {"sigma": [125.0, 125.0], "eta": [62_500.0, 62_500.0]})
     late = replace(design, command_delay=1, drive={"latency_s": 0.002})  # one sample late at h_o = h: h²η = 1
-    assert_values({key: full.default_values(late)[key] for key in ("sigma", "eta")},
-                  {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0]})
+    assert_values({key: full.default_values(late)[key] for key in ("sigma", "eta", "normalized_adaptation")},
+                  {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "normalized_adaptation": [0.0]})
     rippled = replace(design, drive={"latency_s": 0.001, "torque_noise": 0.3})  # half a sample late, d = 0, h_o = h
-    assert_values({key: full.default_values(rippled)[key] for key in ("sigma", "eta")},
-                  {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0]})  # any real drive: h²η = 1
+    assert_values({key: full.default_values(rippled)[key] for key in ("sigma", "eta", "normalized_adaptation")},
+                  {"sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0],  # any real drive: h²η = 1, eq. 12 as printed
+                   "normalized_adaptation": [0.0]})
 
 
+@pytest.mark.parametrize("normalized", [0.0, 1.0])  # eq. 12 as printed, or its rate divided by ‖ξ‖² (the default)
 @pytest.mark.parametrize("outside", [True, False])  # far outside the sets (‖ξ‖² = 1), their middle (‖ξ‖² ≈ 0.29)
 def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pole_left_of_the_imaginary_axis(
-        outside):
+        outside, normalized):
     """The observer alone (its own step) on the Euler plant q̇_{k+1} = q̇_k + h T_d: the estimate's error
     ε_k = Ω_k − T_d obeys ε_{k+1} = (2 − x − y) ε_k − (1 − x) ε_{k−1} with x = hσ, y = h²η‖ξ‖² (the module
-    docstring's loop), and the default η = (2 − hσ)/h² is the largest whose poles keep Re λ ≥ 0 for every ξ."""
+    docstring's loop; y = h²η in every state when the rate is normalized), and the default η = 1/h² keeps its
+    poles at (2 − x − y)/2 ± j·√((1 − x) − ((2 − x − y)/2)²) = 0.25 ± 0.66j for every ξ once normalized."""
     design = design_by_hand()
     observer = FuzzyDisturbanceObserver(RuleBase("per-joint", 2))
-    values = {"control_period": np.array([design.control_period]), **observer.default_values(design)}
+    values = {"control_period": np.array([design.control_period]), **observer.default_values(design),
+              "normalized_adaptation": np.array([normalized])}
     h, sigma, eta = design.control_period, values["sigma"][0], values["eta"][0]
     step = _observer_by_itself(observer, values)
     td, v = np.array([3.0, -2.0]), np.zeros(2)
@@ -177,7 +184,7 @@ def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pol
         errors.append(omega - td)
         v = v + h * td
     errors = np.array(errors)
-    x, y = h * sigma, h**2 * eta * xi2
+    x, y = h * sigma, h**2 * eta * (1.0 if normalized else xi2)
     predicted = (2 - x - y) * errors[1:-1] - (1 - x) * errors[:-2]
     assert np.allclose(errors[2:], predicted, rtol=0, atol=1e-9 * np.abs(td).max())
     assert np.abs(errors[-1]).max() < 1e-4 * np.abs(td).max()  # |λ| = √(1 − x) = 0.71 per sample
@@ -185,27 +192,37 @@ def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pol
     def poles(y):
         return np.roots([1.0, -(2 - x - y), 1 - x])
 
-    assert np.all(poles(h**2 * eta).real >= -1e-12) and np.all(np.abs(poles(h**2 * eta)) < 0.71)  # ‖ξ‖² = 1
-    assert np.any(poles(1.01 * h**2 * eta).real < 0)  # any larger η: a pole left of the axis (alternating error)
+    assert np.allclose(np.sort_complex(poles(h**2 * eta)), [0.25 - 1j * np.sqrt(0.4375), 0.25 + 1j * np.sqrt(0.4375)])
+    assert np.all(poles(1.5 * h**2 * eta).real >= -1e-12)  # within the half plane Re λ ≥ 0 up to h²η = 2 − hσ ...
+    assert np.any(poles(1.51 * h**2 * eta).real < 0)  # ... beyond it a pole left of the axis (alternating error)
 
 
 def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the_input():
-    """FDO: hσ ≥ 2 is refused, h²η ≥ 4 − 2hσ noted (module docstring); NDO: hL ≥ 2 refused (h = 0.5 s: exact)."""
+    """FDO: hσ ≥ 2 is refused, h²η ≥ 4 − 2hσ noted as printed and refused normalized (module docstring); NDO:
+    hL ≥ 2 refused (h = 0.5 s: exact)."""
     fdo, ndo = FuzzyDisturbanceObserver.for_robot(2), NonlinearDisturbanceObserver()
-    h = np.array([0.5])
+    h, printed = np.array([0.5]), {"normalized_adaptation": np.array([0.0])}
     with pytest.raises(FdoPinError) as refused:
-        fdo.validate({"control_period": h, "sigma": np.array([1.0, 4.0]), "eta": np.ones(2)}, "test.toml")
+        fdo.validate({"control_period": h, "sigma": np.array([1.0, 4.0]), "eta": np.ones(2), **printed}, "test.toml")
     assert str(refused.value) == ("test.toml: sigma = [1.0, 4.0] makes the FDO unstable at the control period 0.5 s "
                                   "(it needs h·sigma < 2)")
     with pytest.warns(UserWarning) as noted:  # hσ = 0.5, h²η = 3 = 4 − 2hσ on joint 1
-        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([12.0, 1.0])}, "test.toml")
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([12.0, 1.0]), **printed}, "test.toml")
     assert str(noted[0].message) == (
         "test.toml: eta = [12.0, 1.0] at the control period 0.5 s keeps the FDO stable only while ‖ξ‖² < 1, i.e. near "
         "the fuzzy sets (stable everywhere needs h²·eta < 4 − 2·h·sigma)")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([11.6, 1.0])}, "test.toml")  # 2.9 < 3
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([11.6, 1.0]), **printed},
+                     "test.toml")  # 2.9 < 3
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([11.6, 1.0]),
+                      "normalized_adaptation": np.array([1.0])}, "test.toml")
         ndo.validate({"control_period": h, "ndo_gain": np.array([3.9, 1.0])}, "test.toml")
+    with pytest.raises(FdoPinError) as refused:  # normalized, y = h²η = 3 in every state: unstable everywhere
+        fdo.validate({"control_period": h, "sigma": np.ones(2), "eta": np.array([12.0, 1.0]),
+                      "normalized_adaptation": np.array([1.0])}, "test.toml")
+    assert str(refused.value) == ("test.toml: eta = [12.0, 1.0] makes the FDO with normalized_adaptation = 1 unstable "
+                                  "at the control period 0.5 s (it needs h²·eta < 4 − 2·h·sigma)")
     with pytest.raises(FdoPinError) as refused:
         ndo.validate({"control_period": h, "ndo_gain": np.array([4.0, 1.0])}, "test.toml")
     assert str(refused.value) == ("test.toml: ndo_gain = [4.0, 1.0] makes the NDO unstable at the control period "

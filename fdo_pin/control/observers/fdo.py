@@ -9,20 +9,26 @@ velocity back through ∂Ω/∂q̇ = Ŵᵀ∂Ξ/∂q̇, which destabilized SO-10
 runs of ``fdo-pin sweep so100`` diverged, none with Ξ(x_d)):
 
 * (7), D8:  ``μ̇ = σ ς + f(x) + b(x) u + Ω``, so that (8) ``ς̇ = −σ ς + T_d − Ω``;
-* (12), D9: ``Ŵ̇ = η Ξ(x) diag(ς)`` (plus sign: cancels the w̃ cross-term of V̇ in (13));
+* (12), D9: ``Ŵ̇ = η Ξ(x) diag(ς)`` (plus sign: cancels the w̃ cross-term of V̇ in (13)); with
+  ``normalized_adaptation = 1`` (the default on the ideal drive) each column's rate is divided by
+  ``‖ξ_i‖²``, ``ŵ̇_i = η ξ_i ς_i / ‖ξ_i‖²``, the normalized gradient: the same positive scalar gain on
+  every component, so the sign argument of (13) is unchanged, and the estimate moves at the rate
+  ``dΩ_i/dt = η ς_i`` wherever the state lies in the sets (``‖ξ_i‖² ≥ 1/R > 0``: ξ ≥ 0 sums to one);
 * D10: after every step each column ŵ_i is rescaled onto ``‖ŵ_i‖ ≤ m_w,i`` (the set M_w of (9)).
 
 Discretization at the control period h (forward Euler, in this order): the weights take the newest
-innovation first, ``Ŵ_{k+1} = Ŵ_k + h η Ξ(x_k) diag(ς_k)``, the estimate is ``Ω_k = Ŵ_{k+1}ᵀ Ξ(x_k)``,
+innovation first, ``Ŵ_{k+1} = Ŵ_k + h η Ξ(x_k) diag(ς_k)`` (each column divided by ``‖ξ_i‖²`` when
+normalized), the estimate is ``Ω_k = Ŵ_{k+1}ᵀ Ξ(x_k)``,
 and ``μ_{k+1} = μ_k + h (σ ς_k + f0 + b0 u_k + Ω_k)``.
 
 Stability of that discrete loop (per joint, ξ frozen, the plant's ``q̇`` advancing by Euler too):
-with ``x = hσ`` and ``y = h² η ‖ξ‖²`` the error ``(ς, ŵᵀξ)`` has the characteristic polynomial
-``λ² − (2 − x − y) λ + (1 − x)``, stable (Jury) iff ``0 < x < 2`` and ``0 < y < 4 − 2x``. Since
-ξ ≥ 0 sums to one, ``‖ξ‖² ≤ 1`` for every state, however far outside the sets (where ξ
-concentrates on one rule and ‖ξ‖² → 1), so ``h² η < 4 − 2hσ`` makes the observer stable
-everywhere. :meth:`FuzzyDisturbanceObserver.validate` refuses ``hσ ≥ 2`` (unstable for every ξ)
-and warns when only ``‖ξ‖² < (4 − 2hσ)/(h²η)`` is stable: near the middle of the sets ‖ξ‖² is
+with ``x = hσ`` and ``y = h² η ‖ξ‖²`` (``y = h² η`` normalized) the error ``(ς, ŵᵀξ)`` has the
+characteristic polynomial ``λ² − (2 − x − y) λ + (1 − x)``, stable (Jury) iff ``0 < x < 2`` and
+``0 < y < 4 − 2x``. Since ξ ≥ 0 sums to one, ``‖ξ‖² ≤ 1`` for every state, however far outside the
+sets (where ξ concentrates on one rule and ‖ξ‖² → 1), so ``h² η < 4 − 2hσ`` makes the observer
+stable everywhere, normalized or not; unnormalized, the middle of the sets (‖ξ‖² ≈ 0.1–0.3) runs
+the loop at a third of the y its gains were sized for. :meth:`FuzzyDisturbanceObserver.validate`
+refuses ``hσ ≥ 2`` (unstable for every ξ) and warns when only ``‖ξ‖² < (4 − 2hσ)/(h²η)`` is stable: near the middle of the sets ‖ξ‖² is
 0.1–0.3, so such gains work until the state leaves the sets (the paper's η = 2·10⁵ at a 4 ms
 period: stable for ‖ξ‖² < 0.62).
 
@@ -50,8 +56,7 @@ from ..parameters import Parameter
 from .base import OMEGA, Observer, ObserverInputs, StateBlock
 
 SIGMA_TIMES_PERIOD = 0.5  # default σh
-ETA_TIMES_PERIOD_SQUARED = 2.0 - SIGMA_TIMES_PERIOD  # default h²η: no ξ gives the loop a pole with Re λ < 0
-LATE_ETA_TIMES_PERIOD_SQUARED = 1.0  # h_o²η on a real drive (any but the ideal): its lags are outside the analysis
+ETA_TIMES_PERIOD_SQUARED = 1.0  # default h_o²η: the loop's poles at 0.25 ± 0.66j (|λ| = 0.71) where y = 1
 WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)", "‖ŵ‖",
                      "weight_norm")
 
@@ -75,6 +80,8 @@ class FuzzyDisturbanceObserver(Observer):
             Parameter("weight_bound", "rad/s²", "m_w: projection radius of each ŵ_i (D10)", per_joint=True,
                       bounds=(0.0, ACCELERATION_BOUND_RAD_S2)),
             Parameter("basis_on_reference", "-", "1: Ξ(q_ref, q̇_ref); 0: Ξ(q, q̇) as eq. 6", constraint="flag"),
+            Parameter("normalized_adaptation", "-", "1: Ŵ̇ = η Ξ diag(ς)/‖ξ_i‖²; 0: eq. 12 as printed",
+                      constraint="flag"),
             *self.rule_base.parameters(),
         )
 
@@ -86,52 +93,58 @@ class FuzzyDisturbanceObserver(Observer):
 
     def default_values(self, design) -> dict[str, np.ndarray]:
         """Gains sized to the design's observer period h (the control period on the ideal drive,
-        longer on a late drive: :mod:`fdo_pin.control.design`): σ = 0.5/h and η = (2 − hσ)/h² = 1.5/h²
-        (500 s⁻¹ and 1.5·10⁶ s⁻² at 1 kHz) on the ideal drive, and η = 1/h² on any other (a
-        ``[hardware]`` table: latency, lags, quantization or torque noise).
+        longer on a late drive: :mod:`fdo_pin.control.design`): σ = 0.5/h and η = 1/h² (500 s⁻¹ and
+        10⁶ s⁻² at 1 kHz), the rate normalized on the ideal drive and eq. 12 as printed on any other
+        (a ``[hardware]`` table: latency, lags, quantization or torque noise).
 
-        With x = hσ = 0.5 the discrete loop (module docstring) has its poles at
-        ``λ² − (1.5 − y) λ + 0.5``, y = h²η‖ξ‖². η is the largest for which no state puts a pole in
-        the left half of the unit disc, where the estimate's error would alternate in sign every
-        sample: the real part (2 − x − y)/2 ≥ 0 iff y ≤ 2 − x, and y ≤ h²η because ‖ξ‖² ≤ 1 (far
-        outside the sets). So h²η = 2 − x: stable for every state (y ≤ 1.5 < 4 − 2x = 3), the poles
-        complex at |λ| = √0.5 = 0.71 per sample wherever y > 0.086 (‖ξ‖² > 0.057), and within the
-        sets the estimate rises faster than at h²η = 1 (the middle of the per-joint sets has
-        ‖ξ‖² ≈ 0.29: y = 0.44 instead of 0.29; Panda's ``stress``, whose worst error follows the
-        wrist's 5 N·m step: 1.71 mrad, 2.16 at h²η = 1). That analysis is the whole loop only where
-        nothing but the sample delays the measurement; on a real drive (the latency, lags and noise of
-        :mod:`fdo_pin.control.design`, outside the analysis) the faster rise's overshoot feeds the
-        lag and the noise, and h²η = 1 keeps the design's small-gain margin (0.3 N·m of torque
-        ripple half a sample late, ``benchmarks/hardware.py`` profile e: kinova, z1 and Baxter's
-        ``stress``/``paper`` chatter at 11–12 % of a joint's limit at 1.5, within 10 % at 1; Talos's
-        ``stress`` one sample late, a differenced 17-bit encoder, 200 Hz filter, 300 Hz current
-        loop: the wrist's HF torque 9.6 % of its limit at 1, 14 % at 1.5; on the paper's platform,
-        3 ms late at a 3 ms period, FDO-NTSMC's HF torque 58 % above NTSMC's at 1, 91 % at 1.5).
+        With x = hσ = 0.5 and y = h²η = 1 the discrete loop (module docstring) has its poles at
+        ``λ² − 0.5 λ + 0.5``, 0.25 ± 0.66j (|λ| = √0.5 = 0.71 per sample, real part positive: the
+        estimate's error does not alternate in sign). Normalized, that is the loop in every state:
+        without it the middle of the per-joint sets (‖ξ‖² ≈ 0.29) gives y = 0.29, and the estimate
+        lags a disturbance that changes within tens of milliseconds. xArm7's wrist (1.4·10⁻⁴ kg·m²)
+        under a declared Coulomb friction eight times the true one (random seed 0): where the
+        reference comes to rest the fed-forward friction falls by 6400 rad/s² in about 30 ms, the
+        unnormalized estimate lags it by 5 ms, the joint breaks away from its true 0.12 N·m of
+        friction and hunts, 5.6 mrad; normalized, 2.0 mrad. The price is noise: the faster
+        estimate passes more of the measurement's (Panda's ``sensor-noise`` task: the wrist's HF
+        torque 6.1 % of its limit at y = 1, 10.1 % at y = 1.5, over the 10 % chatter bound).
+        On a real drive the analysis leaves the lags and noise out, and eq. 12 as printed with
+        h_o²η = 1 keeps the design's small-gain margin (0.3 N·m of torque ripple half a sample late,
+        ``benchmarks/hardware.py`` profile e: kinova, z1 and Baxter's ``stress``/``paper`` chatter at
+        11–12 % of a joint's limit at h²η = 1.5, within 10 % at 1; Talos's ``stress`` one sample late,
+        a differenced 17-bit encoder, 200 Hz filter, 300 Hz current loop: the wrist's HF torque 9.6 %
+        of its limit at 1, 14 % at 1.5; on the paper's platform, 3 ms late at a 3 ms period,
+        FDO-NTSMC's HF torque 58 % above NTSMC's at 1, 91 % at 1.5).
 
         The sets span the operating range, and m_w = max(100, 2√R × the joint's acceleration authority) rad/s², so that ŵ can
         express the largest acceleration the actuators (or a disturbance as large) can cause
         anywhere in the range, coupling included (|Ω_i| ≤ ‖ŵ_i‖ since ‖ξ‖ ≤ 1; the paper's
         m_w = 100 would clip a light wrist's estimate). The paper's arm uses the paper's σ = 250,
-        η = 2·10⁵ and m_w = 100 from its sidecar.
+        η = 2·10⁵, m_w = 100 and eq. 12 as printed from its sidecar.
         """
         n, h = design.dof, design.observer_period
         late = bool(design.drive)  # any drive but the ideal one: its latency, lags or noise are outside the analysis
         bound = np.maximum(100.0, 2.0 * design.acceleration_authority * np.sqrt(self.rule_base.rules))
         return {
             "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
-            "eta": np.full(n, (LATE_ETA_TIMES_PERIOD_SQUARED if late else ETA_TIMES_PERIOD_SQUARED) / h**2),
+            "eta": np.full(n, ETA_TIMES_PERIOD_SQUARED / h**2),
             "weight_bound": bound,
             "basis_on_reference": np.array([1.0]),
+            "normalized_adaptation": np.array([0.0 if late else 1.0]),
             **default_sets(design.position_low, design.position_high, design.speed_max, self.rule_base.sets),
         }
 
     def validate(self, values: Mapping[str, np.ndarray], source: object) -> None:
-        """Refuse σ with hσ ≥ 2; warn when η is stable only near the sets (module docstring)."""
+        """Refuse σ with hσ ≥ 2, and η with h²η ≥ 4 − 2hσ when the rate is normalized (y = h²η in every
+        state); warn when eq. 12 as printed is stable only near the sets (module docstring)."""
         h = values["control_period"][0]
         x, y = h * values["sigma"], h**2 * values["eta"]
         if np.any(x >= 2):
             raise FdoPinError(source, f"sigma = {values['sigma'].tolist()} makes the FDO unstable at the control "
                               f"period {h:g} s (it needs h·sigma < 2)")
+        if np.any(y >= 4 - 2 * x) and values["normalized_adaptation"][0] == 1:
+            raise FdoPinError(source, f"eta = {values['eta'].tolist()} makes the FDO with normalized_adaptation = 1 "
+                              f"unstable at the control period {h:g} s (it needs h²·eta < 4 − 2·h·sigma)")
         if np.any(y >= 4 - 2 * x):
             stable = float(np.min((4 - 2 * x) / y))
             warnings.warn(f"{source}: eta = {values['eta'].tolist()} at the control period {h:g} s keeps the FDO "
@@ -154,7 +167,10 @@ class FuzzyDisturbanceObserver(Observer):
                                      ca.if_else(on_reference, inputs.v_ref, inputs.v),
                                      inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
         varsigma = inputs.v - mu  # ς = x2 − μ
-        rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T, basis.size1(), 1)  # η ξ ςᵀ, column-wise
+        # ‖ξ_i‖² ≥ 1/R (ξ ≥ 0 sums to one), so the normalized rate is finite in every state
+        energy = ca.if_else(inputs.p["normalized_adaptation"] > 0,
+                            ca.fmax(ca.sum1(basis**2), 1 / basis.size1()), 1)  # ‖ξ_i‖², 1 × n
+        rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T / energy, basis.size1(), 1)  # η ξ ςᵀ (/‖ξ‖²), column-wise
         weights_next = weights + inputs.dt * rate
         norms = ca.sqrt(ca.sum1(weights_next**2)).T
         scale = ca.fmin(1, inputs.p["weight_bound"] / ca.fmax(norms, 1e-300))
