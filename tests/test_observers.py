@@ -131,14 +131,14 @@ def test_default_observer_gains_follow_the_design_point_by_hand():
     design = design_by_hand()  # h = 2 ms; acceleration authority (4, 300) rad/s²; the sets of test_fuzzy's hand case
     full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
     assert_values(full.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 5400.0],  # 1/h²
+        "sigma": [250.0, 250.0], "eta": [150_000.0, 150_000.0], "weight_bound": [100.0, 5400.0],  # 0.6/h²
         "basis_on_reference": [1.0],  # Ξ on the reference by default
-        "normalized_adaptation": [1.0],  # on the ideal drive, the rate η‖ξ‖²/‖ξ‖² = η in every state
+        "normalized_adaptation": [1.0],  # on the ideal drive, y = h²η‖ξ‖²/‖ξ‖² = 0.6 in every state
         "fuzzy_centres": [-1.0, 0.0, 1.0, 0.2, 0.8, 1.4, -0.5, 0.0, 0.5, -0.1, 0.0, 0.1],
         "fuzzy_widths": [0.8, 0.48, 0.4, 0.08]})
     five = FuzzyDisturbanceObserver(RuleBase("per-joint", 2, sets=5))  # 25 rules: m_w = max(100, 2 · 5 · authority)
     assert_values(five.default_values(design), {
-        "sigma": [250.0, 250.0], "eta": [250_000.0, 250_000.0], "weight_bound": [100.0, 3000.0],
+        "sigma": [250.0, 250.0], "eta": [150_000.0, 150_000.0], "weight_bound": [100.0, 3000.0],
         "basis_on_reference": [1.0], "normalized_adaptation": [1.0],
         "fuzzy_centres": [-1.0, -0.5, 0.0, 0.5, 1.0, 0.2, 0.5, 0.8, 1.1, 1.4,
                           -0.5, -0.25, 0.0, 0.25, 0.5, -0.1, -0.05, 0.0, 0.05, 0.1],
@@ -162,8 +162,8 @@ def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pol
         outside, normalized):
     """The observer alone (its own step) on the Euler plant q̇_{k+1} = q̇_k + h T_d: the estimate's error
     ε_k = Ω_k − T_d obeys ε_{k+1} = (2 − x − y) ε_k − (1 − x) ε_{k−1} with x = hσ, y = h²η‖ξ‖² (the module
-    docstring's loop; y = h²η in every state when the rate is normalized), and the default η = 1/h² keeps its
-    poles at (2 − x − y)/2 ± j·√((1 − x) − ((2 − x − y)/2)²) = 0.25 ± 0.66j for every ξ once normalized."""
+    docstring's loop; y = h²η in every state when the rate is normalized), and the default η = 0.6/h² keeps its
+    poles at (2 − x − y)/2 ± j·√((1 − x) − ((2 − x − y)/2)²) = 0.45 ± 0.55j for every ξ once normalized."""
     design = design_by_hand()
     observer = FuzzyDisturbanceObserver(RuleBase("per-joint", 2))
     values = {"control_period": np.array([design.control_period]), **observer.default_values(design),
@@ -192,9 +192,9 @@ def test_the_default_fdo_error_follows_its_characteristic_polynomial_with_no_pol
     def poles(y):
         return np.roots([1.0, -(2 - x - y), 1 - x])
 
-    assert np.allclose(np.sort_complex(poles(h**2 * eta)), [0.25 - 1j * np.sqrt(0.4375), 0.25 + 1j * np.sqrt(0.4375)])
-    assert np.all(poles(1.5 * h**2 * eta).real >= -1e-12)  # within the half plane Re λ ≥ 0 up to h²η = 2 − hσ ...
-    assert np.any(poles(1.51 * h**2 * eta).real < 0)  # ... beyond it a pole left of the axis (alternating error)
+    assert np.allclose(np.sort_complex(poles(h**2 * eta)), [0.45 - 1j * np.sqrt(0.2975), 0.45 + 1j * np.sqrt(0.2975)])
+    assert np.all(poles(2.5 * h**2 * eta).real >= -1e-12)  # within the half plane Re λ ≥ 0 up to h²η = 2 − hσ ...
+    assert np.any(poles(2.51 * h**2 * eta).real < 0)  # ... beyond it a pole left of the axis (alternating error)
 
 
 def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the_input():

@@ -56,7 +56,7 @@ the wrist's limit). So the observer advances with the torque sent d = round((T_o
 samples ago (:func:`command_delay`), and what it still sees is the lags' departure from a pure
 delay, ``|1/(1 + jωτ) − e^{−jωτ}| ≤ 0.34`` for ``ωτ ≤ 1``. It is sized to the period
 ``h_o = max(h, T_o/2)`` (``h_o = h`` on the ideal drive), with the FDO's σ = 0.5/h_o and
-η = 1/h_o² (1.5/h² on the ideal drive:
+η = 1/h_o² (0.6/h², normalized, on the ideal drive:
 :meth:`~fdo_pin.control.observers.fdo.FuzzyDisturbanceObserver.default_values`): σT_o ≤ 1, where that departure keeps the loop's gain below 0.34 (a small-gain margin
 of 3). On flexible joints σ also stays below a third of the lowest link mode: an observer faster
 than the link's swing takes it for a disturbance and, a sample late, feeds it (UR5 on 10⁵ N·m/rad

@@ -56,7 +56,8 @@ from ..parameters import Parameter
 from .base import OMEGA, Observer, ObserverInputs, StateBlock
 
 SIGMA_TIMES_PERIOD = 0.5  # default σh
-ETA_TIMES_PERIOD_SQUARED = 1.0  # default h_o²η: the loop's poles at 0.25 ± 0.66j (|λ| = 0.71) where y = 1
+ETA_TIMES_PERIOD_SQUARED = 1.0  # default h_o²η on a real drive, eq. 12 as printed (y = ‖ξ‖² ≤ 1)
+NORMALIZED_ETA_TIMES_PERIOD_SQUARED = 0.6  # default h²η on the ideal drive, normalized: y = 0.6 in every state
 WEIGHT_NORM = Signal("weight_norm", "rad/s²", "observer weight norm ‖ŵ_i‖ (D10 bounds it by m_w)", "‖ŵ‖",
                      "weight_norm")
 
@@ -93,21 +94,23 @@ class FuzzyDisturbanceObserver(Observer):
 
     def default_values(self, design) -> dict[str, np.ndarray]:
         """Gains sized to the design's observer period h (the control period on the ideal drive,
-        longer on a late drive: :mod:`fdo_pin.control.design`): σ = 0.5/h and η = 1/h² (500 s⁻¹ and
-        10⁶ s⁻² at 1 kHz), the rate normalized on the ideal drive and eq. 12 as printed on any other
-        (a ``[hardware]`` table: latency, lags, quantization or torque noise).
+        longer on a late drive: :mod:`fdo_pin.control.design`): σ = 0.5/h, and on the ideal drive
+        η = 0.6/h² with the rate normalized (500 s⁻¹ and 6·10⁵ s⁻² at 1 kHz), on any other (a
+        ``[hardware]`` table: latency, lags, quantization or torque noise) η = 1/h² and eq. 12 as printed.
 
-        With x = hσ = 0.5 and y = h²η = 1 the discrete loop (module docstring) has its poles at
-        ``λ² − 0.5 λ + 0.5``, 0.25 ± 0.66j (|λ| = √0.5 = 0.71 per sample, real part positive: the
-        estimate's error does not alternate in sign). Normalized, that is the loop in every state:
-        without it the middle of the per-joint sets (‖ξ‖² ≈ 0.29) gives y = 0.29, and the estimate
-        lags a disturbance that changes within tens of milliseconds. xArm7's wrist (1.4·10⁻⁴ kg·m²)
-        under a declared Coulomb friction eight times the true one (random seed 0): where the
-        reference comes to rest the fed-forward friction falls by 6400 rad/s² in about 30 ms, the
-        unnormalized estimate lags it by 5 ms, the joint breaks away from its true 0.12 N·m of
-        friction and hunts, 5.6 mrad; normalized, 2.0 mrad. The price is noise: the faster
-        estimate passes more of the measurement's (Panda's ``sensor-noise`` task: the wrist's HF
-        torque 6.1 % of its limit at y = 1, 10.1 % at y = 1.5, over the 10 % chatter bound).
+        With x = hσ = 0.5 the discrete loop (module docstring) has the poles of
+        ``λ² − (1.5 − y) λ + 0.5``, complex at |λ| = √0.5 = 0.71 per sample for y > 0.086, with a
+        positive real part (the estimate's error does not alternate in sign) for y < 1.5.
+        Normalized, y = h²η = 0.6 in every state (poles 0.45 ± 0.55j); as printed, y = h²η‖ξ‖² is
+        about 0.29 in the middle of the per-joint sets, and the estimate lags a disturbance that
+        changes within tens of milliseconds. xArm7's wrist (1.4·10⁻⁴ kg·m²) under a declared Coulomb
+        friction eight times the true one (random seed 0): where the reference comes to rest the
+        fed-forward friction falls by 6400 rad/s² in about 30 ms, the estimate as printed (η = 1.5/h²)
+        lags it by about 5 ms, the joint breaks away from its true 0.12 N·m of friction and hunts,
+        5.6 mrad; normalized, 3.6 mrad at y = 0.6 and 2.0 at y = 1. y is bounded by the noise the
+        faster estimate passes: under the check battery's ``sensor-noise`` task Baxter's wrist
+        left_w2 has an HF torque of 4.9 % of its limit as printed, 6.7 % at y = 0.6 and 11.3 % at
+        y = 1, over the 10 % chatter bound.
         On a real drive the analysis leaves the lags and noise out, and eq. 12 as printed with
         h_o²η = 1 keeps the design's small-gain margin (0.3 N·m of torque ripple half a sample late,
         ``benchmarks/hardware.py`` profile e: kinova, z1 and Baxter's ``stress``/``paper`` chatter at
@@ -127,7 +130,7 @@ class FuzzyDisturbanceObserver(Observer):
         bound = np.maximum(100.0, 2.0 * design.acceleration_authority * np.sqrt(self.rule_base.rules))
         return {
             "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
-            "eta": np.full(n, ETA_TIMES_PERIOD_SQUARED / h**2),
+            "eta": np.full(n, (ETA_TIMES_PERIOD_SQUARED if late else NORMALIZED_ETA_TIMES_PERIOD_SQUARED) / h**2),
             "weight_bound": bound,
             "basis_on_reference": np.array([1.0]),
             "normalized_adaptation": np.array([0.0 if late else 1.0]),

@@ -32,8 +32,8 @@ class NonlinearDisturbanceObserver(Observer):
     def default_values(self, design) -> dict[str, np.ndarray]:
         """L = 65 s⁻¹ on every arm: matched to the FDO's equivalent bandwidth L_eq ≈ 64 s⁻¹ at the
         paper's σ = 250 s⁻¹, η = 2·10⁵ s⁻² (docs/method.md §8). Not to the default FDO of other arms
-        (σ = 0.5/h, η = 1.5/h²: L_eq = (1/σ + σ/(η‖ξ‖²))⁻¹ ≈ 150–170 s⁻¹ at 1 kHz), so on those the
-        NDO-based controllers compare at less than half the FDO's bandwidth; set ``ndo_gain`` to match.
+        (σ = 0.5/h, η = 0.6/h² normalized, so ‖ξ‖² drops out: L_eq = (1/σ + σ/η)⁻¹ ≈ 350 s⁻¹ at 1 kHz), so on those the
+        NDO-based controllers compare at less than a fifth of the FDO's bandwidth; set ``ndo_gain`` to match.
         On a late drive the design's observer period h_o grows past the control period h
         (:mod:`fdo_pin.control.design`) and L = 65 s⁻¹ · h/h_o: the NDO slows down by the factor
         the FDO does (h_o = h on the ideal drive: 65 s⁻¹)."""
