@@ -15,8 +15,8 @@ from fdo_pin.config import override_scenario
 from fdo_pin.control.controllers import build_controller
 from fdo_pin.control.design import command_delay
 from fdo_pin.control.gains import controller_values
-from fdo_pin.deploy.codegen import controller_prefix
-from fdo_pin.deploy.compile import compiled_controller
+from fdo_pin.deploy.codegen import controller_prefix, describe_generated
+from fdo_pin.deploy.compile import CompiledController
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.model.disturbances import Friction
@@ -24,7 +24,7 @@ from fdo_pin.model.dynamics import TreeModel, crba, rnea
 from fdo_pin.model.hardware import parse_hardware
 from fdo_pin.model.robot import load_robot
 from fdo_pin.model.spatial import SX
-from fdo_pin.sim.native import plant_functions, true_tree
+from fdo_pin.sim.native import native_library, plant_functions, true_tree
 from fdo_pin.sim.plant import Mismatch
 from fdo_pin.sim.scenarios import make_scenario
 from fdo_pin.sim.simulate import MemorySink, RunStopped, simulate
@@ -45,9 +45,11 @@ def _figures_agree(a: dict, b: dict, rtol: float) -> None:
 
 
 def _native_and_pinocchio(robot, scenario, controller="fdo-ntsmc", scheme="auto"):
+    """The native run, and the pinocchio plant's run with the same compiled step: the step the native
+    library holds (its ``<prefix>_step_io``, compiled from the same generated C), so that only the plants differ."""
     built = build_controller(robot, controller, function_name=controller_prefix(robot, controller),
                              command_delay=command_delay(robot, scenario.dt, scenario.hardware))  # as run() builds it
-    step = compiled_controller(robot, controller, controller=built).step
+    step = CompiledController(native_library(robot, built).path, describe_generated(built), from_cache=True).step
     native = run(robot, controller, scenario, plant="native", friction_scheme=scheme)
     reference = run(robot, controller, scenario, plant="pinocchio", friction_scheme=scheme, step_function=step,
                     backend="compiled")
@@ -186,7 +188,7 @@ def test_the_native_loop_refuses_a_controller_named_otherwise_and_arrays_of_the_
     """The C loop reads fixed sizes through raw pointers: a controller whose C symbols are not the
     loop's, or an input array that does not broadcast to the size read, is refused by name (a
     scalar friction coefficient is broadcast to every joint, as numpy does in the Python plant)."""
-    from fdo_pin.sim.native import NativeRun, native_library
+    from fdo_pin.sim.native import NativeRun
     from fdo_pin.sim.plant import prepare_run
 
     robot = load_robot(PAPER_URDF)
