@@ -27,6 +27,19 @@ needs_c_compiler = pytest.mark.skipif(_compiler_problem() is not None,
                                       reason=f"needs a C compiler ({_compiler_problem()})")
 
 
+def native_step(robot, controller):
+    """The step of ``controller`` (built with ``function_name=controller_prefix(...)``) compiled into its native
+    library (:func:`fdo_pin.sim.native.native_library`), with the simulator's StepFunction signature: the
+    generated C the native loop runs, called from a Python plant, so that a comparison differs in the plant only
+    (and the C is compiled once for both)."""
+    from fdo_pin.deploy.codegen import describe_generated
+    from fdo_pin.deploy.compile import CompiledController
+    from fdo_pin.sim.native import native_library
+
+    return CompiledController(native_library(robot, controller).path, describe_generated(controller),
+                              from_cache=True).step
+
+
 def link(name: str, mass: str = "1.0", inertia: str = 'ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"',
          com: str = "0 0 0.1") -> str:
     return (f'<link name="{name}"><inertial><origin xyz="{com}"/><mass value="{mass}"/>'

@@ -43,15 +43,13 @@ def generated(request, tmp_path_factory):
     return robot, dynamics, controller, values, folder, paths, ctypes.CDLL(str(library))
 
 
-@pytest.mark.slow
 def test_sources_compile_with_werror_and_contain_no_heap_allocation(generated):
     _, _, _, _, folder, paths, _ = generated
+    # the fixture compiled every .c with C_FLAGS (compile_sources raises on a warning under -Werror)
+    assert "-Werror" in C_FLAGS and (folder / "libgenerated.so").is_file()
     for path in paths:
         text = path.read_text()
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), path.name
-    for path in (p for p in paths if p.suffix == ".c"):
-        subprocess.run([find_compiler(), *C_FLAGS, "-c", str(path), "-o", str(folder / (path.stem + ".o"))],
-                       check=True, capture_output=True)
 
 
 def test_generated_dynamics_equal_casadi_and_pinocchio(generated):
@@ -125,7 +123,6 @@ int main(void) {
 """
 
 
-@pytest.mark.slow
 def test_step_is_clean_under_address_and_undefined_sanitizers(generated):
     robot, _, controller, _, folder, paths, _ = generated
     prefix = controller.step.name()
@@ -133,8 +130,10 @@ def test_step_is_clean_under_address_and_undefined_sanitizers(generated):
     harness.write_text(HARNESS % {"prefix": prefix, "PREFIX": prefix.upper()})
     binary = folder / "sanitize"
     sources = [str(p) for p in paths if p.suffix == ".c" and p.name.startswith(prefix)]
-    subprocess.run([find_compiler(), *C_FLAGS, "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
-                    str(harness), *sources, "-o", str(binary), "-lm"], check=True, capture_output=True)
+    # -O0 (as tests/test_fuzz.py): every access stays instrumented; the shipped -O2 build is the fixture's
+    subprocess.run([find_compiler(), *C_FLAGS, "-O0", "-g", "-fsanitize=address,undefined",
+                    "-fno-sanitize-recover=all", str(harness), *sources, "-o", str(binary), "-lm"], check=True,
+                   capture_output=True)
     result = subprocess.run([str(binary)], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "runtime error" not in result.stderr and "AddressSanitizer" not in result.stderr

@@ -9,9 +9,10 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the mujoco plant needs the optional mujoco package ([mujoco] extra)")
 
-from conftest import PAPER_URDF, needs_c_compiler  # noqa: E402
+from conftest import PAPER_URDF, native_step, needs_c_compiler  # noqa: E402
 
-from fdo_pin.deploy.compile import compiled_controller  # noqa: E402
+from fdo_pin.control.controllers import build_controller  # noqa: E402
+from fdo_pin.deploy.codegen import controller_prefix  # noqa: E402
 from fdo_pin.experiment import run  # noqa: E402
 from fdo_pin.model.robot import load_robot  # noqa: E402
 from fdo_pin.sim.scenarios import make_scenario  # noqa: E402
@@ -24,7 +25,8 @@ def test_mujoco_and_native_agree_with_the_same_integrator(target, scenario_name,
     robot = load_robot(target)
     scenario = replace(make_scenario(robot, scenario_name), duration=duration)
     native = run(robot, "fdo-ntsmc", scenario, plant="native", friction_scheme="explicit")
-    mujoco = run(robot, "fdo-ntsmc", scenario, plant="mujoco", step_function=compiled_controller(robot, "fdo-ntsmc").step)
+    built = build_controller(robot, "fdo-ntsmc", function_name=controller_prefix(robot, "fdo-ntsmc"))
+    mujoco = run(robot, "fdo-ntsmc", scenario, plant="mujoco", step_function=native_step(robot, built))
     assert mujoco.record.info.substeps == native.record.info.substeps
     assert np.abs(mujoco.record.signals["q"] - native.record.signals["q"]).max() < 1e-12
     for key in ("max_abs_error_after_1s", "torque_hf_rms", "disturbance_estimation_rms"):

@@ -9,14 +9,13 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import PAPER_URDF, joint, link, needs_c_compiler, robot_xml, tree_urdf
+from conftest import PAPER_URDF, joint, link, native_step, needs_c_compiler, robot_xml, tree_urdf
 
 from fdo_pin.config import override_scenario
 from fdo_pin.control.controllers import build_controller
 from fdo_pin.control.design import command_delay
 from fdo_pin.control.gains import controller_values
-from fdo_pin.deploy.codegen import controller_prefix, describe_generated
-from fdo_pin.deploy.compile import CompiledController
+from fdo_pin.deploy.codegen import controller_prefix
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.model.disturbances import Friction
@@ -45,11 +44,9 @@ def _figures_agree(a: dict, b: dict, rtol: float) -> None:
 
 
 def _native_and_pinocchio(robot, scenario, controller="fdo-ntsmc", scheme="auto"):
-    """The native run, and the pinocchio plant's run with the same compiled step: the step the native
-    library holds (its ``<prefix>_step_io``, compiled from the same generated C), so that only the plants differ."""
     built = build_controller(robot, controller, function_name=controller_prefix(robot, controller),
                              command_delay=command_delay(robot, scenario.dt, scenario.hardware))  # as run() builds it
-    step = CompiledController(native_library(robot, built).path, describe_generated(built), from_cache=True).step
+    step = native_step(robot, built)
     native = run(robot, controller, scenario, plant="native", friction_scheme=scheme)
     reference = run(robot, controller, scenario, plant="pinocchio", friction_scheme=scheme, step_function=step,
                     backend="compiled")
