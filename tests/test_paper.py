@@ -7,14 +7,14 @@ import pytest
 from conftest import needs_c_compiler
 
 from fdo_pin.campaigns.paper import SECTION6_CONTROLLERS, format_report, section6
-from fdo_pin.deploy.compile import compiled_controller
 from fdo_pin.experiment import run
 
 pytestmark = [needs_c_compiler, pytest.mark.slow]
 
 
-def _compiled_runner(robot, controller, scenario):
-    outcome = run(robot, controller, scenario, step_function=compiled_controller(robot, controller).step)
+def _native_runner(robot, controller, scenario):
+    """A run as `fdo-pin paper` makes it by default (the native plant, the whole loop compiled), without a log."""
+    outcome = run(robot, controller, scenario, plant="native")
     outcome.summary["log"] = None
     return outcome
 
@@ -24,7 +24,7 @@ def table():
     outcomes = {}
 
     def runner(robot, controller, scenario):
-        outcomes[controller] = _compiled_runner(robot, controller, scenario)
+        outcomes[controller] = _native_runner(robot, controller, scenario)
         return outcomes[controller]
 
     return section6(runner), outcomes
