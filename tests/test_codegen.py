@@ -180,7 +180,7 @@ int main(void) {
 
 
 def test_every_generated_step_returns_the_fault_status_and_zero_torque_for_non_finite_input(tmp_path):
-    """Issue 13: NaN or ±Inf in q, q̇, a reference or the state, or a NaN parameter, gives status 1,
+    """NaN or ±Inf in q, q̇, a reference or the state, or a NaN parameter, gives status 1,
     τ = 0 and state_next = state, for every controller in C; a subnormal is a valid input (status 0,
     finite τ); an infinite or degenerate parameter never gives a non-finite τ (a fault gives zero)."""
     from fdo_pin.control.controllers import REGISTRY

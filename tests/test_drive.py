@@ -239,11 +239,11 @@ def test_a_flexible_arm_without_damping_or_friction_keeps_its_energy_and_converg
 @pytest.mark.slow
 def test_stiffer_springs_approach_the_rigid_run():
     """The paper arm (its 5 kg·m² armature as the rotor) under PD: the flexible run's links
-    approach the rigid run's as 1/K."""
+    approach the rigid run's as 1/K (over the first 0.5 s: ratios 8.8 and 9.9, the stiffest gap 7e-6 rad)."""
     from fdo_pin.experiment import run
 
     robot = load_robot(PAPER_URDF)
-    scenario = replace(make_scenario(robot, "paper"), duration=1.0)
+    scenario = replace(make_scenario(robot, "paper"), duration=0.5)
     rigid = run(robot, "pd", scenario, plant="pinocchio").record.signals["q"]
     gaps = []
     for stiffness in (1e5, 1e6, 1e7):

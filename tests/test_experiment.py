@@ -28,7 +28,7 @@ def test_fdo_ntsmc_holds_the_error_bounds_on_every_joint(stress_runs):
     robot, outcome = stress_runs["fdo-ntsmc"]
     summary = outcome.summary
     assert max(summary["max_abs_error_steady"]) <= 1e-3, summary["max_abs_error_steady"]
-    assert max(summary["max_abs_error_after_1s"]) <= 5e-3, summary["max_abs_error_after_1s"]  # issue 8
+    assert max(summary["max_abs_error_after_1s"]) <= 5e-3, summary["max_abs_error_after_1s"]
 
 
 def test_torques_stay_within_limits_and_nothing_is_nan(stress_runs):

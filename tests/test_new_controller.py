@@ -1,5 +1,5 @@
 """A new controller is one law and one registry line: its parameters and signals reach `sim`, the
-MCAP, the rrd, `report` and the generated C header with no other edit (issue 12)."""
+MCAP, the rrd, `report` and the generated C header with no other edit."""
 
 from __future__ import annotations
 

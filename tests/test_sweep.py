@@ -261,31 +261,6 @@ def _listening(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
-@pytest.fixture
-def scheduler_and_workers(tmp_path):
-    """A real ``dask scheduler`` and two single-threaded ``dask worker`` processes (no nanny, so a
-    killed worker stays dead) on 127.0.0.1."""
-    from distributed import Client
-
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    log = (tmp_path / "dask.log").open("w")
-    processes = [subprocess.Popen([str(DASK), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                   "--no-dashboard"], stdout=log, stderr=log)]
-    try:
-        _wait_for(lambda: _listening(port), 30, "the scheduler")
-        processes += [subprocess.Popen([str(DASK), "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                                        "--name", f"w{i}"], stdout=log, stderr=log) for i in range(2)]
-        with Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=30)
-        yield address, processes[1:]
-    finally:
-        for process in processes:
-            process.kill()
-            process.wait()
-        log.close()
-
-
 GATED_RUNS = """\
 import os, time
 from pathlib import Path
@@ -329,6 +304,8 @@ SAFETY_TIMEOUT_S = 600  # only against a hang: every wait below is for an event
 
 @pytest.mark.slow
 def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, gated):
+    from distributed import Client
+
     environment, gate = gated
     environment["FDO_PIN_TEST_FREE_RUNS"] = "1"  # each worker runs one row, then waits at the gate
     port = _free_port()
@@ -342,6 +319,8 @@ def test_sweep_on_a_real_cluster_loses_nothing_when_a_worker_dies(tmp_path, gate
         workers = [subprocess.Popen([str(DASK), "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
                                      "--name", f"w{i}"], stdout=log, stderr=log, env=environment) for i in range(2)]
         processes += workers
+        with Client(address, timeout=SAFETY_TIMEOUT_S) as client:  # both registered: the sweep's own wait for a
+            client.wait_for_workers(2, timeout=SAFETY_TIMEOUT_S)  # worker (30 s) never races their start
         sweep = subprocess.Popen([sys.executable, "-m", "fdo_pin", "sweep", "paper_2dof", "--runs", str(runs),
                                   "--scheduler", address, "--tolerance", "1", "--out", str(out), "--json"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment)
@@ -438,12 +417,11 @@ def test_a_campaign_runs_on_the_configs_drive_with_gains_designed_for_it():
 
     robot = load_robot("paper_2dof")
     drive = {"latency_s": 2e-3, "velocity": "difference", "encoder_bits": 16}
-    spec = RunSpec(RobotSource.of("paper_2dof", robot, {}, None), "fdo-ntsmc", "stress", plant="pinocchio",
-                   backend="casadi", hardware=drive)
+    spec = RunSpec(RobotSource.of("paper_2dof", robot, {}, None), "fdo-ntsmc", "stress", hardware=drive)
     assert build_scenario(spec, robot, 0).hardware == Hardware(**drive)
     row = run_row(spec, 0)
     direct = run(robot, "fdo-ntsmc", replace(make_scenario(robot, "stress"), hardware=Hardware(**drive)),
-                 plant="pinocchio").summary
+                 plant="native").summary
     assert row["status"] == "ok" and row["max_abs_error_after_1s"] == max(direct["max_abs_error_after_1s"])
     ideal = run_row(replace(spec, hardware={}), 0)
     assert ideal["max_abs_error_after_1s"] != row["max_abs_error_after_1s"]
