@@ -438,7 +438,7 @@ def test_a_non_finite_input_gives_the_fault_status_and_the_safe_zero_torque(name
 
 # ---- Property: every controller's step gives a finite torque within the limits for every finite
 # input inside the documented domain (|q|, |q̇|, references ≤ 1e8), however far from the reference
-# or the fuzzy sets, and for any finite observer state (issue 8, item 2).
+# or the fuzzy sets, and for any finite observer state.
 
 
 
@@ -487,7 +487,7 @@ def test_every_step_gives_a_finite_limited_torque_for_any_finite_input(target, d
 
 @pytest.mark.parametrize("name", ["fdo-ntsmc", "ntsmc", "ndo-adaptive-ntsmc"])
 def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
-    """Issue 8 item 5: with the paper's φ = δ = 0, ė = 1e-200 gave −inf (0^(−1/3) after x² underflowed)."""
+    """With the paper's φ = δ = 0, ė = 1e-200 must not give −inf (0^(−1/3) after x² underflowed)."""
     robot, controller, params = _built("paper_2dof", name)
     state = np.asarray(controller.initial_state(np.zeros(2), controller.layout.unpack(params))).ravel()
     q, refs = np.array([0.1, -0.2]), [np.zeros(2), np.zeros(2), np.zeros(2)]
