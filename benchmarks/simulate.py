@@ -165,7 +165,7 @@ def command_table() -> list[dict]:
     return rows
 
 
-SPEEDUP_TARGET = 50  # native / pinocchio, issue 9
+SPEEDUP_TARGET = 50  # native / pinocchio: the speed-up the native plant is built for
 
 
 def _verdict(value: float, target: float) -> str:
