@@ -350,7 +350,9 @@ def test_locking_a_paper_arm_joint_says_the_sidecar_gains_are_sized_for_both(cap
 def test_low_space_mid_run_closes_the_log_whole_and_keeps_the_summary(capfd, tmpfs, monkeypatch):
     folder = tmpfs("9m")  # 1 MiB of logs above the 8 MiB at which logging stops
     monkeypatch.setattr(log_files, "MIN_FREE_BYTES", 0)
-    status, out, err = cli(capfd, "sim", "--controller", "pd", "--duration", "3",
+    # the record alone passes 1 MiB within 8 s (about 0.3 MiB per simulated second, a chunk per batch),
+    # whenever the view's writer flushes
+    status, out, err = cli(capfd, "sim", "--controller", "pd", "--duration", "8",
                            "--log-dir", folder)
     assert status == 1
     assert "saturated fraction" in out  # the run's summary
@@ -359,7 +361,7 @@ def test_low_space_mid_run_closes_the_log_whole_and_keeps_the_summary(capfd, tmp
     assert " MiB free; the record is kept up to t = " in err and err.endswith(" s, marked incomplete\n")
     record = read_run_log(mcap)
     assert record.status.startswith("incomplete: logging stopped at t = ") and not record.truncated
-    assert 0.2 < record.recovered_until_s < 3.0
+    assert 0.2 < record.recovered_until_s < 8.0
     assert mcap.with_suffix(".rrd").stat().st_size > 0  # the view, closed whole as well
 
 
