@@ -78,7 +78,7 @@ def test_the_example_gains_load_through_the_cli_and_reach_the_controller(tmp_pat
     robot = fdo_pin.load_robot("paper_2dof")
     controller = fdo_pin.build_controller(robot, "fdo-ntsmc")
     values = fdo_pin.controller_values(robot, controller, 1e-3, config.controller, path)
-    assert values["phi"].tolist() == [written["controller"]["phi"]] * 2  # over the sidecar's phi = 0
+    assert values["phi"].tolist() == [written["controller"]["phi"]] * 2  # over the designed phi
     assert values["epsilon"].tolist() == [written["controller"]["fdo-ntsmc"]["epsilon"]] * 2
     pd = fdo_pin.build_controller(robot, "pd")  # a shared key a controller does not have is left alone
     assert "phi" not in fdo_pin.controller_values(robot, pd, 1e-3, config.controller, path)

@@ -28,6 +28,7 @@ from conftest import PAPER_URDF, design_by_hand, tree_urdf
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fdo_pin.campaigns.paper import PAPER_GAINS, paper_gains
 from fdo_pin.control.controllers import (
     REGISTRY,
     Law,
@@ -110,13 +111,17 @@ def test_one_fdo_ntsmc_step_equals_a_hand_written_numpy_evaluation(target, scena
             assert np.allclose(ours, theirs, rtol=1e-10, atol=1e-10)
 
 
-def test_paper_arm_uses_the_paper_gains_and_full_state_rule_base():
+def test_paper_arm_gets_its_designed_gains_the_paper_gains_over_them_and_the_full_state_rule_base():
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, 1e-3)
     assert controller.observer.rule_base.kind == "full-state" and controller.observer.rule_base.rules == 81
-    assert values["epsilon"].tolist() == [0.3, 0.3] and values["phi"].tolist() == [0.0, 0.0]
-    assert values["sigma"].tolist() == [250.0, 250.0] and values["eta"].tolist() == [2e5, 2e5]
+    designed = controller.check(controller.default_values(design_point(robot, 1e-3)), "design")
+    values = controller_values(robot, controller, 1e-3)  # the sidecar holds no gains: the design's, untouched
+    assert values.keys() == designed.keys() and all(np.array_equal(values[k], designed[k]) for k in values)
+    assert values["phi"].min() > 0 and values["basis_on_reference"].tolist() == [1.0]
+    paper = controller_values(robot, controller, 1e-3, paper_gains(), PAPER_GAINS)
+    assert paper["epsilon"].tolist() == [0.3, 0.3] and paper["phi"].tolist() == [0.0, 0.0]
+    assert paper["sigma"].tolist() == [250.0, 250.0] and paper["eta"].tolist() == [2e5, 2e5]
 
 
 def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
@@ -344,9 +349,9 @@ def test_an_adaptation_gain_stable_only_near_the_sets_is_accepted_with_a_note():
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
     with pytest.warns(UserWarning, match=r"stable only while ‖ξ‖² < 0.62"):
-        controller_values(robot, controller, 4e-3)  # the paper's η = 2e5 at 4 ms: 4 − 2·1 over 3.2
+        controller_values(robot, controller, 4e-3, paper_gains(), PAPER_GAINS)  # the paper's η = 2e5 at 4 ms: 4 − 2·1 over 3.2
     with pytest.warns(UserWarning, match=r"stable only while ‖ξ‖² < 0.88"):
-        controller_values(robot, controller, 1e-3, {"eta": 4e6}, "test.toml")  # (4 − 0.5)/4
+        controller_values(robot, controller, 1e-3, {**paper_gains(), "eta": 4e6}, "test.toml")  # (4 − 0.5)/4
 
 
 @pytest.mark.parametrize("name", ["fdo-ntsmc", "ndo-ntsmc", "pd"])
@@ -461,10 +466,10 @@ def _robot(target):
 
 
 @lru_cache(maxsize=None)
-def _built(target, name):
+def _built(target, name, overrides=None):
     robot = _robot(target)
     controller = build_controller(robot, name)
-    return robot, controller, controller.layout.pack(controller_values(robot, controller, 1e-3))
+    return robot, controller, controller.layout.pack(controller_values(robot, controller, 1e-3, overrides, "test"))
 
 
 finite = st.floats(min_value=-1e8, max_value=1e8, allow_nan=False, allow_infinity=False)
@@ -488,7 +493,7 @@ def test_every_step_gives_a_finite_limited_torque_for_any_finite_input(target, d
 @pytest.mark.parametrize("name", ["fdo-ntsmc", "ntsmc", "ndo-adaptive-ntsmc"])
 def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
     """Issue 8 item 5: with the paper's φ = δ = 0, ė = 1e-200 gave −inf (0^(−1/3) after x² underflowed)."""
-    robot, controller, params = _built("paper_2dof", name)
+    robot, controller, params = _built("paper_2dof", name, paper_gains())
     state = np.asarray(controller.initial_state(np.zeros(2), controller.layout.unpack(params))).ravel()
     q, refs = np.array([0.1, -0.2]), [np.zeros(2), np.zeros(2), np.zeros(2)]
     torques = []

@@ -103,7 +103,7 @@ def test_a_sidecar_cannot_raise_its_own_effort_limit_through_its_controller_tabl
     urdf.write_bytes(PAPER_URDF.read_bytes())
     text = PAPER_URDF.with_suffix(".toml").read_text()
     sidecar = urdf.with_suffix(".toml")
-    sidecar.write_text(text.replace("[controller]\neffort_limit = 100.0", "[controller]\neffort_limit = 1e5", 1))
+    sidecar.write_text(f"{text}\n[controller]\neffort_limit = 1e5\n")
     assert_refused(capfd, ["sim", urdf, "--duration", "0.01", "--no-log"],
                    f"{sidecar}: [controller] effort_limit = 100000 N·m is above the robot's [100, 100] N·m")
 
@@ -127,10 +127,8 @@ def test_in_a_sidecar_the_specific_table_wins_and_the_config_wins_over_the_sidec
     urdf = tmp_path / "paper_2dof.urdf"
     urdf.write_bytes(PAPER_URDF.read_bytes())
     text = PAPER_URDF.with_suffix(".toml").read_text()
-    assert "\n[controller.fdo-ntsmc]" not in text
-    assert "\nepsilon = 0.3 " in text  # the shared [controller] epsilon, after the specific table below
-    urdf.with_suffix(".toml").write_text(text.replace("\n[controller]\n", "\n[controller.fdo-ntsmc]\nepsilon = 1.0\n"
-                                                      "\n[controller]\n", 1))
+    assert "[controller" not in text  # the shipped sidecar holds no gains
+    urdf.with_suffix(".toml").write_text(f"{text}\n[controller.fdo-ntsmc]\nepsilon = 1.0\n\n[controller]\nepsilon = 0.3\n")
     robot = load_robot(urdf)
     controller = build_controller(robot, "fdo-ntsmc")
     assert controller_values(robot, controller, 1e-3)["epsilon"].tolist() == [1.0, 1.0]  # sidecar: specific wins

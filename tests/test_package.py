@@ -76,6 +76,7 @@ def test_the_wheel_holds_every_module_and_the_shipped_data(wheel):
     shipped = {f"fdo_pin/urdf/{path.name}" for path in (ROOT / "urdf").glob("*") if path.suffix in (".urdf", ".toml")}
     templates = {f"fdo_pin/codegen_templates/{path.name}" for path in (ROOT / "codegen").glob("*.in")}
     assert len(shipped) == 4 and len(templates) == 5 and shipped | templates <= names
+    assert "fdo_pin/campaigns/paper_gains.toml" in names  # the paper's gains, read by `fdo-pin paper`
     assert not any(name.startswith(("urdf/", "codegen/")) for name in names)  # nothing at site-packages' top
 
 

@@ -1,20 +1,42 @@
-"""Section 6 of the paper: Table 1's ordering and reductions, and the FDO's estimate."""
+"""Section 6 of the paper: its gains, Table 1's ordering and reductions, and the FDO's estimate."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import needs_c_compiler
 
-from fdo_pin.campaigns.paper import SECTION6_CONTROLLERS, format_report, section6
+import fdo_pin.campaigns
+from fdo_pin.campaigns.paper import PAPER_GAINS, SECTION6_CONTROLLERS, format_report, paper_gains, section6
+from fdo_pin.cli import main
+from fdo_pin.control.controllers import build_controller
+from fdo_pin.control.gains import controller_values
 from fdo_pin.deploy.compile import compiled_controller
 from fdo_pin.experiment import run
+from fdo_pin.model.robot import load_robot
 
 pytestmark = [needs_c_compiler, pytest.mark.slow]
 
+# The paper's gains by hand from docs/method.md §8 (D10, D12, D17, D19, D21 to D24): the controllers
+# know no friction (it is part of D(t)), the printed sgn switching and exact power.
+PAPER_BY_HAND = {
+    "effort_limit": 100.0, "friction_viscous": 0.0, "friction_coulomb": 0.0,
+    "sigma": 250.0, "eta": 200000.0, "weight_bound": 100.0, "basis_on_reference": 0, "normalized_adaptation": 0,
+    "fuzzy_centres": [-1.0, 0.0, 1.0, -1.0, 0.0, 1.0, -0.6, 0.0, 0.6, -0.6, 0.0, 0.6],
+    "fuzzy_widths": [0.8, 0.8, 0.5, 0.5], "ndo_gain": 65.0,
+    "alpha": 3.0, "beta": 5.0, "exp_g": 7, "exp_h": 3, "exp_p": 5, "exp_q": 3,
+    "epsilon": 0.3, "k": 10.0, "c": 5.0, "phi": 0.0, "delta": 0.0,
+    "c1": 0.9, "exp_alpha": 3, "exp_beta": 5, "gamma": 5.0,
+    "kp": 400.0, "kd": 100.0, "gravity_compensation": 0,
+}
 
-def _compiled_runner(robot, controller, scenario):
-    outcome = run(robot, controller, scenario, step_function=compiled_controller(robot, controller).step)
+
+def _compiled_runner(robot, controller, scenario, overrides=None, source="config"):
+    outcome = run(robot, controller, scenario, overrides, source,
+                  step_function=compiled_controller(robot, controller).step)
     outcome.summary["log"] = None
     return outcome
 
@@ -23,8 +45,9 @@ def _compiled_runner(robot, controller, scenario):
 def table():
     outcomes = {}
 
-    def runner(robot, controller, scenario):
-        outcomes[controller] = _compiled_runner(robot, controller, scenario)
+    def runner(robot, controller, scenario, overrides, source):
+        assert source == PAPER_GAINS
+        outcomes[controller] = _compiled_runner(robot, controller, scenario, overrides, source)
         return outcomes[controller]
 
     return section6(runner), outcomes
@@ -75,3 +98,24 @@ def test_report_prints_the_table_beside_the_papers_numbers(table):
 def _section7_stub():
     return {"robot": "paper_3joint", "locked": {"joint3": 0.0}, "hardware": {}, "scenario": {"dt": 0.003}, "rows": [],
             "torque_oscillation_reduction": [0.1, 0.2], "paper_torque_oscillation_reduction": 0.58, "findings": []}
+
+
+def test_the_shipped_paper_gains_are_the_papers_and_ship_in_the_package():
+    assert PAPER_GAINS.parent == Path(fdo_pin.campaigns.__file__).parent  # package data (pyproject, test_package)
+    assert paper_gains() == PAPER_BY_HAND
+    assert "[controller" not in load_robot("paper_2dof").sidecar_path.read_text()  # the arm's own sidecar: no gains
+
+
+def test_section6_runs_with_the_paper_gains_and_sim_with_the_designed_ones(table, capsys):
+    result, _ = table
+    for name in SECTION6_CONTROLLERS:  # every parameter the paper gives, as the run used it
+        used = result["parameters"][name]
+        given = {key: value for key, value in PAPER_BY_HAND.items() if key in used}
+        assert given and all(np.array_equal(np.broadcast_to(value, np.shape(used[key])), used[key])
+                             for key, value in given.items()), name
+    robot = load_robot("paper_2dof")
+    designed = controller_values(robot, build_controller(robot, "fdo-ntsmc"), 1e-3)
+    assert main(["sim", "paper_2dof", "--duration", "0.05", "--no-log", "--json"]) == 0
+    parameters = json.loads(capsys.readouterr().out)["parameters"]
+    assert parameters == {key: value.tolist() for key, value in designed.items()}
+    assert parameters["k"] != result["parameters"]["fdo-ntsmc"]["k"] and min(parameters["phi"]) > 0

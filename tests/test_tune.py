@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_output import strict_loads
 
+from fdo_pin.campaigns.paper import paper_gains
 from fdo_pin.campaigns.tune import (
     STABILITY_CAPS,
     Evaluation,
@@ -25,10 +26,10 @@ from fdo_pin.control.parameters import Parameter, ParameterLayout
 from fdo_pin.model.robot import load_robot
 
 
-def _start(robot_name: str, controller_name: str, dt: float = 1e-3):
+def _start(robot_name: str, controller_name: str, dt: float = 1e-3, overrides=None):
     robot = load_robot(robot_name)
     controller = build_controller(robot, controller_name)
-    return robot, controller, controller_values(robot, controller, dt)
+    return robot, controller, controller_values(robot, controller, dt, overrides, "test")
 
 
 def test_the_space_spans_a_decade_each_way_per_joint_within_the_observer_stability_rules():
@@ -45,7 +46,8 @@ def test_the_space_spans_a_decade_each_way_per_joint_within_the_observer_stabili
     assert space["eta[0]"].high == pytest.approx(STABILITY_CAPS["eta"][0] / h**2)  # h²η ≤ 1.9 < 2 ≤ 4 − 2hσ
     assert (space["exp_g"].low, space["exp_g"].high, space["exp_h"].low, space["exp_h"].high) == (3, 11, 1, 7)
     assert space["exp_g"].odd and not k.odd
-    _, paper, paper_start = _start("paper_2dof", "fdo-ntsmc")  # the paper's sgn law: φ = δ = 0 stay as printed
+    _, paper, paper_start = _start("paper_2dof", "fdo-ntsmc", overrides=paper_gains())  # the paper's sgn law: φ = δ = 0
+    # stay as printed
     assert not {d.parameter for d in search_space(paper, paper_start)} & {"phi", "delta"}
 
 

@@ -1,7 +1,8 @@
 """Reproduce the paper's two result sections and say plainly where the numbers differ.
 
 * Section 6 (Table 1): the 2-DOF arm, scenario ``paper``; FDO-NTSMC, FDO-PD and NDO-NTSMC as in the
-  paper, plus NTSMC, PD and the ablation (the proposed law with the NDO in place of the FDO).
+  paper, plus NTSMC, PD and the ablation (the proposed law with the NDO in place of the FDO), each
+  with the paper's gains (:data:`PAPER_GAINS`, over the arm's designed defaults).
   Reductions are ``1 − RMS(FDO-NTSMC)/RMS(other)`` per joint; the paper's are recomputed from its
   Table 1 (joint 1: 98.28 % vs FDO-PD, 73.73 % vs NDO-NTSMC; joint 2: 97.28 %, 66.64 %; see
   docs/method.md §8, "Table 1's arithmetic").
@@ -16,8 +17,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +27,7 @@ from ..experiment import RunOutcome
 from ..model.hardware import Hardware
 from ..model.robot import Robot, load_robot
 from ..sim.scenarios import make_scenario
+from ..tomlfile import read_tables
 
 PAPER_TABLE1 = {  # RMS tracking error, rad (joint 1, joint 2)
     "fdo-ntsmc": [0.000424, 0.000424],
@@ -39,7 +42,16 @@ PAPER_TORQUE_OSCILLATION_REDUCTION = 0.58
 PAPER_PLATFORM = Hardware(feedback_period_s=3e-3, latency_s=3e-3, encoder_bits=14, velocity="difference",
                           source="the paper's platform")
 
-Runner = Callable[[Robot, str, object], RunOutcome]  # (robot, controller, scenario) -> outcome
+PAPER_GAINS = Path(__file__).with_name("paper_gains.toml")  # the paper's gains (docs/method.md §8, D24)
+
+# (robot, controller, scenario[, overrides, source]) -> outcome, as fdo_pin.experiment.run takes them
+Runner = Callable[..., RunOutcome]
+
+
+def paper_gains(path: Path = PAPER_GAINS) -> Mapping:
+    """The ``[controller]`` table of ``path`` (default: the paper's gains), a layer over the designed
+    defaults checked as a ``--config`` one is (:mod:`fdo_pin.control.gains`) when a run applies it."""
+    return read_tables(path, ("controller",)).get("controller", {})
 
 
 def _reduction(ours: list[float], other: list[float]) -> list[float]:
@@ -50,7 +62,8 @@ def section6(run: Runner) -> dict:
     """Table 1 beside the paper's, with reductions and every parameter."""
     robot = load_robot("paper_2dof")
     scenario = make_scenario(robot, "paper")
-    outcomes = {name: run(robot, name, scenario) for name in SECTION6_CONTROLLERS}
+    gains = paper_gains()
+    outcomes = {name: run(robot, name, scenario, gains, PAPER_GAINS) for name in SECTION6_CONTROLLERS}
     rms = {name: outcome.summary["rms"] for name, outcome in outcomes.items()}
     reductions = {
         "vs_fdo_pd": _reduction(rms["fdo-ntsmc"], rms["fdo-pd"]),
