@@ -20,7 +20,7 @@ print("g(q) =", np.array(dynamics.g(q)).ravel().round(6).tolist(), "N m")
 
 controller = fdo_pin.build_controller(robot, "fdo-ntsmc")  # FDO + adaptive NTSMC, one CasADi step
 dt = 1e-3  # s, the control period
-values = fdo_pin.controller_values(robot, controller, dt)  # defaults, then the sidecar's gains
+values = fdo_pin.controller_values(robot, controller, dt)  # designed for the arm (its sidecar sets no gains)
 params = controller.layout.pack(values)
 state = controller.initial_state(v, values)
 q_ref, v_ref, a_ref = np.zeros(2), np.zeros(2), np.zeros(2)

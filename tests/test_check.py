@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 
 from fdo_pin.campaigns.check import TASKS, loaded_poses, run_battery
+from fdo_pin.campaigns.paper import PAPER_GAINS
 from fdo_pin.cli import main
 from fdo_pin.experiment import run
 from fdo_pin.model.robot import load_robot
@@ -72,11 +73,11 @@ def test_a_reduced_battery_passes_with_the_default_gains(target, tasks):
 
 def test_check_cli_prints_strict_json_and_exits_1_when_a_task_fails(capfd):
     status = main(["check", "paper_2dof", "--task", "hold-loaded-a", "--controller", "fdo-ntsmc",
-                   "--controller", "pd", "--json"])
+                   "--controller", "pd", "--config", str(PAPER_GAINS), "--json"])  # the paper's gains
     out, _ = capfd.readouterr()
     document = json.loads(out, parse_constant=lambda token: pytest.fail(f"non-strict JSON token {token}"))
     verdicts = {entry["controller"]: entry["passed"] for entry in document["controllers"]}
-    assert verdicts == {"fdo-ntsmc": True, "pd": False}  # PD without gravity compensation sags
+    assert verdicts == {"fdo-ntsmc": True, "pd": False}  # the paper's PD, without gravity compensation, sags
     assert status == 1 and document["passed"] is False
     assert document["controllers"][1]["tasks"][0]["max_abs_error_after_1s"] > 5e-3
 

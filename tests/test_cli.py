@@ -21,6 +21,8 @@ from test_output import strict_loads
 from fdo_pin import __version__
 from fdo_pin.campaigns import paper
 from fdo_pin.cli import main
+from fdo_pin.control.controllers import build_controller
+from fdo_pin.control.gains import controller_values
 from fdo_pin.model.catalog import CATALOG, example_robot_data_dir
 from fdo_pin.model.robot import load_robot
 
@@ -137,7 +139,9 @@ def test_sim_json_has_every_field(capfd, tmp_path):
                 "saturated_fraction", "parameters", "log"):
         assert key in summary, key
     assert summary["robot"] == "paper_2dof" and summary["controller"] == "fdo-ntsmc" and summary["scenario"] == "paper"
-    assert len(summary["rms"]) == 2 and summary["parameters"]["epsilon"] == [0.3, 0.3]
+    robot = load_robot("paper_2dof")  # the gains designed for the arm, which its sidecar leaves alone
+    designed = controller_values(robot, build_controller(robot, "fdo-ntsmc"), summary["dt"])
+    assert len(summary["rms"]) == 2 and summary["parameters"]["epsilon"] == designed["epsilon"].tolist()
     assert summary["log"]["mcap"].endswith(".mcap") and summary["log"]["rrd"].endswith(".rrd")
 
 

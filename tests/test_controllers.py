@@ -138,13 +138,15 @@ def test_default_gains_are_torque_scaled_by_the_inertia_over_the_range():
     assert controller.observer.rule_base.kind == "per-joint"
 
 
-def test_the_declared_friction_is_fed_forward_by_default_and_the_paper_arm_feeds_none():
+def test_the_declared_friction_is_fed_forward_by_default_on_the_paper_arm_too_and_the_paper_gains_feed_none():
     xarm7 = load_robot("xarm7")  # declares 10 … 2 N·m·s/rad and 1 N·m on every joint (Panda declares none)
     values = controller_values(xarm7, build_controller(xarm7, "fdo-ntsmc"), 1e-3)
     assert values["friction_viscous"].tolist() == [10.0, 10.0, 5.0, 5.0, 5.0, 2.0, 2.0]
     assert values["friction_coulomb"].tolist() == [1.0] * 7
-    paper = load_robot(PAPER_URDF)
+    paper = load_robot(PAPER_URDF)  # its sidecar declares η_v = 2 N·m·s/rad, μ_c = 1 N·m
     values = controller_values(paper, build_controller(paper, "fdo-ntsmc"), 1e-3)
+    assert values["friction_viscous"].tolist() == [2.0, 2.0] and values["friction_coulomb"].tolist() == [1.0, 1.0]
+    values = controller_values(paper, build_controller(paper, "fdo-ntsmc"), 1e-3, paper_gains(), PAPER_GAINS)
     assert values["friction_viscous"].tolist() == [0.0, 0.0] and values["friction_coulomb"].tolist() == [0.0, 0.0]
 
 
@@ -164,9 +166,9 @@ def test_feng_pd_and_computed_torque_laws_by_hand():
     mass_matrix, nle, gravity = nominal_terms(robot, q, v)
     scenario = make_scenario(robot, "paper")
 
-    def step(name, overrides=None):
+    def step(name, overrides=None):  # the paper's gains: PD without gravity compensation, no friction fed forward
         controller = build_controller(robot, name)
-        values = controller_values(robot, controller, scenario.dt, overrides, "test")
+        values = controller_values(robot, controller, scenario.dt, {**paper_gains(), **(overrides or {})}, "test")
         state = np.zeros(controller.state_size)
         tau, _, diagnostics, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, controller.layout.pack(values))
         return np.asarray(tau).ravel(), np.asarray(diagnostics).ravel(), values
@@ -192,7 +194,7 @@ def test_the_weight_projection_puts_every_column_back_on_its_bound():
     """D10: a column of Ŵ beyond m_w is rescaled onto ‖ŵ_i‖ = m_w, one inside is left alone."""
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, "fdo-ntsmc")
-    values = controller_values(robot, controller, 1e-3)
+    values = controller_values(robot, controller, 1e-3, paper_gains(), PAPER_GAINS)  # the paper's m_w = 100 rad/s²
     rules = controller.observer.rule_base.rules
     weights = np.zeros((rules, 2))
     weights[:, 0] = 50.0  # ‖ŵ_1‖ = 450 > m_w = 100
@@ -466,10 +468,11 @@ def _robot(target):
 
 
 @lru_cache(maxsize=None)
-def _built(target, name, overrides=None):
+def _built(target, name, with_paper_gains=False):
     robot = _robot(target)
     controller = build_controller(robot, name)
-    return robot, controller, controller.layout.pack(controller_values(robot, controller, 1e-3, overrides, "test"))
+    overrides = paper_gains() if with_paper_gains else None
+    return robot, controller, controller.layout.pack(controller_values(robot, controller, 1e-3, overrides, PAPER_GAINS))
 
 
 finite = st.floats(min_value=-1e8, max_value=1e8, allow_nan=False, allow_infinity=False)
@@ -493,7 +496,7 @@ def test_every_step_gives_a_finite_limited_torque_for_any_finite_input(target, d
 @pytest.mark.parametrize("name", ["fdo-ntsmc", "ntsmc", "ndo-adaptive-ntsmc"])
 def test_the_exact_power_is_finite_and_sensible_at_and_near_zero_velocity(name):
     """Issue 8 item 5: with the paper's φ = δ = 0, ė = 1e-200 gave −inf (0^(−1/3) after x² underflowed)."""
-    robot, controller, params = _built("paper_2dof", name, paper_gains())
+    robot, controller, params = _built("paper_2dof", name, with_paper_gains=True)
     state = np.asarray(controller.initial_state(np.zeros(2), controller.layout.unpack(params))).ravel()
     q, refs = np.array([0.1, -0.2]), [np.zeros(2), np.zeros(2), np.zeros(2)]
     torques = []

@@ -119,3 +119,15 @@ def test_section6_runs_with_the_paper_gains_and_sim_with_the_designed_ones(table
     parameters = json.loads(capsys.readouterr().out)["parameters"]
     assert parameters == {key: value.tolist() for key, value in designed.items()}
     assert parameters["k"] != result["parameters"]["fdo-ntsmc"]["k"] and min(parameters["phi"]) > 0
+
+
+def test_a_bad_value_in_the_paper_gains_is_refused_in_one_line_before_any_run(monkeypatch, tmp_path, capfd):
+    from fdo_pin.campaigns import paper
+
+    bad = tmp_path / "paper_gains.toml"
+    bad.write_text(PAPER_GAINS.read_text().replace("\nk = 10.0 ", "\nk = -10.0 ", 1))
+    monkeypatch.setattr(paper, "PAPER_GAINS", bad)
+    assert main(["paper", "--log-dir", str(tmp_path / "logs")]) == 2
+    out, err = capfd.readouterr()
+    assert out == "" and err == f"fdo-pin: {bad}: [controller] parameter 'k' is outside its range 0 ≤ k ≤ 4e+12 1/s²: got -10\n"
+    assert not (tmp_path / "logs").exists()

@@ -1,5 +1,5 @@
 """`fdo-pin tune`: the search space from the model, the objective, the TOML it writes, and a short
-search on the paper arm whose gains beat the paper's on held-out seeds."""
+search on the paper arm whose gains beat its designed defaults on held-out seeds."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_tune_refuses_an_output_it_cannot_create_before_any_trial(tmp_path, capf
     assert not Path("/sys/fdo-pin-tuned.toml").exists()
 
 
-def test_tune_on_the_paper_arm_beats_the_paper_gains_on_held_out_seeds(tmp_path, capfd):
+def test_tune_on_the_paper_arm_beats_its_designed_gains_on_held_out_seeds(tmp_path, capfd):
     out = tmp_path / "tuned.toml"
     args = ["tune", "paper_2dof", "--trials", "9", "--runs-per-trial", "6", "--held-out", "6", "--workers", "2",
             "-o", str(out)]  # the start alone, then two batches of 4; 3 runs per trial fit the search seeds only

@@ -2,7 +2,7 @@
 
 State ``(μ, Ŵ)``, with ``ς = q̇ − μ`` and ``Ω = Ŵᵀ Ξ(x)`` (joint-wise, see :mod:`fdo_pin.control.fuzzy`),
 Ξ evaluated on the measured state x = (q, q̇) as eq. 6 prints it, or on the reference
-x_d = (q_ref, q̇_ref) (``basis_on_reference = 1``, the default on arms without the paper's gains):
+x_d = (q_ref, q̇_ref) (``basis_on_reference = 1``, the default; the paper's gains set 0):
 the regressor on the desired trajectory, as in Sadegh & Horowitz's desired compensation adaptation
 law. When the arm tracks, x ≈ x_d and the estimate is the same; but Ω(x) also feeds the measured
 velocity back through ∂Ω/∂q̇ = Ŵᵀ∂Ξ/∂q̇, which destabilized SO-100's 20 g gripper (6 of 60 random
