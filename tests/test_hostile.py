@@ -332,15 +332,23 @@ def test_a_sidecar_that_is_a_directory_is_refused_not_ignored(capfd, tmp_path):
     assert_refused(capfd, ["info", urdf], f"{tmp_path / 'arm.toml'}: is a directory, not a regular file")
 
 
-def test_locking_a_paper_arm_joint_says_the_sidecar_gains_are_sized_for_both(capfd, tmp_path):
-    assert_refused(capfd, ["sim", "paper_2dof", "--lock", "joint2=0.5", "--no-log"],
-                   "[controller] fuzzy_centres has 12 values, sized for the URDF's joints; with joint2 locked, "
-                   "fdo-ntsmc on the 1 joint(s) left needs 6: give fuzzy_centres for them in a --config")
+def test_locking_a_joint_says_the_sidecar_gains_are_sized_for_both(capfd, tmp_path):
+    shipped = load_robot("paper_2dof")
+    urdf = tmp_path / "paper_2dof.urdf"  # the paper arm with the paper's fuzzy sets in its sidecar
+    urdf.write_bytes(shipped.urdf_path.read_bytes())
+    sidecar = urdf.with_suffix(".toml")
+    sidecar.write_text(f"{shipped.sidecar_path.read_text()}\n[controller]\n"
+                       "fuzzy_centres = [-1.0, 0.0, 1.0, -1.0, 0.0, 1.0, -0.6, 0.0, 0.6, -0.6, 0.0, 0.6]\n"
+                       "fuzzy_widths = [0.8, 0.8, 0.5, 0.5]\n")
+    assert_refused(capfd, ["sim", urdf, "--lock", "joint2=0.5", "--no-log"],
+                   f"{sidecar}: [controller] fuzzy_centres has 12 values, sized for the URDF's joints; with joint2 "
+                   "locked, fdo-ntsmc on the 1 joint(s) left needs 6: give fuzzy_centres for them in a --config")
     config = tmp_path / "one_joint.toml"  # what the message asks for is enough
     config.write_text("[controller]\nfuzzy_centres = [-1.0, 0.0, 1.0, -0.6, 0.0, 0.6]\nfuzzy_widths = [0.8, 0.5]\n")
-    status, _, err = cli(capfd, "sim", "paper_2dof", "--lock", "joint2=0.5", "--config", config, "--plant", "pinocchio",
-                         "--backend", "casadi", "--duration", "0.05", "--no-log")
-    assert status == 0, err
+    for target, extra in ((urdf, ["--config", config]), ("paper_2dof", [])):  # the shipped sidecar sets no gains
+        status, _, err = cli(capfd, "sim", target, "--lock", "joint2=0.5", *extra, "--plant", "pinocchio",
+                             "--backend", "casadi", "--duration", "0.05", "--no-log")
+        assert status == 0, err
 
 
 # ---------------------------------------------------------------------------------------------------
