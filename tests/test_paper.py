@@ -14,7 +14,6 @@ from fdo_pin.campaigns.paper import PAPER_GAINS, SECTION6_CONTROLLERS, format_re
 from fdo_pin.cli import main
 from fdo_pin.control.controllers import build_controller
 from fdo_pin.control.gains import controller_values
-from fdo_pin.deploy.compile import compiled_controller
 from fdo_pin.experiment import run
 from fdo_pin.model.robot import load_robot
 
@@ -34,9 +33,9 @@ PAPER_BY_HAND = {
 }
 
 
-def _compiled_runner(robot, controller, scenario, overrides=None, source="config"):
-    outcome = run(robot, controller, scenario, overrides, source,
-                  step_function=compiled_controller(robot, controller).step)
+def _native_runner(robot, controller, scenario, overrides=None, source="config"):
+    """A run as `fdo-pin paper` makes it by default (the native plant, the whole loop compiled), without a log."""
+    outcome = run(robot, controller, scenario, overrides, source, plant="native")
     outcome.summary["log"] = None
     return outcome
 
@@ -47,7 +46,7 @@ def table():
 
     def runner(robot, controller, scenario, overrides, source):
         assert source == PAPER_GAINS
-        outcomes[controller] = _compiled_runner(robot, controller, scenario, overrides, source)
+        outcomes[controller] = _native_runner(robot, controller, scenario, overrides, source)
         return outcomes[controller]
 
     return section6(runner), outcomes
