@@ -238,16 +238,19 @@ def test_a_flexible_arm_without_damping_or_friction_keeps_its_energy_and_converg
 
 @pytest.mark.slow
 def test_stiffer_springs_approach_the_rigid_run():
-    """The paper arm (its 5 kg·m² armature as the rotor) under PD: the flexible run's links
-    approach the rigid run's as 1/K (over the first 0.5 s: ratios 8.8 and 9.9, the stiffest gap 7e-6 rad)."""
+    """The paper arm (its 5 kg·m² armature as the rotor) under the paper's PD (the same gains on every
+    drive): the flexible run's links approach the rigid run's as 1/K (over the first 0.5 s: ratios 8.8
+    and 9.9, the stiffest gap 7e-6 rad)."""
+    from fdo_pin.campaigns.paper import PAPER_GAINS, paper_gains
     from fdo_pin.experiment import run
 
     robot = load_robot(PAPER_URDF)
     scenario = replace(make_scenario(robot, "paper"), duration=0.5)
-    rigid = run(robot, "pd", scenario, plant="pinocchio").record.signals["q"]
+    rigid = run(robot, "pd", scenario, paper_gains(), PAPER_GAINS, plant="pinocchio").record.signals["q"]
     gaps = []
     for stiffness in (1e5, 1e6, 1e7):
         hardware = parse_hardware({"joint_stiffness": stiffness, "joint_damping": 20.0}, "test")
-        flexible = run(robot, "pd", replace(scenario, hardware=hardware), plant="pinocchio").record.signals["q"]
+        flexible = run(robot, "pd", replace(scenario, hardware=hardware), paper_gains(), PAPER_GAINS,
+                       plant="pinocchio").record.signals["q"]
         gaps.append(np.abs(flexible - rigid).max())
     assert gaps[0] > 0 and gaps[1] < gaps[0] / 5 and gaps[2] < gaps[1] / 5 and gaps[2] < 1e-5
