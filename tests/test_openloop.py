@@ -25,6 +25,7 @@ from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from mcap_ros2.writer import Writer  # noqa: E402
 
+from fdo_pin.campaigns.paper import PAPER_GAINS  # noqa: E402
 from fdo_pin.cli import main  # noqa: E402
 from fdo_pin.control.controllers import build_controller  # noqa: E402
 from fdo_pin.control.gains import controller_values  # noqa: E402
@@ -263,11 +264,13 @@ def test_bad_bags_are_refused_in_one_line(robot, recording, tmp_path, capsys, ca
 def test_a_closed_loop_log_replayed_against_its_reference_gives_its_estimate(tmp_path, capsys):
     """An fdo-pin run (pinocchio plant, CasADi step) replayed with ``--reference /reference``: the observer,
     advanced with the logged applied torque, gives the closed loop's Ω exactly, and the torque command
-    differs only by the reference acceleration, analytic there and differenced here."""
+    differs only by the reference acceleration, analytic there and differenced here. The paper's gains,
+    which never saturate on this run (the designed ones do at the start), on both."""
+    gains = str(PAPER_GAINS)
     assert main(["sim", "paper_2dof", "--duration", "1", "--plant", "pinocchio", "--backend", "casadi",
-                 "--log-dir", str(tmp_path / "sim"), "--json"]) == 0
+                 "--config", gains, "--log-dir", str(tmp_path / "sim"), "--json"]) == 0
     closed = read_run_log(Path(json.loads(capsys.readouterr().out)["log"]["mcap"]))
-    status, document = run_cli("paper_2dof", str(closed.path), "--reference", "/reference",
+    status, document = run_cli("paper_2dof", str(closed.path), "--reference", "/reference", "--config", gains,
                                "--log-dir", str(tmp_path / "open"))
     assert status == 0 and document["topic"] == "/joint_states" and document["reference"] == "/reference"
     replayed = read_run_log(Path(document["log"]["mcap"]))
