@@ -16,6 +16,7 @@ from conftest import PAPER_URDF, joint, link, robot_xml
 from rerun.chunk import RrdReader
 from rerun.urdf import UrdfTree
 
+from fdo_pin.campaigns.paper import PAPER_GAINS, paper_gains
 from fdo_pin.cli import main
 from fdo_pin.errors import FdoPinError, FdoPinWarning
 from fdo_pin.experiment import run
@@ -297,7 +298,8 @@ LIMIT = 5.0  # N·m: the paper arm's sidecar limit lowered from 100, so that the
 
 @pytest.fixture(scope="module")
 def clipped(tmp_path_factory):
-    """A 1 s stress run of the paper arm limited to LIMIT, logged: (outcome, RunLog)."""
+    """A 1 s stress run of the paper arm limited to LIMIT under the paper's gains (the designed ones,
+    sized to the limit, keep within it), logged: (outcome, RunLog)."""
     folder = tmp_path_factory.mktemp("clipped")
     urdf = folder / PAPER_URDF.name
     urdf.write_bytes(PAPER_URDF.read_bytes())
@@ -307,7 +309,8 @@ def clipped(tmp_path_factory):
     robot = load_robot(str(urdf))
     scenario = dataclasses.replace(make_scenario(robot, "stress"), duration=1.0)
     with open_run_log(folder, robot.name, CONTROLLER) as log:
-        outcome = run(robot, CONTROLLER, scenario, sinks=log.sinks)
+        outcome = run(robot, CONTROLLER, scenario, {**paper_gains(), "effort_limit": LIMIT}, PAPER_GAINS,
+                      sinks=log.sinks)
     return outcome, log
 
 
