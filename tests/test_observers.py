@@ -12,6 +12,7 @@ import pytest
 from by_hand import assert_values, fdo_mu_next, fdo_weights, fuzzy_basis, ndo_by_hand
 from conftest import PAPER_URDF, design_by_hand
 
+from fdo_pin.campaigns.paper import PAPER_GAINS, paper_gains
 from fdo_pin.control.controllers import build_controller
 from fdo_pin.control.fuzzy import RuleBase, default_sets
 from fdo_pin.control.gains import controller_values
@@ -26,9 +27,10 @@ from fdo_pin.model.robot import load_robot
 
 
 def _setup(name):
+    """The paper arm under the paper's gains: no friction fed forward, as the plants below have none."""
     robot = load_robot(PAPER_URDF)
     controller = build_controller(robot, name)
-    values = controller_values(robot, controller, 1e-3)
+    values = controller_values(robot, controller, 1e-3, paper_gains(), PAPER_GAINS)
     return robot, controller, values
 
 

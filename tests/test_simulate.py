@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_URDF, needs_c_compiler
 
+from fdo_pin.campaigns.paper import PAPER_GAINS, paper_gains
 from fdo_pin.control.controllers import build_controller
 from fdo_pin.control.gains import controller_values
 from fdo_pin.deploy.compile import compiled_controller
@@ -101,7 +102,8 @@ def test_memory_sink_records_every_sample_including_the_last():
 
 
 def _pd_first_torque(robot, scenario, plant):
-    outcome = run(robot, "pd", scenario, plant=plant)
+    """The paper's PD (k_P = 400 N·m/rad: unsaturated here, where the designed one is at the limit)."""
+    outcome = run(robot, "pd", scenario, paper_gains(), PAPER_GAINS, plant=plant)
     return outcome.record.signals["tau"][0], outcome
 
 
