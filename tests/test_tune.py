@@ -1,5 +1,5 @@
 """`fdo-pin tune`: the search space from the model, the objective, the TOML it writes, and a short
-search on the paper arm whose gains beat the paper's on held-out seeds."""
+search on the paper arm whose gains beat its designed defaults on held-out seeds."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_output import strict_loads
 
+from fdo_pin.campaigns.paper import paper_gains
 from fdo_pin.campaigns.tune import (
     STABILITY_CAPS,
     Evaluation,
@@ -25,10 +26,10 @@ from fdo_pin.control.parameters import Parameter, ParameterLayout
 from fdo_pin.model.robot import load_robot
 
 
-def _start(robot_name: str, controller_name: str, dt: float = 1e-3):
+def _start(robot_name: str, controller_name: str, dt: float = 1e-3, overrides=None):
     robot = load_robot(robot_name)
     controller = build_controller(robot, controller_name)
-    return robot, controller, controller_values(robot, controller, dt)
+    return robot, controller, controller_values(robot, controller, dt, overrides, "test")
 
 
 def test_the_space_spans_a_decade_each_way_per_joint_within_the_observer_stability_rules():
@@ -45,7 +46,8 @@ def test_the_space_spans_a_decade_each_way_per_joint_within_the_observer_stabili
     assert space["eta[0]"].high == pytest.approx(STABILITY_CAPS["eta"][0] / h**2)  # h²η ≤ 1.9 < 2 ≤ 4 − 2hσ
     assert (space["exp_g"].low, space["exp_g"].high, space["exp_h"].low, space["exp_h"].high) == (3, 11, 1, 7)
     assert space["exp_g"].odd and not k.odd
-    _, paper, paper_start = _start("paper_2dof", "fdo-ntsmc")  # the paper's sgn law: φ = δ = 0 stay as printed
+    _, paper, paper_start = _start("paper_2dof", "fdo-ntsmc", overrides=paper_gains())  # the paper's sgn law: φ = δ = 0
+    # stay as printed
     assert not {d.parameter for d in search_space(paper, paper_start)} & {"phi", "delta"}
 
 
@@ -111,7 +113,7 @@ def test_tune_refuses_an_output_it_cannot_create_before_any_trial(tmp_path, capf
     assert not Path("/sys/fdo-pin-tuned.toml").exists()
 
 
-def test_tune_on_the_paper_arm_beats_the_paper_gains_on_held_out_seeds(tmp_path, capfd):
+def test_tune_on_the_paper_arm_beats_its_designed_gains_on_held_out_seeds(tmp_path, capfd):
     out = tmp_path / "tuned.toml"
     args = ["tune", "paper_2dof", "--trials", "9", "--runs-per-trial", "6", "--held-out", "6", "--workers", "2",
             "-o", str(out)]  # the start alone, then two batches of 4; 3 runs per trial fit the search seeds only
