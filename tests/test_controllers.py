@@ -248,13 +248,30 @@ def test_torque_is_saturated_at_the_effort_limit_and_the_command_is_reported():
     assert np.allclose(np.asarray(diagnostics).ravel(), 1e4)
 
 
-def test_priority_saturation_by_hand():
-    import casadi as ca
-
+def _saturation_function(n: int, solve=None) -> ca.Function:
+    """``priority_saturation`` of n joints as a CasADi Function (ff, fb, limit, M) -> τ."""
     from fdo_pin.control.controllers.base import priority_saturation
 
-    ff, fb, limit, mass = ca.SX.sym("ff", 2), ca.SX.sym("fb", 2), ca.SX.sym("limit", 2), ca.SX.sym("M", 2, 2)
-    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
+    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
+    extra = () if solve is None else (solve,)
+    return ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass, *extra)])
+
+
+def _random_saturation_cases(n: int, count: int, seed: int):
+    """``count`` random coupled arms: (feedforward within 90 % of the limits, a feedback from 0.1 to 20
+    times the limits, the limits, an SPD mass matrix)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        root = rng.normal(size=(n, n))
+        mass_matrix = root @ root.T + 0.1 * np.eye(n)
+        lim = rng.uniform(1.0, 100.0, n)
+        feedforward = rng.uniform(-0.9, 0.9, n) * lim
+        feedback = rng.normal(0.0, 1.0, n) * lim * rng.choice([0.1, 1.0, 20.0], n)
+        yield feedforward, feedback, lim, mass_matrix
+
+
+def test_priority_saturation_by_hand():
+    function = _saturation_function(2)
     coupled, diagonal = np.array([[2.0, 1.0], [1.0, 2.0]]), np.eye(2)
     cases = [
         (diagonal, [1.0, -2.0], [4.0, 3.0], [10.0, 10.0], [5.0, 1.0]),  # within limits: unchanged
@@ -274,21 +291,9 @@ def test_priority_saturation_keeps_the_limits_the_directional_share_and_the_free
     get ``τ_ff + λ* τ_fb`` (λ* the one scale for the whole correction); the others' acceleration
     ``M⁻¹(τ − τ_ff)`` is ``λ a*`` with one λ ∈ [λ*, 1], ``a* = M⁻¹ τ_fb``, the largest: 1 or a
     joint of U at its limit."""
-    import casadi as ca
-
-    from fdo_pin.control.controllers.base import priority_saturation
-
-    n = 5
-    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
-    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
-    rng = np.random.default_rng(3)
+    function = _saturation_function(5)
     partial = 0
-    for _ in range(300):
-        root = rng.normal(size=(n, n))
-        mass_matrix = root @ root.T + 0.1 * np.eye(n)
-        lim = rng.uniform(1.0, 100.0, n)
-        feedforward = rng.uniform(-0.9, 0.9, n) * lim
-        feedback = rng.normal(0.0, 1.0, n) * lim * rng.choice([0.1, 1.0, 20.0], n)
+    for feedforward, feedback, lim, mass_matrix in _random_saturation_cases(5, 300, seed=3):
         tau = np.asarray(function(feedforward, feedback, lim, mass_matrix)).ravel()
         assert np.all(np.abs(tau) <= lim * (1 + 1e-12))
         over = np.abs(feedforward + feedback) > lim
@@ -867,10 +872,7 @@ def test_priority_saturation_on_its_boundaries_by_hand():
     a*_2 = 7/3 with τ_1 = 10); a correction of exactly 1 binds too (λ* = 0.5, τ_2 = 0.25 − 0.4); λ* stops at 1
     where the one joint over is over by its feedforward alone (τ_1 = 12 − 1.5, clipped, not 12 − 2·1.5); a joint
     the whole correction takes exactly to its limit is not over (τ_2 = 5 − 5λ at λ = 1, not λ* · 10)."""
-    from fdo_pin.control.controllers.base import priority_saturation
-
-    ff, fb, limit, mass = ca.SX.sym("ff", 2), ca.SX.sym("fb", 2), ca.SX.sym("limit", 2), ca.SX.sym("M", 2, 2)
-    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass)])
+    function = _saturation_function(2)
     coupled, diagonal = np.array([[2.0, 1.0], [1.0, 2.0]]), np.eye(2)
     cases = [
         (coupled, [10.0, 0.0], [1.0, 4.0], [10.0, 10.0], [10.0, 3.5]),
@@ -888,23 +890,14 @@ def test_priority_saturation_on_its_boundaries_by_hand():
 def test_priority_saturation_hands_its_solver_spd_matrices_only():
     """The solves go through ``spd_solve`` on SPD matrices (M0 and ``P_S M0 P_S + P_U``): a Cholesky
     solve, NaN on any other matrix, gives the torques of numpy's blocks on random coupled arms."""
-    from fdo_pin.control.controllers.base import priority_saturation
-
     def cholesky_solve(matrix, rhs):
         upper = ca.chol(matrix)  # matrix = Rᵀ R; a negative pivot is a NaN
         return ca.solve(upper, ca.solve(upper.T, rhs))
 
     n = 4
-    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
-    function = ca.Function("sat", [ff, fb, limit, mass], [priority_saturation(ff, fb, limit, mass, cholesky_solve)])
-    rng = np.random.default_rng(5)
+    function = _saturation_function(n, cholesky_solve)
     partial = 0
-    for _ in range(40):
-        root = rng.normal(size=(n, n))
-        mass_matrix = root @ root.T + 0.1 * np.eye(n)
-        lim = rng.uniform(1.0, 100.0, n)
-        feedforward = rng.uniform(-0.9, 0.9, n) * lim
-        feedback = rng.normal(0.0, 1.0, n) * lim * rng.choice([0.1, 1.0, 20.0], n)
+    for feedforward, feedback, lim, mass_matrix in _random_saturation_cases(n, 40, seed=5):
         tau = np.asarray(function(feedforward, feedback, lim, mass_matrix)).ravel()
         assert np.allclose(tau, priority_by_hand(feedforward, feedback, lim, mass_matrix), rtol=1e-9, atol=1e-9 * lim)
         over = np.abs(feedforward + feedback) > lim
