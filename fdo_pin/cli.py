@@ -205,7 +205,7 @@ class _Runner:
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
-        from .sim.runspec import check_backend
+        from .deploy.compile import check_backend
         from .sim.simulate import choose_plant
 
         check_backend(args.backend)

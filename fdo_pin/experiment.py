@@ -88,6 +88,9 @@ def run_resolved(resolved: ResolvedRun, scenario: Scenario, sinks: list[Sink] = 
     """Simulate a resolved run (:func:`fdo_pin.sim.runspec.resolve_run`) on ``scenario`` (at its
     control period, on its spec's drive) and summarize it from the record; ``step`` is a
     ``(step function, backend)`` for the Python plants in place of the resolved one."""
+    if scenario.dt != resolved.control_period:  # the gains were designed and checked for that period
+        raise FdoPinError("scenario", f"runs at dt = {scenario.dt:g} s, but its run was resolved for "
+                                      f"{resolved.control_period:g} s")
     function, backend, _ = resolved.step if step is None else (*step, None)
     memory = MemorySink(scenario.steps + 1, resolved.robot.dof)
     wall = simulate(resolved.robot, resolved.controller, resolved.values, scenario, [memory, *sinks], function,

@@ -116,6 +116,13 @@ def test_a_resolved_run_is_the_run_that_run_makes():
     assert run_resolved(resolve_run(spec, scenario.dt), scenario).summary == direct
 
 
+def test_a_run_resolved_for_one_period_refuses_a_scenario_at_another():
+    robot = load_robot("paper_2dof")
+    scenario = replace(make_scenario(robot, "stress"), duration=0.3)
+    with pytest.raises(FdoPinError, match=r"^scenario: runs at dt = 0.001 s, but its run was resolved for 0.002 s$"):
+        run_resolved(resolve_run(_spec(robot), 2e-3), scenario)
+
+
 @pytest.mark.parametrize("changes, source, problem", [
     ({"robot": "paper_2dof"}, "robot 'paper_2dof'", "not a Robot"),
     ({"controller": "nope"}, "nope", "unknown controller"),

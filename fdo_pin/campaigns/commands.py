@@ -74,7 +74,8 @@ def _campaign(args: argparse.Namespace, controllers: list[str], scenario: str):
     from ..control.controllers import controller_spec
     from ..model.robot import load_robot
     from ..sim.drive import resolve
-    from ..sim.runspec import RobotSource, RunSpec, check_backend, resolve_run
+    from ..deploy.compile import check_backend
+    from ..sim.runspec import RobotSource, RunSpec, resolve_run
     from ..sim.scenarios import require_scenario
     from ..sim.simulate import choose_plant, plant_friction_scheme
     from .work import RunFamily, build_scenario

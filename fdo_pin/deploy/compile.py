@@ -173,15 +173,20 @@ class CompiledController:
 BACKENDS = ("auto", "compiled", "casadi")
 
 
+def check_backend(backend: object) -> str:
+    """``backend`` if it is one of :data:`BACKENDS`, else refused naming it."""
+    if backend not in BACKENDS:
+        raise FdoPinError(backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
+    return backend
+
+
 def step_for_backend(robot: Robot, controller: Controller, backend: str):
     """``(step function or None for the CasADi VM, backend used, note)`` for ``backend``.
 
     ``auto`` and ``compiled`` compile (or load from the cache); without a C compiler both fall
     back to the CasADi backend with a one-line ``note`` for the user.
     """
-    if backend not in BACKENDS:
-        raise FdoPinError(backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
-    if backend == "casadi":
+    if check_backend(backend) == "casadi":
         return None, "casadi", None
     try:
         return compiled_controller(robot, controller.name, controller=controller).step, "compiled", None

@@ -35,7 +35,7 @@ from ..control.design import OperatingRange, command_delay
 from ..control.fuzzy import RULE_BASES
 from ..control.gains import require_controller_for, require_values_for
 from ..deploy.codegen import controller_prefix
-from ..deploy.compile import BACKENDS, step_for_backend
+from ..deploy.compile import check_backend, step_for_backend
 from ..errors import FdoPinError
 from ..model.catalog import CATALOG
 from ..model.hardware import Hardware
@@ -80,13 +80,6 @@ class RobotSource:
                 sidecar_path_for(path).write_bytes(self.sidecar)
             path.write_bytes(self.urdf)
         return load_robot(path, lock=dict(self.lock), chain=self.chain)
-
-
-def check_backend(backend: object) -> str:
-    """``backend`` if it is one of :data:`fdo_pin.deploy.compile.BACKENDS`, else refused naming it."""
-    if backend not in BACKENDS:
-        raise FdoPinError(backend, f"unknown backend; choose from {', '.join(BACKENDS)}")
-    return backend
 
 
 @dataclass(frozen=True)
@@ -208,7 +201,7 @@ _STEPS: dict[tuple[int, str], tuple] = {}  # (id(controller), backend) -> (contr
 
 def _step(robot: Robot, controller: Controller, backend: str) -> tuple[StepFunction | None, str, str | None]:
     key = (id(controller), backend)
-    if key not in _STEPS or _STEPS[key][0] is not controller:
+    if key not in _STEPS:  # the entry holds its controller, so no other controller can take its id
         if len(_STEPS) >= KEPT:
             _STEPS.clear()
         _STEPS[key] = (controller, *step_for_backend(robot, controller, backend))
@@ -243,4 +236,4 @@ def clear_caches() -> None:
     _DESIGNS.clear()
 
 
-__all__ = ["RobotSource", "RunSpec", "ResolvedRun", "check_backend", "clear_caches", "loaded_robot", "resolve_run"]
+__all__ = ["RobotSource", "RunSpec", "ResolvedRun", "clear_caches", "loaded_robot", "resolve_run"]
