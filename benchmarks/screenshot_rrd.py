@@ -13,8 +13,8 @@ Run by hand (not a test): ``python benchmarks/screenshot_rrd.py [OUT.png]`` (def
 4. stops the viewer and says where the PNG is.
 
 Look at the PNG: plots still empty (axes from −1 to 1) mean the viewer had not loaded the recording
-yet. With software WebGL the meshes and the series take minutes on a busy 2-core machine (seen:
-a 3 s run loaded after 420 s, not after 150 s): give ``--wait`` more.
+yet. With software WebGL the meshes and the series take minutes on a busy 2-core machine: give ``--wait``
+more (several minutes).
 
 Chromium is started as the machine allows it (root, no GPU, no network but localhost):
 ``--headless --no-sandbox --disable-gpu`` with software WebGL (SwiftShader), and the background

@@ -12,7 +12,6 @@ import pytest
 from by_hand import (
     assert_values,
     declared_friction,
-    directional_by_hand,
     fdo_mu_next,
     fdo_weights,
     feng_by_hand,
@@ -755,7 +754,7 @@ def test_feng_u2_keeps_its_direction_when_w_is_too_small_for_its_squares():
     """ė_1 = 0 makes A = C1 diag(|ė|^{β/α−1}) M0⁻¹ of rank one (row 2 only), so w = Aᵀs = s_2 A_2ᵀ and D18 is
     u2 = −Γ κ sign(s_2) A_2ᵀ/‖A_2‖ with κ = ‖s‖/|s_2|. With e = (0.1, 10⁻¹⁷⁰), ė = (0, 10⁻¹⁰²), s_2 ≈ 1.9·10⁻¹⁷⁰:
     even s scaled to unit max-norm leaves w ≈ 10⁻¹⁶⁹, whose squares underflow; κ ≈ 5·10¹⁶⁸ is capped at 10⁶,
-    so u2 = −10⁶ Γ ŵ and the torque is the directional saturation of that command, not u2 = 0."""
+    so u2 = −10⁶ Γ ŵ and the torque is the priority saturation of that command, not u2 = 0."""
     robot = load_robot(PAPER_URDF)
     q, v = np.array([0.1, 1e-170]), np.array([0.0, 1e-102])
     command, p = _feng_step(robot, q, v)
@@ -767,7 +766,8 @@ def test_feng_u2_keeps_its_direction_when_w_is_too_small_for_its_squares():
     controller = build_controller(robot, "ndo-ntsmc")
     zeros = np.zeros(2)
     tau, *_ = controller.step(q, v, zeros, zeros, zeros, -p["ndo_gain"] * v, controller.layout.pack(p))
-    assert np.allclose(np.asarray(tau).ravel(), directional_by_hand(nle, feedback, p["effort_limit"]), rtol=1e-12)
+    assert np.allclose(np.asarray(tau).ravel(), priority_by_hand(nle, feedback, p["effort_limit"], mass_matrix),
+                       rtol=1e-12)
     assert np.max(np.abs(np.asarray(tau))) == pytest.approx(p["effort_limit"].max())  # saturated
 
 

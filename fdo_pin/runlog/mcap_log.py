@@ -318,7 +318,7 @@ def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray,
     if count == 0 or builder.num_messages or builder.message_indices:
         return False
     stamps = np.asarray(stamps, dtype=np.int64)
-    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32 or rows.shape[0] != count:
+    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32:
         return False
 
     stamp_bytes = stamps.astype("<u8").view(np.uint8).reshape(count, 8)

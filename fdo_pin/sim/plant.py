@@ -243,7 +243,7 @@ def implicit_friction(mass_matrix: np.ndarray, v: np.ndarray, h: float, friction
     takes a majorize–minimize step instead (:func:`_majorized_step`), which decreases Φ by
     construction, so the solve converges from any start on any SPD M. Measured on 4·10⁴ random
     problems (n ≤ 7, cond M ≤ 10⁷, v_s ≥ 10⁻⁴ rad/s, h ≤ 3 ms): at most 27 iterations, none
-    failed (a Gauss–Seidel sweep in that place stalled on 2.5 % of them). A majorized step that no
+    failed. A majorized step that no
     longer lowers Φ in floating point ends the solve at x (the minimiser to Φ's rounding: velocities
     of 10⁷ rad/s on an ill-conditioned M). The only failure left is a non-finite velocity or mass
     matrix (:class:`FrictionSolveFailed`). The native loop runs the

@@ -126,14 +126,14 @@ class FuzzyDisturbanceObserver(Observer):
         η = 2·10⁵, m_w = 100 and eq. 12 as printed from its sidecar.
         """
         n, h = design.dof, design.observer_period
-        late = bool(design.drive)  # any drive but the ideal one: its latency, lags or noise are outside the analysis
+        real_drive = bool(design.drive)  # any drive but the ideal one: its latency, lags or noise are outside the analysis
         bound = np.maximum(100.0, 2.0 * design.acceleration_authority * np.sqrt(self.rule_base.rules))
         return {
             "sigma": np.full(n, SIGMA_TIMES_PERIOD / h),
-            "eta": np.full(n, (ETA_TIMES_PERIOD_SQUARED if late else NORMALIZED_ETA_TIMES_PERIOD_SQUARED) / h**2),
+            "eta": np.full(n, (ETA_TIMES_PERIOD_SQUARED if real_drive else NORMALIZED_ETA_TIMES_PERIOD_SQUARED) / h**2),
             "weight_bound": bound,
             "basis_on_reference": np.array([1.0]),
-            "normalized_adaptation": np.array([0.0 if late else 1.0]),
+            "normalized_adaptation": np.array([0.0 if real_drive else 1.0]),
             **default_sets(design.position_low, design.position_high, design.speed_max, self.rule_base.sets),
         }
 
@@ -145,10 +145,10 @@ class FuzzyDisturbanceObserver(Observer):
         if np.any(x >= 2):
             raise FdoPinError(source, f"sigma = {values['sigma'].tolist()} makes the FDO unstable at the control "
                               f"period {h:g} s (it needs h·sigma < 2)")
-        if np.any(y >= 4 - 2 * x) and values["normalized_adaptation"][0] == 1:
-            raise FdoPinError(source, f"eta = {values['eta'].tolist()} makes the FDO with normalized_adaptation = 1 "
-                              f"unstable at the control period {h:g} s (it needs h²·eta < 4 − 2·h·sigma)")
         if np.any(y >= 4 - 2 * x):
+            if values["normalized_adaptation"][0] == 1:
+                raise FdoPinError(source, f"eta = {values['eta'].tolist()} makes the FDO with normalized_adaptation "
+                                  f"= 1 unstable at the control period {h:g} s (it needs h²·eta < 4 − 2·h·sigma)")
             stable = float(np.min((4 - 2 * x) / y))
             warnings.warn(f"{source}: eta = {values['eta'].tolist()} at the control period {h:g} s keeps the FDO "
                           f"stable only while ‖ξ‖² < {stable:.2g}, i.e. near the fuzzy sets (stable everywhere needs "
