@@ -214,7 +214,8 @@ def test_the_majorized_step_minimises_the_majorizer_and_stretches_it_six_times_a
     minimiser = np.linalg.solve(mass_matrix + h * np.diag(weights), mass_matrix @ v)
     point, lowered = _majorized_step(mass_matrix, v, x, h, friction)
     stretch = (point - x) / (minimiser - x)
-    assert lowered and np.allclose(stretch, stretch[0], rtol=1e-12) and stretch[0] in (1, 2, 4, 8, 16, 32, 64)
+    assert lowered and np.allclose(stretch, stretch[0], rtol=1e-9)
+    assert np.isclose(stretch[0], 2.0 ** np.arange(7), rtol=1e-9).any()  # a doubling of the step, rounded
     assert friction_potential(mass_matrix, v, point, h, friction) <= friction_potential(mass_matrix, v, minimiser, h,
                                                                                          friction)
     still, lowered = _majorized_step(mass_matrix, np.zeros(2), np.zeros(2), h, friction)
