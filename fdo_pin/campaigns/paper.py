@@ -48,10 +48,10 @@ PAPER_GAINS = Path(__file__).with_name("paper_gains.toml")  # the paper's gains 
 Runner = Callable[..., RunOutcome]
 
 
-def paper_gains(path: Path | None = None) -> Mapping:
-    """The ``[controller]`` table of ``path`` (default: :data:`PAPER_GAINS`), a layer over the designed
-    defaults checked as a ``--config`` one is (:mod:`fdo_pin.control.gains`) when a run applies it."""
-    return read_tables(PAPER_GAINS if path is None else path, ("controller",)).get("controller", {})
+def paper_gains() -> Mapping:
+    """The ``[controller]`` table of :data:`PAPER_GAINS`, a layer over the designed defaults checked
+    as a ``--config`` one is (:mod:`fdo_pin.control.gains`) when a run applies it."""
+    return read_tables(PAPER_GAINS, ("controller",)).get("controller", {})
 
 
 def _reduction(ours: list[float], other: list[float]) -> list[float]:
@@ -62,7 +62,7 @@ def section6(run: Runner) -> dict:
     """Table 1 beside the paper's, with reductions and every parameter."""
     robot = load_robot("paper_2dof")
     scenario = make_scenario(robot, "paper")
-    gains = paper_gains(PAPER_GAINS)
+    gains = paper_gains()
     outcomes = {name: run(robot, name, scenario, gains, PAPER_GAINS) for name in SECTION6_CONTROLLERS}
     rms = {name: outcome.summary["rms"] for name, outcome in outcomes.items()}
     reductions = {
