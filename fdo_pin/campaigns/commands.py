@@ -72,9 +72,9 @@ def _campaign(args: argparse.Namespace, controllers: list[str], scenario: str):
     (exit 2) and not N failed runs."""
     from ..config import check_run_size, load_config
     from ..control.controllers import controller_spec
+    from ..deploy.compile import check_backend
     from ..model.robot import load_robot
     from ..sim.drive import resolve
-    from ..deploy.compile import check_backend
     from ..sim.runspec import RobotSource, RunSpec, resolve_run
     from ..sim.scenarios import require_scenario
     from ..sim.simulate import choose_plant, plant_friction_scheme

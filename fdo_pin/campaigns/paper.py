@@ -25,7 +25,7 @@ import numpy as np
 
 from ..experiment import RunOutcome
 from ..model.hardware import Hardware
-from ..model.robot import Robot, load_robot
+from ..model.robot import load_robot
 from ..sim.scenarios import make_scenario
 from ..tomlfile import read_tables
 
