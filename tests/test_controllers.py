@@ -887,6 +887,64 @@ def test_priority_saturation_on_its_boundaries_by_hand():
                            rtol=1e-12, atol=1e-12)
 
 
+def test_priority_saturation_with_the_asked_acceleration_given_equals_the_solved_one():
+    """``asked = M⁻¹ τ_fb`` handed in (what a law in acceleration form gives the step) changes no torque
+    of numpy's blocks on random coupled arms: the saturation solves for it only when it is not given."""
+    from fdo_pin.control.controllers.base import priority_saturation
+
+    n = 5
+    ff, fb, limit, mass = (ca.SX.sym("ff", n), ca.SX.sym("fb", n), ca.SX.sym("limit", n), ca.SX.sym("M", n, n))
+    given_asked = ca.Function("sat", [ff, fb, limit, mass],
+                              [priority_saturation(ff, fb, limit, mass, asked=ca.solve(mass, fb))])
+    for feedforward, feedback, lim, mass_matrix in _random_saturation_cases(n, 60, seed=11):
+        tau = np.asarray(given_asked(feedforward, feedback, lim, mass_matrix)).ravel()
+        assert np.allclose(tau, priority_by_hand(feedforward, feedback, lim, mass_matrix), rtol=1e-9, atol=1e-9 * lim)
+
+
+class TorqueFormNTSMC(AdaptiveNTSMC):
+    """The proposed law with its feedback handed over as the torque ``M0 a_fb``, not as ``a_fb``."""
+
+    def torque(self, inputs):
+        law = super().torque(inputs)
+        return LawTorque(law.feedforward, ca.mtimes(inputs.mass_matrix, law.feedback_acceleration), law.signals)
+
+
+@pytest.mark.parametrize("target", [str(PAPER_URDF), "panda"])
+def test_a_law_in_acceleration_form_gives_the_step_of_its_torque_form(target):
+    """FDO-NTSMC with its feedback as ``a_fb`` (one product ``M0 (a_fb − Ω)``, no solve for ``a*``) and as the
+    torque ``M0 a_fb`` (the step solves ``M0 a* = τ_fb``) give the same torque, next state and diagnostics to
+    rounding, saturating or not, and the same status on bad input."""
+    robot = load_robot(target)
+    ours = build_controller(robot, "fdo-ntsmc")
+    tree, observer = TreeModel.from_robot(robot), ours.observer
+    theirs = build_step("torque-form", tree, TorqueFormNTSMC(), observer)
+    values = ours.layout.pack(controller_values(robot, ours, 1e-3))
+    rng = np.random.default_rng(7)
+    n, saturated = robot.dof, 0
+    for case in range(40):
+        q = robot.sample_configuration(rng)
+        spread = 0.003 if case % 2 else 0.3  # within the limits, and far past them
+        v = rng.normal(0, 1, n)
+        q_ref, v_ref = q + rng.normal(0, spread, n), v + rng.normal(0, spread, n)
+        state = np.asarray(ours.initial(v, values)[0]).ravel() + rng.normal(0, spread, ours.state_size)
+        if case == 39:
+            q[0] = np.nan
+        args = (q, v, q_ref, v_ref, rng.normal(0, spread, n), state, values)
+        mine, other = ([np.asarray(x).ravel() for x in c.step(*args)] for c in (ours, theirs))
+        assert mine[3][0] == other[3][0] == (STATUS_BAD_INPUT if case == 39 else 0)
+        for a, b in zip(mine[:3], other[:3]):  # the NaN input's diagnostics are NaN in both
+            assert np.allclose(a, b, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(b)), equal_nan=True)
+        saturated += bool(np.any(np.abs(mine[0]) >= values[ours.layout.offsets()["effort_limit"]] * (1 - 1e-12)))
+    assert 5 < saturated < 35  # both regimes were drawn
+
+
+def test_a_law_torque_needs_exactly_one_form_of_feedback():
+    x = ca.SX.sym("x", 2)
+    for feedback, acceleration in ((None, None), (x, x)):
+        with pytest.raises(FdoPinError, match="exactly one of feedback"):
+            LawTorque(x, feedback, {}, acceleration)
+
+
 def test_priority_saturation_hands_its_solver_spd_matrices_only():
     """The solves go through ``spd_solve`` on SPD matrices (M0 and ``P_S M0 P_S + P_U``): a Cholesky
     solve, NaN on any other matrix, gives the torques of numpy's blocks on random coupled arms."""

@@ -152,9 +152,9 @@ class AdaptiveNTSMC(Law):
             p["epsilon"] / (1 + p["c"] * error_norm) * switching(surface, p["phi"])
             + (p["k"] + p["c"] * error_norm) * surface
         )  # (20), (21)
-        mass_matrix = inputs.mass_matrix
         return LawTorque(
-            feedforward=ca.mtimes(mass_matrix, inputs.a_ref) + inputs.nonlinear_effects,
-            feedback=-ca.mtimes(mass_matrix, equivalent + reaching),  # (22)
+            feedforward=ca.mtimes(inputs.mass_matrix, inputs.a_ref) + inputs.nonlinear_effects,
+            feedback=None,
             signals={SURFACE.name: surface},
+            feedback_acceleration=-(equivalent + reaching),  # (22): the feedback is M0 times it
         )

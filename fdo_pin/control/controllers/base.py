@@ -150,11 +150,21 @@ class LawInputs:
 
 @dataclass(frozen=True)
 class LawTorque:
-    """A law's torque, ``feedforward + feedback`` (N·m, n each), and its declared diagnostics."""
+    """A law's torque, ``feedforward + feedback`` (N·m, n each), and its declared diagnostics.
+
+    A law whose feedback is ``M0 a_fb`` gives the acceleration ``a_fb`` (rad/s²) as
+    ``feedback_acceleration`` and ``feedback = None``: the step then forms its correction as the one
+    product ``M0 (a_fb − Ω)`` and knows the acceleration it asks, ``a* = a_fb − Ω``, without a solve.
+    """
 
     feedforward: ca.SX
-    feedback: ca.SX
+    feedback: ca.SX | None  # N·m; None when feedback_acceleration is given
     signals: dict[str, ca.SX]  # one n-vector per name of Law.diagnostics
+    feedback_acceleration: ca.SX | None = None  # rad/s²: feedback = M0 · feedback_acceleration
+
+    def __post_init__(self) -> None:
+        if (self.feedback is None) == (self.feedback_acceleration is None):
+            raise FdoPinError("LawTorque", "needs exactly one of feedback (N·m) and feedback_acceleration (rad/s²)")
 
 
 class Law(abc.ABC):
@@ -201,7 +211,7 @@ def largest_scale(start: ca.SX, rate: ca.SX, bound: ca.SX) -> ca.SX:
 
 
 def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_matrix: ca.SX,
-                        spd_solve: Callable[[ca.SX, ca.SX], ca.SX] = ca.solve) -> ca.SX:
+                        spd_solve: Callable[[ca.SX, ca.SX], ca.SX] = ca.solve, asked: ca.SX | None = None) -> ca.SX:
     """The torque within the limits: the model feedforward whole, the correction scaled as one
     vector among the joints it drives past their limits, and as much of the acceleration it asks
     as the others have room for.
@@ -209,7 +219,8 @@ def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_
     The correction ``τ_fb`` (the law's feedback and the observer's compensation, see
     :func:`build_step`; kept whole, an estimate swinging with Coulomb friction held Talos's 3 N·m
     joint in saturation and left the feedback no authority) asks the acceleration
-    ``a* = M0⁻¹ τ_fb``. Scaling it as one vector by the largest ``λ* ∈ [0, 1]`` within the limits
+    ``a* = M0⁻¹ τ_fb`` (``asked`` where the caller has it, else solved). Scaling it as one vector by
+    the largest ``λ* ∈ [0, 1]`` within the limits
     keeps that direction (``a = λ* a*``; clipping each joint instead bends it through M0: Panda,
     whose 0.1 rad start asks every joint for more than its limit, joints 1 and 3 for 23 and 21 ×,
     diverges that way), but one weak joint then throttles all the others (TIAGo's 3 N·m wrist,
@@ -219,32 +230,29 @@ def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_
     * the others, U, get the correction ``c_U`` under which their acceleration is ``λ a*_U`` with S's
       torques fixed, i.e. with ``z = (c_U, a_S)``, ``(M0 P_S − P_U) z = λ* P_S τ_fb − λ M0 P_U a*``
       (P the joint masks; the determinant is ``± det M0_SS ≠ 0``), affine in λ; λ is the largest in
-      ``[λ*, 1]`` keeping U within its limits. Its S rows are ``M0_SS a_S = rhs_S``, solved as
-      ``(P_S M0 P_S + P_U) a = P_S rhs`` (SPD, M0's sparsity: ``spd_solve``, the tree's LᵀDL in the
-      step), and its U rows give ``c_U = (M0 a_S − rhs)_U``.
+      ``[λ*, 1]`` keeping U within its limits.
 
-    At ``λ = λ*`` the solution is ``λ* τ_fb`` itself, so the command is the directional one or one
-    that gives the joints with room more of the acceleration asked, without bending it among them;
-    it equals ``τ_ff + τ_fb`` when no joint would exceed its limit and the directional command when
-    every joint would; it never exceeds a limit (a joint whose feedforward alone does is clipped).
+    At ``λ = λ*`` the solution is ``λ* τ_fb`` itself (``M0 a* = τ_fb``), so
+    ``z(λ) = λ* τ_fb + (λ − λ*) dz/dλ`` and only ``dz/dλ`` is solved: its S rows from
+    ``M0_SS a_S = (−M0 P_U a*)_S``, as ``(P_S M0 P_S + P_U) a = P_S rhs`` (SPD, M0's sparsity:
+    ``spd_solve``, the tree's LᵀDL in the step), its U rows ``c_U = (M0 a_S − rhs)_U``. The command
+    is the directional one or one that gives the joints with room more of the acceleration asked,
+    without bending it among them; it equals ``τ_ff + τ_fb`` when no joint would exceed its limit
+    and the directional command when every joint would; it never exceeds a limit (a joint whose
+    feedforward alone does is clipped).
     """
-    command = feedforward + feedback
     directional = ca.fmax(0, ca.fmin(1, largest_scale(feedforward, feedback, limit)))  # λ*
-    clipped = ca.fabs(command) > limit  # S
+    clipped = ca.fabs(feedforward + feedback) > limit  # S
     free = 1 - clipped  # U
-    asked = spd_solve(mass_matrix, feedback)  # a*
+    if asked is None:
+        asked = spd_solve(mass_matrix, feedback)  # a*
     masked = ca.mtimes(ca.diag(clipped), ca.mtimes(mass_matrix, ca.diag(clipped))) + ca.diag(free)  # SPD, M0's pattern
-
-    def solve_system(rhs: ca.SX) -> ca.SX:  # (M0 P_S − P_U) z = rhs: a_S from M0_SS, then c_U = (M0 a_S − rhs)_U
-        a_s = spd_solve(masked, clipped * rhs)
-        return a_s + free * (ca.mtimes(mass_matrix, a_s) - rhs)
-
-    offset = solve_system(clipped * directional * feedback)  # z at λ = 0
-    rate = solve_system(-ca.mtimes(mass_matrix, free * asked))  # dz/dλ
-    start = feedforward + offset + directional * rate  # U's command at λ = λ*
-    scale = directional + ca.fmin(1 - directional, largest_scale(free * start, free * rate, limit))
-    return saturate(ca.if_else(clipped, feedforward + directional * feedback, feedforward + offset + scale * rate),
-                    limit)
+    held = -ca.mtimes(mass_matrix, free * asked)  # the right-hand side of dz/dλ
+    a_s = spd_solve(masked, clipped * held)
+    rate = free * (ca.mtimes(mass_matrix, a_s) - held)  # dz/dλ on U: c_U per unit λ
+    command = feedforward + directional * feedback  # the directional command, U's at λ = λ*
+    extra = ca.fmin(1 - directional, largest_scale(free * command, rate, limit))  # λ − λ*
+    return saturate(ca.if_else(clipped, command, command + extra * rate), limit)
 
 
 def all_finite(x: ca.SX) -> ca.SX:
@@ -361,7 +369,8 @@ def build_step(
     nonlinear_effects = rnea(tree, q, v, zeros) + friction  # C0 q̇ + G0 + D̂(q̇_ref)
     law_torque = law.torque(LawInputs(q, v, q_ref, v_ref, a_ref, q - q_ref, v - v_ref, mass_matrix,
                                       nonlinear_effects, gravity, tree, p))
-    feedforward, correction, signals = law_torque.feedforward, law_torque.feedback, dict(law_torque.signals)
+    feedforward, signals = law_torque.feedforward, dict(law_torque.signals)
+    asked = law_torque.feedback_acceleration  # M0⁻¹ × the correction, where the law gives it
     dt = p["control_period"]
 
     def advanced(applied: ca.SX) -> tuple[ca.SX, dict[str, ca.SX]]:
@@ -373,11 +382,16 @@ def build_step(
 
     if observer is not None:
         omega = observer.estimate(state, ObserverInputs(q, v, q_ref, v_ref, zeros, dt, p))
-        correction = correction - ca.mtimes(mass_matrix, omega)  # −M0 Ω (D13), scaled with the feedback
-        signals[OMEGA.name] = omega
+        signals[OMEGA.name] = omega  # −M0 Ω (D13) joins the correction, scaled with the feedback
+        if asked is not None:
+            asked = asked - omega
+    if asked is not None:
+        correction = ca.mtimes(mass_matrix, asked)
+    else:
+        correction = law_torque.feedback - (ca.mtimes(mass_matrix, omega) if observer is not None else 0)
     tau_command = feedforward + correction
     tau = priority_saturation(feedforward, correction, p["effort_limit"], mass_matrix,
-                              lambda matrix, rhs: tree_solve(tree, matrix, rhs))
+                              lambda matrix, rhs: tree_solve(tree, matrix, rhs), asked)
     acting = sent[-n:] if command_delay else tau  # the torque whose effect the measurement shows
     state_next, observer_signals = advanced(acting)
     signals.update(observer_signals)

@@ -40,6 +40,6 @@ class ComputedTorque(Law):
     def torque(self, inputs: LawInputs) -> LawTorque:
         p, mass_matrix = inputs.p, inputs.mass_matrix
         omega = p["natural_frequency"]
-        feedback = -ca.mtimes(mass_matrix, 2 * p["damping_ratio"] * omega * inputs.e_dot + omega**2 * inputs.e)
+        acceleration = -(2 * p["damping_ratio"] * omega * inputs.e_dot + omega**2 * inputs.e)
         return LawTorque(feedforward=ca.mtimes(mass_matrix, inputs.a_ref) + inputs.nonlinear_effects,
-                         feedback=feedback, signals={})
+                         feedback=None, signals={}, feedback_acceleration=acceleration)  # feedback M0 · acceleration
