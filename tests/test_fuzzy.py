@@ -67,6 +67,22 @@ def test_per_joint_basis_uses_each_joints_own_state():
     assert not np.allclose(xi[:, 0], xi[:, 2])
 
 
+@pytest.mark.parametrize("kind", ["full-state", "per-joint"])
+def test_the_squared_norms_are_those_of_the_basis_columns(kind):
+    """``basis_and_squared_norms`` gives the basis and, as a product over the inputs, ``Σ_r ξ_ri²`` of each
+    column summed by numpy, near the sets and far outside them (where ξ concentrates on one rule: ‖ξ‖² → 1)."""
+    rule_base = RuleBase(kind, 2)
+    sets = default_sets(np.full(2, -1.0), np.full(2, 1.0), np.full(2, 1.0))
+    qs, vs, cs, ws = ca.SX.sym("q", 2), ca.SX.sym("v", 2), ca.SX.sym("c", 12), ca.SX.sym("w", 4)
+    function = ca.Function("xi", [qs, vs, cs, ws], list(rule_base.basis_and_squared_norms(qs, vs, cs, ws)))
+    for q, v in (([0.3, -0.2], [0.1, 0.4]), ([0.9, 0.0], [-0.6, 0.2]), ([50.0, -30.0], [-40.0, 30.0])):
+        xi, squared = (np.array(x) for x in function(q, v, sets["fuzzy_centres"], sets["fuzzy_widths"]))
+        assert np.allclose(xi, _basis(rule_base, q, v, sets["fuzzy_centres"], sets["fuzzy_widths"]), rtol=0, atol=0)
+        assert squared.shape == (1, 2)
+        assert np.allclose(squared.ravel(), (xi**2).sum(axis=0), rtol=1e-14, atol=0)
+    assert np.allclose(squared, 1.0)  # the last state is far outside every set
+
+
 def test_full_state_rule_base_is_refused_when_it_explodes():
     with pytest.raises(FdoPinError) as refused:
         RuleBase("full-state", 7)

@@ -10,6 +10,10 @@ The factor ``exp(−min_s d_is)`` is common to every rule's product, so it cance
 always fires with μ̃ = 1, so the denominator is ≥ 1 and a state far outside every set gives the
 edge rules' ξ, finite, where the plain form underflows to 0/0 = NaN.
 
+The rules are every combination of the inputs' sets, so the denominator is a product of sums,
+``Σ_j Π_i μ̃_{i,s_j} = Π_i Σ_s μ̃_is``, and ξ is the Kronecker product of the per-input normalized
+memberships ``μ̃_is / Σ_s μ̃_is``; its squared norm ``‖ξ‖²`` is the product of theirs.
+
 Two rule bases (docs/method.md §2):
 
 * ``full-state``: the paper's, over x = (q, q̇) with every combination of sets, ``S^(2n)`` rules
@@ -79,28 +83,38 @@ class RuleBase:
 
     def basis(self, q: ca.SX, v: ca.SX, centres: ca.SX, widths: ca.SX) -> ca.SX:
         """``Ξ(x)`` (R×n), columns normalized to sum to one (eq. 6)."""
+        return self.basis_and_squared_norms(q, v, centres, widths)[0]
+
+    def basis_and_squared_norms(self, q: ca.SX, v: ca.SX, centres: ca.SX, widths: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """``(Ξ(x), ‖ξ_i‖²)``: the basis (R×n) and the squared norm of each column (1×n), each the
+        product over the column's inputs (module docstring)."""
         x = ca.vertcat(q, v)
-        memberships = [_shifted_memberships(x[i], centres[i * self.sets : (i + 1) * self.sets], widths[i])
+        memberships = [_normalized_memberships(x[i], centres[i * self.sets : (i + 1) * self.sets], widths[i])
                        for i in range(2 * self.dof)]
         if self.kind == "full-state":
-            column = _normalized_product(memberships)
-            return ca.repmat(column, 1, self.dof)
-        return ca.horzcat(*[_normalized_product([memberships[i], memberships[self.dof + i]]) for i in range(self.dof)])
+            column, squared_norm = _product(memberships)
+            return ca.repmat(column, 1, self.dof), ca.repmat(squared_norm, 1, self.dof)
+        columns = [_product([memberships[i], memberships[self.dof + i]]) for i in range(self.dof)]
+        return ca.horzcat(*[column for column, _ in columns]), ca.horzcat(*[norm for _, norm in columns])
 
 
-def _shifted_memberships(x: ca.SX, centres: ca.SX, width: ca.SX) -> ca.SX:
-    """``exp(−(d_s − min_s d_s))``, ``d_s = ((x − c_s)/b)²``: the input's Gaussian memberships divided by
-    the largest of them, so the best-matching set is exactly 1 however far x is from every set."""
-    distances = ((x - centres) / width) ** 2
-    return ca.exp(ca.mmin(distances) - distances)
+def _normalized_memberships(x: ca.SX, centres: ca.SX, width: ca.SX) -> ca.SX:
+    """``μ̃_s / Σ_s μ̃_s`` with ``μ̃_s = exp(−(d_s − min_s d_s))``, ``d_s = ((x − c_s)/b)²``: the input's
+    Gaussian memberships divided by the largest of them, so the best-matching set is exactly 1
+    however far x is from every set (the sum is ≥ 1), then normalized."""
+    distances = ((x - centres) * (1 / width)) ** 2
+    shifted = ca.exp(ca.mmin(distances) - distances)
+    return shifted * (1 / ca.sum1(shifted))
 
 
-def _normalized_product(memberships: list[ca.SX]) -> ca.SX:
-    """Product inference over every combination of sets, divided by its sum (centre average)."""
-    firing = ca.SX.ones(1, 1)
+def _product(memberships: list[ca.SX]) -> tuple[ca.SX, ca.SX]:
+    """Product inference over every combination of the normalized sets (the latest input varies
+    fastest), and the squared norm of the result, ``Π_i ‖μ_i‖²``."""
+    firing, squared_norm = ca.SX.ones(1, 1), ca.SX.ones(1, 1)
     for membership in memberships:
-        firing = ca.vec(ca.mtimes(membership, firing.T))  # Kronecker product: the latest input varies fastest
-    return firing / ca.sum1(firing)
+        firing = ca.vec(ca.mtimes(membership, firing.T))  # Kronecker product
+        squared_norm = squared_norm * ca.sumsqr(membership)
+    return firing, squared_norm
 
 
 def default_sets(

@@ -160,34 +160,35 @@ class FuzzyDisturbanceObserver(Observer):
     def _split(self, state: ca.SX, dof: int) -> tuple[ca.SX, ca.SX]:
         return state[:dof], ca.reshape(state[dof:], self.rule_base.rules, dof)
 
-    def _updated_weights(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-        """``(μ, ς, Ξ, Ŵ_{k+1})``: eq. 12 advanced with the newest innovation ς_k = q̇_k − μ_k (D9),
-        then projected onto ‖ŵ_i‖ ≤ m_w,i (D10)."""
+    def _updated_weights(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+        """``(μ, ς, Ξ, Ŵ_{k+1}, ‖ŵ_i,k+1‖)``: eq. 12 advanced with the newest innovation ς_k = q̇_k − μ_k
+        (D9), ``ŵ_i + (h η_i ς_i / ‖ξ_i‖²) ξ_i``, then projected onto ‖ŵ_i‖ ≤ m_w,i (D10) by the scale
+        ``min(1, m_w,i / ‖ŵ_i‖)``, which also scales the norm."""
         dof = inputs.q.numel()
         mu, weights = self._split(state, dof)
         on_reference = inputs.p["basis_on_reference"] > 0
-        basis = self.rule_base.basis(ca.if_else(on_reference, inputs.q_ref, inputs.q),
-                                     ca.if_else(on_reference, inputs.v_ref, inputs.v),
-                                     inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
+        basis, squared_norms = self.rule_base.basis_and_squared_norms(
+            ca.if_else(on_reference, inputs.q_ref, inputs.q), ca.if_else(on_reference, inputs.v_ref, inputs.v),
+            inputs.p["fuzzy_centres"], inputs.p["fuzzy_widths"])
         varsigma = inputs.v - mu  # ς = x2 − μ
+        rules = basis.size1()
         # ‖ξ_i‖² ≥ 1/R (ξ ≥ 0 sums to one), so the normalized rate is finite in every state
-        energy = ca.if_else(inputs.p["normalized_adaptation"] > 0,
-                            ca.fmax(ca.sum1(basis**2), 1 / basis.size1()), 1)  # ‖ξ_i‖², 1 × n
-        rate = basis * ca.repmat((inputs.p["eta"] * varsigma).T / energy, basis.size1(), 1)  # η ξ ςᵀ (/‖ξ‖²), column-wise
-        weights_next = weights + inputs.dt * rate
+        energy = ca.if_else(inputs.p["normalized_adaptation"] > 0, ca.fmax(squared_norms, 1 / rules), 1)  # 1 × n
+        step = inputs.dt * (inputs.p["eta"] * varsigma).T / energy  # h η ς (/‖ξ‖²) per column, 1 × n
+        weights_next = weights + basis * ca.repmat(step, rules, 1)
         norms = ca.sqrt(ca.sum1(weights_next**2)).T
         scale = ca.fmin(1, inputs.p["weight_bound"] / ca.fmax(norms, 1e-300))
-        return mu, varsigma, basis, weights_next * ca.repmat(scale.T, basis.size1(), 1)
+        return mu, varsigma, basis, weights_next * ca.repmat(scale.T, rules, 1), norms * scale
 
     def estimate(self, state: ca.SX, inputs: ObserverInputs) -> ca.SX:
         """``Ω_k = Ŵ_{k+1}ᵀ ξ(x_k)`` (eq. 6): the weights already include the sample just measured,
         which removes one sample of delay from the forward-Euler discretization."""
-        _, _, basis, weights = self._updated_weights(state, inputs)
+        _, _, basis, weights, _ = self._updated_weights(state, inputs)
         return ca.sum1(weights * basis).T
 
     def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, dict[str, ca.SX]]:
-        mu, varsigma, basis, weights_next = self._updated_weights(state, inputs)
+        mu, varsigma, basis, weights_next, weight_norms = self._updated_weights(state, inputs)
         omega = ca.sum1(weights_next * basis).T
         p, dt = inputs.p, inputs.dt
         mu_next = mu + dt * (p["sigma"] * varsigma + inputs.nominal_acceleration + omega)  # eq. 7, D8
-        return ca.vertcat(mu_next, ca.vec(weights_next)), {WEIGHT_NORM.name: ca.sqrt(ca.sum1(weights_next**2)).T}
+        return ca.vertcat(mu_next, ca.vec(weights_next)), {WEIGHT_NORM.name: weight_norms}
