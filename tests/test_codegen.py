@@ -325,3 +325,21 @@ def test_fmin_fmax_sign_and_exp_in_c_equal_casadi_bit_for_bit_nan_and_signed_zer
             assert np.array_equal(np.isnan(ours), ~number), (a, b, ours, casadi)
             assert np.array_equal(ours[number], casadi[number]), (a, b, ours, casadi)
             assert np.array_equal(np.signbit(ours[number]), np.signbit(casadi[number])), (a, b, ours, casadi)
+
+
+def test_the_status_tests_of_finiteness_and_bounds_survive_into_c(tmp_path):
+    # CasADi folds a direct NaN test (x == x) away; all_finite's and all_within's forms must reach the
+    # compiled C and give what numpy says, huge finite entries of both signs and Inf of both signs included.
+    from fdo_pin.control.controllers.base import all_finite, all_within
+
+    x = ca.SX.sym("x", 3)
+    function = ca.Function("checks", [x], [ca.vertcat(all_finite(x), all_within(x, 2.0))])
+    source = write_casadi([function], "checks", tmp_path)[0]
+    library = tmp_path / "libchecks.so"
+    compile_sources(find_compiler(), [source], library, shared=True)
+    compiled = LibraryFunction(ctypes.CDLL(str(library)), function)
+    cases = [[1e308, 1e308, -1e308], [-1e308, -1e308, -1e308], [1e-320, 0.0, -5.0], [2.0, -2.0, 0.0],
+             [np.nan, 0.0, 1.0], [np.inf, -np.inf, 0.0], [0.0, -np.inf, 1.0], [np.inf, 1.0, 1.0], [2.0 + 1e-15, 0.0, 0.0]]
+    for case in cases:
+        expected = [float(np.all(np.isfinite(case))), float(np.all(np.abs(case) <= 2.0))]
+        assert compiled(case)[0].ravel().tolist() == expected == np.asarray(function(case)).ravel().tolist(), case

@@ -812,6 +812,8 @@ def test_the_finite_and_bound_tests_of_the_status():
     finite, within = numeric(all_finite(x), x), numeric(all_within(x, 2.0), x)
     assert finite([1e308, 1e308, -1e308]).tolist() == [1.0]  # the sum of huge finite entries must not overflow
     assert finite([1e-320, 0.0, -5.0]).tolist() == [1.0]
+    assert finite([-1e308, -1e308, -1e308]).tolist() == [1.0]  # nor a negative one underflow to −inf
+    assert finite([np.inf, -np.inf, 0.0]).tolist() == [0.0]  # opposite infinities: the sum is NaN
     for bad in (np.nan, np.inf, -np.inf):
         assert finite([0.0, bad, 1.0]).tolist() == [0.0] and within([0.0, bad, 1.0]).tolist() == [0.0]
         assert numeric(all_finite(one), one)([bad]).tolist() == [0.0]

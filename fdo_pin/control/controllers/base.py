@@ -258,13 +258,14 @@ def priority_saturation(feedforward: ca.SX, feedback: ca.SX, limit: ca.SX, mass_
 def all_finite(x: ca.SX) -> ca.SX:
     """1 if every entry of ``x`` is finite, else 0 (a NaN or ±Inf anywhere).
 
-    ``Σ 2⁻¹⁰⁰⁰ |x_i|`` is NaN or Inf exactly when some entry is (the scale keeps finite sums from
-    overflowing), and ``< inf`` is false for both. CasADi folds ``x == x`` to 1, so a direct NaN
-    test would vanish from the graph; this one survives into the generated C (tested there).
+    ``Σ 2⁻¹⁰⁰⁰ x_i`` is NaN or ±Inf exactly when some entry is (the scale keeps finite sums from
+    overflowing: each term is below 2²⁴ in magnitude; +Inf and −Inf together give NaN), and
+    ``|·| < inf`` is false for all three. CasADi folds ``x == x`` to 1, so a direct NaN test would
+    vanish from the graph; this one survives into the generated C (tested there).
     """
     if x.numel() == 0:
         return ca.SX(1)
-    return ca.sum1(ca.fabs(ca.vec(x)) * 2.0**-1000) < np.inf
+    return ca.fabs(ca.sum1(ca.vec(x) * 2.0**-1000)) < np.inf
 
 
 def all_within(x: ca.SX, bound: float) -> ca.SX:
