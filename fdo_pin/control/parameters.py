@@ -67,15 +67,17 @@ class Parameter:
         return f"{low:g} {'<' if self._excludes_low() else '≤'} {self.name} ≤ {high:g}{unit}{extra}{kind}"
 
     def within_range(self, values: ca.SX) -> ca.SX:
-        """1 if every entry of ``values`` (symbolic, this parameter's slice) lies in the documented
+        """1 for each entry of ``values`` (symbolic, this parameter's slice) that lies in the documented
         range, as :meth:`check_values` tests it (``+inf`` allowed for a "limit"; a NaN fails), else 0.
         The step's own test (:func:`fdo_pin.control.controllers.base.build_step`): values that did
         not pass :meth:`check_values` reach generated C too. Oddness and flags are not tested: any
-        value in the range gives a finite torque."""
+        value in the range gives a finite torque. A range symmetric about 0 is one test, ``|x| ≤ high``."""
         low, high = self.bounds
+        if low == -high and not self._excludes_low():
+            return ca.fabs(values) <= high
         above = values > low if self._excludes_low() else values >= low
         below = ca.logic_or(values <= high, values == np.inf) if self.constraint == "limit" else values <= high
-        return ca.sum1(ca.logic_and(above, below)) == values.numel()
+        return ca.logic_and(above, below)
 
     def _excludes_low(self) -> bool:
         return self.constraint in ("positive", "limit") and self.bounds[0] == 0
@@ -149,10 +151,10 @@ class ParameterLayout:
 
     def within_ranges(self, vector: ca.SX) -> ca.SX:
         """1 if every parameter of the ``params`` vector lies in its documented range
-        (:meth:`Parameter.within_range`), else 0."""
+        (:meth:`Parameter.within_range`, entry by entry), else 0."""
         parts = self.symbols(vector)
-        inside = [parameter.within_range(parts[parameter.name]) for parameter in self.parameters]
-        return ca.sum1(ca.vertcat(*inside)) == len(inside)
+        inside = ca.vertcat(*[parameter.within_range(parts[parameter.name]) for parameter in self.parameters])
+        return ca.sum1(inside) == inside.numel()
 
     def check(self, values: Mapping[str, object], source: object) -> dict[str, np.ndarray]:
         """Validate ``values`` (all parameters, scalars broadcast per joint) into arrays."""
