@@ -140,12 +140,12 @@ class AdaptiveNTSMC(Law):
     def torque(self, inputs: LawInputs) -> LawTorque:
         p, e, e_dot = inputs.p, inputs.e, inputs.e_dot
         g_over_h, p_over_q = p["exp_g"] / p["exp_h"], p["exp_p"] / p["exp_q"]
-        abs_e_power = ca.fabs(e) ** (g_over_h - 1)  # |e|^{g/h−1}; e^[g/h] = e |e|^{g/h−1} (one pow)
-        surface = e + e * abs_e_power / p["alpha"] + signed_power(e_dot, p_over_q) / p["beta"]  # (16)
+        abs_e_power = ca.fabs(e) ** (g_over_h - 1) / p["alpha"]  # α⁻¹ |e|^{g/h−1}; α⁻¹ e^[g/h] = e × it (one pow)
+        surface = e + e * abs_e_power + signed_power(e_dot, p_over_q) / p["beta"]  # (16)
         equivalent = (
             p["beta"] / p_over_q
             * regularized_power(e_dot, 2 - p_over_q, p["delta"])
-            * (1 + g_over_h / p["alpha"] * abs_e_power)
+            * (1 + g_over_h * abs_e_power)
         )  # (17)
         error_norm = ca.fmin(ca.sum1(ca.fabs(e)), p["error_norm_limit"])  # ‖e‖₁ (D14), bounded
         reaching = (
