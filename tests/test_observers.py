@@ -229,3 +229,33 @@ def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the
         ndo.validate({"control_period": h, "ndo_gain": np.array([4.0, 1.0])}, "test.toml")
     assert str(refused.value) == ("test.toml: ndo_gain = [4.0, 1.0] makes the NDO unstable at the control period "
                                   "0.5 s (it needs h·ndo_gain < 2)")
+
+
+@pytest.mark.parametrize("kind", ["per-joint", "full-state"])
+def test_the_fdo_finiteness_witness_is_finite_exactly_when_the_next_state_is(kind):
+    """The step's status tests ``(μ_{k+1}, ‖ŵ_i,k+1‖)`` in place of the whole next state: on states holding a
+    NaN or ±Inf anywhere (μ, one weight), and on accepted ones up to STATE_BOUND, the two are finite together."""
+    n = 2
+    observer = FuzzyDisturbanceObserver(RuleBase(kind, n))
+    layout = ParameterLayout(observer.parameters(n), n)
+    design = design_by_hand()
+    values = {**observer.default_values(replace(design, drive={})), "control_period": np.array([1e-3])}
+    q, v, q_ref, v_ref, nominal = (ca.SX.sym(name, n) for name in ("q", "v", "q_ref", "v_ref", "a"))
+    state, params = ca.SX.sym("state", observer.state_size(n)), ca.SX.sym("params", layout.size)
+    p = layout.symbols(params)
+    p["control_period"] = ca.SX(1e-3)
+    state_next, signals = observer.step(state, ObserverInputs(q, v, q_ref, v_ref, nominal, p["control_period"], p))
+    function = ca.Function("fdo", [q, v, q_ref, v_ref, nominal, state, params],
+                           [state_next, observer.finiteness_witness(state_next, signals)])
+    packed = layout.pack({name: values[name] for name in (parameter.name for parameter in layout.parameters)})
+    rng = np.random.default_rng(2)
+    outcomes = set()
+    for case in range(60):
+        x = [rng.normal(0, 1, n) for _ in range(5)]
+        entries = rng.normal(0, 1e15 if case % 3 == 0 else 10, observer.state_size(n))
+        if case % 2:
+            entries[rng.integers(0, entries.size)] = rng.choice([np.nan, np.inf, -np.inf])
+        following, witness = (np.asarray(out).ravel() for out in function(*x, entries, packed))
+        assert np.all(np.isfinite(following)) == np.all(np.isfinite(witness))
+        outcomes.add(bool(np.all(np.isfinite(following))))
+    assert outcomes == {True, False}

@@ -395,6 +395,8 @@ def build_step(
                               lambda matrix, rhs: tree_solve(tree, matrix, rhs), asked)
     acting = sent[-n:] if command_delay else tau  # the torque whose effect the measurement shows
     state_next, observer_signals = advanced(acting)
+    # finite exactly when state_next is (the sent torques are the accepted state's, or tau, tested beside it)
+    witness = observer.finiteness_witness(state_next, observer_signals) if observer is not None else state_next
     signals.update(observer_signals)
     signals[TAU_COMMAND.name] = tau_command
     if command_delay:
@@ -408,7 +410,7 @@ def build_step(
                                          all_within(full_state, STATE_BOUND)), params_ok)
 
     inputs_ok = valid_inputs(q, v, q_ref, v_ref, a_ref)
-    status = ca.if_else(inputs_ok, ca.if_else(all_finite(ca.vertcat(tau_command, tau, state_next)), STATUS_OK,
+    status = ca.if_else(inputs_ok, ca.if_else(all_finite(ca.vertcat(tau_command, tau, witness)), STATUS_OK,
                                               STATUS_BAD_COMMAND), STATUS_BAD_INPUT)
     ok = status == STATUS_OK
     tau = ca.if_else(ok, tau, zeros)  # the safe torque (see the module docstring)

@@ -85,3 +85,8 @@ class Observer(abc.ABC):
     @abc.abstractmethod
     def step(self, state: ca.SX, inputs: ObserverInputs) -> tuple[ca.SX, dict[str, ca.SX]]:
         """``(state_next, signals)``: one n-vector per diagnostic after Ω."""
+
+    def finiteness_witness(self, state_next: ca.SX, signals: dict[str, ca.SX]) -> ca.SX:
+        """Entries that are all finite exactly when ``state_next`` is, for every input the step accepts
+        (its status tests these in place of the whole state); ``state_next`` itself by default."""
+        return state_next

@@ -192,3 +192,11 @@ class FuzzyDisturbanceObserver(Observer):
         p, dt = inputs.p, inputs.dt
         mu_next = mu + dt * (p["sigma"] * varsigma + inputs.nominal_acceleration + omega)  # eq. 7, D8
         return ca.vertcat(mu_next, ca.vec(weights_next)), {WEIGHT_NORM.name: weight_norms}
+
+    def finiteness_witness(self, state_next: ca.SX, signals: dict[str, ca.SX]) -> ca.SX:
+        """``(μ_{k+1}, ‖ŵ_i,k+1‖)``: column i of Ŵ_{k+1} is ``ŵ_i s_i`` with ``ŵ_i`` the unprojected column and
+        ``s_i = min(1, m_w,i / max(‖ŵ_i‖, 1e-300))``; a NaN in ``ŵ_i`` makes ‖ŵ_i‖ NaN (s_i = 1: the column keeps it),
+        an Inf makes it Inf (s_i = 0: Inf · 0 = NaN), and ‖ŵ_i‖ s_i is NaN either way. The norm cannot
+        overflow while the column is finite: for accepted inputs each entry is at most
+        STATE_BOUND + h η |ς| R ≤ 1e15 + 1 s · 4e12 s⁻² · 1.1e15 rad/s · 1e4 < 1e32 rad/s²."""
+        return ca.vertcat(state_next[: signals[WEIGHT_NORM.name].numel()], signals[WEIGHT_NORM.name])
