@@ -102,9 +102,9 @@ def _normalized_memberships(x: ca.SX, centres: ca.SX, width: ca.SX) -> ca.SX:
     """``μ̃_s / Σ_s μ̃_s`` with ``μ̃_s = exp(−(d_s − min_s d_s))``, ``d_s = ((x − c_s)/b)²``: the input's
     Gaussian memberships divided by the largest of them, so the best-matching set is exactly 1
     however far x is from every set (the sum is ≥ 1), then normalized."""
-    distances = ((x - centres) * (1 / width)) ** 2
+    distances = ((x - centres) / width) ** 2
     shifted = ca.exp(ca.mmin(distances) - distances)
-    return shifted * (1 / ca.sum1(shifted))
+    return shifted / ca.sum1(shifted)
 
 
 def _product(memberships: list[ca.SX]) -> tuple[ca.SX, ca.SX]:
