@@ -5,10 +5,10 @@ Layout (see :mod:`fdo_pin.runlog.schema` for the topics and metadata):
 1. header (profile ``ros2``), the :data:`~fdo_pin.runlog.schema.RUN_METADATA` record, the URDF and its
    sidecar as attachments, and a first chunk with the latched ``/robot_description`` and
    ``/tf_static`` messages (at the run's start); flushed to the OS before the first sample;
-2. one zstd-compressed chunk per :class:`~fdo_pin.runlog.batching.SampleBatch` (0.25 s of samples;
-   messages interleaved in time order, log time = publish time = header stamp = the run's start in
-   UTC (``start_time_ns``) + simulation time, in ns, sequence = sample index; ``/clock`` says the
-   same time), each followed by its message indexes and flushed to the OS, so a
+2. one chunk per :class:`~fdo_pin.runlog.batching.SampleBatch`, zstd at level :data:`ZSTD_LEVEL`
+   (0.25 s of samples; messages interleaved in time order, log time = publish time = header stamp =
+   the run's start in UTC (``start_time_ns``) + simulation time, in ns, sequence = sample index;
+   ``/clock`` says the same time), each followed by its message indexes and flushed to the OS, so a
    killed process leaves every finished chunk readable; the first chunk also holds the schema and
    channel records (where the ``mcap`` writer puts them);
 3. at the end (also after Ctrl-C or an error) the :data:`~fdo_pin.runlog.schema.STATUS_METADATA`
@@ -25,17 +25,19 @@ import contextlib
 import itertools
 import os
 import struct
+import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import DataEnd, Footer, Metadata, Statistics
+from mcap.records import ChunkIndex, DataEnd, Footer, Metadata, Statistics
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
-try:  # private module of the mcap package: used only if it looks as expected (see _bulk_internals)
+try:  # private module of the mcap package: used only if it looks as expected (see _chunk_internals)
     from mcap._chunk_builder import ChunkBuilder
 except ImportError:  # pragma: no cover - another mcap version: messages go one by one
     ChunkBuilder = None
@@ -92,6 +94,14 @@ _MEDIA_TYPES = {".urdf": "application/xml", ".xml": "application/xml", ".toml": 
 # Message record: opcode u8, record length u64, channel_id u16, sequence u32, log_time u64,
 # publish_time u64, data (MCAP spec; mcap.records.Message.write)
 _MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
+_ZSTD = b"zstd"
+# Chunk record up to its data (MCAP spec; mcap.records.Chunk.write): opcode u8, record length u64,
+# message_start_time u64, message_end_time u64, uncompressed_size u64, uncompressed_crc u32,
+# compression (u32 length, bytes), data length u64
+_CHUNK_HEADER = struct.Struct(f"<BQQQQII{len(_ZSTD)}sQ")
+# zstd level of the sample chunks: level 1 takes ~30 % less of a core than mcap's default 3 on these
+# chunks (callgrind, the Panda's 14 MiB of CDR: 228 M instructions against 327 M) for 3 % more bytes
+ZSTD_LEVEL = 1
 
 
 class McapWriter:
@@ -107,13 +117,15 @@ class McapWriter:
         self._tf: TfTree | None = None
         self._samples = 0
         self._end_time_s = 0.0
-        self._bulk_chunks: tuple[Any, Statistics] | None = None
+        self._chunks: _ChunkInternals | None = None  # chunks written here (None: by Writer.flush)
+        self._bulk_chunks: _ChunkInternals | None = None  # the same, if messages are laid out in bulk too
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)  # one context for every chunk
         self._complete_size = 0  # bytes up to the end of the last complete chunk (and its indexes)
         self._origin_ns = 0  # log time of simulation time 0 (RunInfo.start_time_ns)
         self._rows: np.ndarray | None = None  # (B, sample bytes) message records of B samples, kept between batches
         self._messages: list[tuple[int, int, int]] = []  # per message of a sample: channel, column, length
 
-    bulk = True  # lay each batch's chunk out at once with numpy (False: Writer.add_message per message)
+    bulk = True  # lay each batch's messages out at once with numpy (False: Writer.add_message per message)
 
     def open(self, info: RunInfo) -> None:
         """Write the header, the run's metadata and the URDF/sidecar attachments; register the topics."""
@@ -167,7 +179,8 @@ class McapWriter:
             writer.add_message(self._channels[topic], self._origin_ns, message, self._origin_ns, sequence)
         writer.flush()
         self._complete_size = self._file.tell()
-        self._bulk_chunks = _bulk_internals(writer) if self.bulk else None
+        self._chunks = _chunk_internals(writer)
+        self._bulk_chunks = self._chunks if self.bulk else None
 
     def _encode(self, stamps: np.ndarray, signals: dict[str, np.ndarray], out: list[np.ndarray] | None
                 ) -> list[np.ndarray]:
@@ -209,22 +222,60 @@ class McapWriter:
                       for _, column, length in self._messages]
 
     def write_batch(self, batch: SampleBatch) -> None:
-        """Encode the batch in bulk and write it as one chunk, flushed to the OS."""
+        """Encode the batch in bulk and write it as one chunk (and its message indexes), flushed to the OS."""
         stamps = batch.stamps_ns + self._origin_ns
         rows, messages = self._sample_rows(batch.size, batch.signals)
         self._encode(stamps, batch.signals, messages)
-        writer = self._writer
+        writer, chunks = self._writer, self._chunks
         with os_errors_as_fdo_pin_errors(self.path):
-            if not (self._bulk_chunks and _add_chunk_in_bulk(*self._bulk_chunks, stamps, batch.first_index, rows,
-                                                             self._messages)):
+            indexes = None
+            if self._bulk_chunks and not self._bulk_chunks.builder.count:
+                indexes = _bulk_records(self._bulk_chunks.statistics, stamps, batch.first_index, rows, self._messages)
+            if indexes is not None:
+                self._write_chunk(rows, int(stamps.min()), int(stamps.max()), indexes)
+            else:
                 for row, stamp in enumerate(stamps.tolist()):
                     sequence = batch.first_index + row
                     for (channel, _, _), encoded in zip(self._messages, messages):
                         writer.add_message(channel, stamp, encoded[row].tobytes(), stamp, sequence)
-            writer.flush()  # the chunk (compressed, CRC, chunk index) and its message indexes
+                if chunks is None:
+                    writer.flush()  # the chunk (compressed, CRC, chunk index) and its message indexes
+                else:
+                    builder = chunks.builder
+                    self._write_chunk(builder.end(), builder.message_start_time, builder.message_end_time,
+                                      [(channel, _record_bytes(index)) for channel, index in
+                                       builder.message_indices.items()])
+                    builder.reset()
         self._complete_size = self._file.tell()
         self._samples += batch.size
         self._end_time_s = float(batch.stamps_ns[-1]) / 1e9
+
+    def _write_chunk(self, records: Any, start_ns: int, end_ns: int, indexes: list[tuple[int, bytes]]) -> None:
+        """Write one chunk record of ``records`` (a buffer of message records, log times ``start_ns`` to
+        ``end_ns``) compressed by zstd at :data:`ZSTD_LEVEL`, then its message ``indexes`` ((channel,
+        MessageIndex record) each), as ``Writer.flush`` would, without copying the records; enter its
+        chunk index and count it in the summary; flush the file to the OS."""
+        chunks, file = self._chunks, self._file
+        size = memoryview(records).nbytes
+        compressed = self._compressor.compress(records)
+        header = _CHUNK_HEADER.pack(Opcode.CHUNK, _CHUNK_HEADER.size - 9 + len(compressed), start_ns, end_ns, size,
+                                    zlib.crc32(records), len(_ZSTD), _ZSTD, len(compressed))
+        chunk_start = file.tell()
+        file.write(header)
+        file.write(compressed)
+        index_start = file.tell()
+        offsets, position = {}, index_start
+        for channel, record in indexes:
+            offsets[channel] = position
+            position += len(record)
+        file.write(b"".join(record for _, record in indexes))
+        chunks.chunk_indexes.append(ChunkIndex(
+            message_start_time=start_ns, message_end_time=end_ns, chunk_start_offset=chunk_start,
+            chunk_length=index_start - chunk_start, message_index_offsets=offsets,
+            message_index_length=position - index_start, compression=_ZSTD.decode(),
+            compressed_size=len(compressed), uncompressed_size=size))
+        chunks.statistics.chunk_count += 1
+        file.flush()
 
     def close(self, status: str) -> None:
         """Write the status record, the summary section and the footer; close the file."""
@@ -269,77 +320,76 @@ class McapWriter:
         self.path.unlink(missing_ok=True)
 
 
-def _bulk_internals(writer: Writer) -> tuple[Any, Statistics] | None:
-    """The writer's chunk builder and statistics if they are what :func:`_add_chunk_in_bulk` expects.
+class _ChunkInternals(NamedTuple):
+    """The parts of an ``mcap`` :class:`~mcap.writer.Writer` that :meth:`McapWriter._write_chunk` works with."""
+
+    builder: Any  # mcap._chunk_builder.ChunkBuilder: the chunk in progress (schema, channel, message records)
+    statistics: Statistics
+    chunk_indexes: list[ChunkIndex]  # the summary's, one per chunk written
+
+
+def _chunk_internals(writer: Writer) -> _ChunkInternals | None:
+    """The writer's chunk builder, statistics and chunk indexes if they are what
+    :meth:`McapWriter._write_chunk` and :func:`_bulk_records` expect, else ``None`` (chunks are then
+    finished by ``Writer.flush``, messages added one by one).
 
     ``Writer.add_message`` costs ~4-5 µs per message (Python record building), more than the
-    simulation's own step at 1 kHz with 9 topics; the bulk path fills the chunk builder exactly as
-    ``add_message`` would, and leaves compression, CRCs, the chunk and message index records and the
-    summary to the writer. Another layout of the (private) internals -> ``None``: one by one.
+    simulation's own step at 1 kHz with 9 topics, and ``Writer.flush`` copies a chunk's bytes four
+    times around a fresh zstd context at level 3; fdo-pin lays the records out in bulk and writes the
+    chunk record, its index and its message indexes itself, as the writer would, and leaves the
+    summary to the writer.
     """
     builder = getattr(writer, "_Writer__chunk_builder", None)
     statistics = getattr(writer, "_Writer__statistics", None)
-    if ChunkBuilder is None or type(builder) is not ChunkBuilder or not isinstance(statistics, Statistics):
+    chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
+    if ChunkBuilder is None or type(builder) is not ChunkBuilder or not isinstance(statistics, Statistics) or (
+            not isinstance(chunk_indexes, list)):
         return None
-    needed = ("record_writer", "message_indices", "num_messages", "message_start_time", "message_end_time")
+    needed = ("record_writer", "message_indices", "num_messages", "message_start_time", "message_end_time", "reset")
     if not all(hasattr(builder, name) for name in needed) or not hasattr(builder.record_writer, "count"):
         return None
-    return builder, statistics
+    return _ChunkInternals(builder, statistics, chunk_indexes)
 
 
-class _MessageIndexBytes:
-    """A MessageIndex record already encoded (what ``MessageIndex.write`` would write, in one go)."""
-
-    def __init__(self, channel_id: int, log_times: np.ndarray, offsets: np.ndarray) -> None:
-        self.channel_id = channel_id
-        entries = np.empty((log_times.size, 2), dtype="<u8")
-        entries[:, 0] = log_times
-        entries[:, 1] = offsets
-        self.records_bytes = entries.tobytes()
-        size = len(self.records_bytes)
-        self.record = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + size, channel_id, size) + self.records_bytes
-
-    def write(self, stream: Any) -> None:
-        stream.write(self.record)
+def _record_bytes(record: Any) -> bytes:
+    """An ``mcap.records`` record as ``Writer`` writes it."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
 
 
-def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray, first_index: int,
-                       rows: np.ndarray, messages: Sequence[tuple[int, int, int]]) -> bool:
-    """Put one batch's messages into the writer's empty chunk builder, as ``add_message`` would.
+def _bulk_records(statistics: Statistics, stamps: np.ndarray, first_index: int, rows: np.ndarray,
+                  messages: Sequence[tuple[int, int, int]]) -> list[tuple[int, bytes]] | None:
+    """Complete one batch's message records in ``rows`` and count them in ``statistics``, as
+    ``add_message`` would; return the chunk's message index records, (channel, record bytes) each.
 
     ``rows`` (B, sample bytes) holds row by row (sample order, so log time order) each sample's
     message records, laid out as ``messages`` says, (channel, column, message length) per record:
     opcode, record length and channel in place, the message after the header; the sequence and
-    both times are written here. The statistics and the chunk's time range and message indexes are
-    updated as ``add_message`` would. ``False`` (nothing done) if the batch does not fit the fast
-    layout (a time or sequence out of the u64/u32 range, a chunk already holding messages).
+    both times are written here. ``None`` (nothing done) if the batch does not fit this layout (a
+    time or sequence out of the u64/u32 range).
     """
     count = stamps.size
-    if count == 0 or builder.num_messages or builder.message_indices:
-        return False
     stamps = np.asarray(stamps, dtype=np.int64)
-    if stamps.min() < 0 or first_index < 0 or first_index + count > 2**32:
-        return False
+    if count == 0 or stamps.min() < 0 or first_index < 0 or first_index + count > 2**32:
+        return None
 
     stamp_bytes = stamps.astype("<u8").view(np.uint8).reshape(count, 8)
     sequence_bytes = np.arange(first_index, first_index + count, dtype="<u4").view(np.uint8).reshape(count, 4)
-    base = builder.record_writer.count  # schema and channel records before the first chunk's messages
-    row_offsets = base + rows.shape[1] * np.arange(count, dtype=np.uint64)
+    row_offsets = rows.shape[1] * np.arange(count, dtype=np.uint64)
+    entries = np.empty((count, 2), dtype="<u8")  # a message index's (log time, offset in the chunk) pairs
+    entries[:, 0] = stamps
     indexes = []
     for channel, column, _ in messages:
         record = rows[:, column : column + _MESSAGE_HEADER]
         record[:, 11:15] = sequence_bytes
         record[:, 15:23] = stamp_bytes  # log time
         record[:, 23:31] = stamp_bytes  # publish time
-        indexes.append(_MessageIndexBytes(channel, stamps, row_offsets + np.uint64(column)))
-    builder.record_writer.write(rows.data)
+        entries[:, 1] = row_offsets + np.uint64(column)
+        indexes.append((channel, struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + entries.nbytes, channel,
+                                             entries.nbytes) + entries.tobytes()))
 
     start, end = int(stamps.min()), int(stamps.max())
-    builder.message_start_time = start
-    builder.message_end_time = max(builder.message_end_time, end)
-    builder.num_messages = count * len(messages)
-    for index in indexes:
-        builder.message_indices[index.channel_id] = index
     if statistics.message_count == 0:
         statistics.message_start_time = start
     else:
@@ -348,7 +398,7 @@ def _add_chunk_in_bulk(builder: Any, statistics: Statistics, stamps: np.ndarray,
     for channel, _, _ in messages:
         statistics.channel_message_counts[channel] += count
     statistics.message_count += count * len(messages)
-    return True
+    return indexes
 
 
 @contextlib.contextmanager
