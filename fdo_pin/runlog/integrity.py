@@ -1,6 +1,7 @@
 """A checksum on each fdo-pin metadata record of a run log, so that a flipped bit cannot change a report.
 
-MCAP's CRCs cover chunks, attachments and the summary section, not metadata records; yet
+MCAP's CRCs (the zstd frame's checksum for a sample chunk) cover chunks, attachments and the summary
+section, not metadata records; yet
 ``fdo_pin.run`` holds what ``report`` computes with (dt, rms_start, rms_samples, edges) and
 ``fdo_pin.status`` says whether the run completed. :func:`seal` adds the key :data:`CHECKSUM_KEY`:
 the SHA-256 of the record's other keys and values (sorted, as JSON), itself a JSON string like every

@@ -25,7 +25,6 @@ import contextlib
 import itertools
 import os
 import struct
-import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, NamedTuple
@@ -102,6 +101,11 @@ _CHUNK_HEADER = struct.Struct(f"<BQQQQII{len(_ZSTD)}sQ")
 # zstd level of the sample chunks: level 1 takes ~30 % less of a core than mcap's default 3 on these
 # chunks (callgrind, the Panda's 14 MiB of CDR: 228 M instructions against 327 M) for 3 % more bytes
 ZSTD_LEVEL = 1
+# A sample chunk's records are checked by the checksum of its zstd frame (XXH64, verified by every zstd
+# decoder), not by MCAP's CRC-32 of them: ``uncompressed_crc`` 0 says "not computed" (MCAP spec), and
+# the CRC-32 alone cost a fifth as much as the compression (callgrind: 57 M instructions for the
+# Panda's 14 MiB)
+_NO_CRC = 0
 
 
 class McapWriter:
@@ -119,7 +123,7 @@ class McapWriter:
         self._end_time_s = 0.0
         self._chunks: _ChunkInternals | None = None  # chunks written here (None: by Writer.flush)
         self._bulk_chunks: _ChunkInternals | None = None  # the same, if messages are laid out in bulk too
-        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)  # one context for every chunk
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)  # one for every chunk
         self._complete_size = 0  # bytes up to the end of the last complete chunk (and its indexes)
         self._origin_ns = 0  # log time of simulation time 0 (RunInfo.start_time_ns)
         self._rows: np.ndarray | None = None  # (B, sample bytes) message records of B samples, kept between batches
@@ -252,14 +256,15 @@ class McapWriter:
 
     def _write_chunk(self, records: Any, start_ns: int, end_ns: int, indexes: list[tuple[int, bytes]]) -> None:
         """Write one chunk record of ``records`` (a buffer of message records, log times ``start_ns`` to
-        ``end_ns``) compressed by zstd at :data:`ZSTD_LEVEL`, then its message ``indexes`` ((channel,
+        ``end_ns``) compressed by zstd at :data:`ZSTD_LEVEL` with the frame's checksum (no CRC: see
+        :data:`_NO_CRC`), then its message ``indexes`` ((channel,
         MessageIndex record) each), as ``Writer.flush`` would, without copying the records; enter its
         chunk index and count it in the summary; flush the file to the OS."""
         chunks, file = self._chunks, self._file
         size = memoryview(records).nbytes
         compressed = self._compressor.compress(records)
         header = _CHUNK_HEADER.pack(Opcode.CHUNK, _CHUNK_HEADER.size - 9 + len(compressed), start_ns, end_ns, size,
-                                    zlib.crc32(records), len(_ZSTD), _ZSTD, len(compressed))
+                                    _NO_CRC, len(_ZSTD), _ZSTD, len(compressed))
         chunk_start = file.tell()
         file.write(header)
         file.write(compressed)
