@@ -188,6 +188,9 @@ class _MovingJoint:
             quaternion_product(_axis_quaternions(_Z, np.array([yaw])), _axis_quaternions(_Y, np.array([pitch]))),
             _axis_quaternions(_X, np.array([roll])))[0]
         self.origin_translation = np.asarray(joint.origin_xyz, dtype=float)
+        # the rotation's quaternion is linear in (sin θ/2, cos θ/2): q_origin ⊗ (a sin θ/2, cos θ/2)
+        # = sin θ/2 · (q_origin ⊗ (a, 0)) + cos θ/2 · q_origin
+        self.sine_rotation = quaternion_product(self.origin_rotation, np.append(self.axis, 0.0))
         self.frames = (frame_prefix + joint.parent_link, frame_prefix + joint.child_link)
 
     def columns(self, values: np.ndarray) -> rr.ComponentColumnList:
@@ -201,7 +204,9 @@ class _MovingJoint:
             offset = self.axis + 2 * w * np.cross(u, self.axis) + 2 * np.cross(u, np.cross(u, self.axis))
             translation = self.origin_translation + values[:, None] * offset
         else:
-            rotation = quaternion_product(self.origin_rotation, _axis_quaternions(self.axis, values))
+            half = values / 2
+            rotation = np.multiply.outer(np.sin(half), self.sine_rotation)
+            rotation += np.multiply.outer(np.cos(half), self.origin_rotation)
             translation = np.broadcast_to(self.origin_translation, (count, 3))
         parent, child = (pa.repeat(pa.scalar(frame, pa.utf8()), count) for frame in self.frames)
         return rr.Transform3D.columns(translation=translation, quaternion=rotation, parent_frame=parent,
