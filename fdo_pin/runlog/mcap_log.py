@@ -257,9 +257,9 @@ class McapWriter:
     def _write_chunk(self, records: Any, start_ns: int, end_ns: int, indexes: list[tuple[int, bytes]]) -> None:
         """Write one chunk record of ``records`` (a buffer of message records, log times ``start_ns`` to
         ``end_ns``) compressed by zstd at :data:`ZSTD_LEVEL` with the frame's checksum (no CRC: see
-        :data:`_NO_CRC`), then its message ``indexes`` ((channel,
-        MessageIndex record) each), as ``Writer.flush`` would, without copying the records; enter its
-        chunk index and count it in the summary; flush the file to the OS."""
+        :data:`_NO_CRC`), then its message ``indexes`` ((channel, MessageIndex record) each), as
+        ``Writer.flush`` would, without copying the records; enter its chunk index and count it in
+        the summary; flush the file to the OS."""
         chunks, file = self._chunks, self._file
         size = memoryview(records).nbytes
         compressed = self._compressor.compress(records)
