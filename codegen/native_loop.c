@@ -93,9 +93,34 @@ static void trigonometry(const double *q, double *trig) {
   }
 }
 
-/* What every evaluation at the configuration q shares: its sines and cosines, and M(q). */
-static void configure(const fdo_run *r, plant_work *pw, const double *q, configuration *c) {
-  trigonometry(q, c->trig);
+/* cos q, sin q from those of a nearby q_from (trig_from; trig may alias it): with d = q - q_from (exact in
+ * floating point where |d| <= |q_from| / 2, else within 2^-58 rad), by angle addition, cos q = cos q_from cos d - sin q_from sin d and
+ * sin q = sin q_from cos d + cos q_from sin d, with cos d and sin d by their Taylor series through d^6 and d^7:
+ * where |d| <= ANGLE_SERIES_BOUND = 2^-5 the remainders, below d^8 / 8! < 2.3e-17, are under half an ulp, so
+ * each value is within a few ulps of sincos(q); above it, sincos. */
+#define ANGLE_SERIES_BOUND 0.03125
+static void trigonometry_near(const double *q, const double *q_from, const double *trig_from, double *trig) {
+  for (int i = 0; i < N; ++i) {
+    double angle = q[i], d = angle - q_from[i], c0 = trig_from[i], s0 = trig_from[N + i];
+    if (fabs(d) <= ANGLE_SERIES_BOUND) {
+      double d2 = d * d;
+      double cd = 1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)));
+      double sd = d - d * d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0)));
+      trig[i] = c0 * cd - s0 * sd;
+      trig[N + i] = s0 * cd + c0 * sd;
+    } else {
+      trig[i] = cos(angle);
+      trig[N + i] = sin(angle);
+    }
+  }
+}
+
+/* What every evaluation at the configuration q shares: its sines and cosines, and M(q); the sines and
+ * cosines from those of a nearby configuration (q_from, its trig_from) when it is given, else by sincos. */
+static void configure(const fdo_run *r, plant_work *pw, const double *q, const double *q_from,
+                      const double *trig_from, configuration *c) {
+  if (q_from) trigonometry_near(q, q_from, trig_from, c->trig);
+  else trigonometry(q, c->trig);
   pw->arg[0] = q; pw->arg[1] = c->trig; pw->arg[2] = r->plant;
   pw->res[0] = c->M;
   FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
@@ -133,23 +158,24 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
   else FDO_PLANT_FORWARD(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
-/* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1. */
+/* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1.
+ * The later stages' sines and cosines come from the start's by angle addition (trigonometry_near). */
 static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *torque,
                 const double *d, double h, double *a1) {
   double a2[2 * N], a3[2 * N], a4[2 * N], P2[2 * N], V2[2 * N], P3[2 * N], V3[2 * N], P4[2 * N], V4[2 * N];
-  double trig[2 * N];
+  double trig[2 * N], trig_stage[2 * N];
   int count = rows * N;
   trigonometry(P, trig);
   acceleration(r, pw, P, V, rows, torque, d, 1, trig, NULL, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + 0.5 * h * V[i]; V2[i] = V[i] + 0.5 * h * a1[i]; }
-  trigonometry(P2, trig);
-  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig, NULL, a2);
+  trigonometry_near(P2, P, trig, trig_stage);
+  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig_stage, NULL, a2);
   for (int i = 0; i < count; ++i) { P3[i] = P[i] + 0.5 * h * V2[i]; V3[i] = V[i] + 0.5 * h * a2[i]; }
-  trigonometry(P3, trig);
-  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig, NULL, a3);
+  trigonometry_near(P3, P, trig, trig_stage);
+  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig_stage, NULL, a3);
   for (int i = 0; i < count; ++i) { P4[i] = P[i] + h * V3[i]; V4[i] = V[i] + h * a3[i]; }
-  trigonometry(P4, trig);
-  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig, NULL, a4);
+  trigonometry_near(P4, P, trig, trig_stage);
+  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig_stage, NULL, a4);
   for (int i = 0; i < count; ++i) {
     P[i] += h / 6.0 * (V[i] + 2.0 * (V2[i] + V3[i]) + V4[i]);
     V[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
@@ -282,19 +308,22 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
  *   P3 = P + h (e V + (1-e) V2),  V3 = V + h (e A1 + (1-e) A2) + h (1-g) G2 - g h M(P3)^-1 D(V3)
  *   P <- P3, V <- V3.  M is the links' M(q) on the link row, the rotors' diag(B) (rotor_mass) on the
  * rotor row. P's configuration is given (the previous step's end, or the period's q_k); the first stage's
- * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). */
+ * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). P2's
+ * sines and cosines come from P's by angle addition (trigonometry_near), P3's too unless exact_end (sincos:
+ * the period's last step, so that the rounding of the additions does not carry from one period to the next). */
 static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *rotor_mass,
                      const double *torque, const double *d, double h, const configuration *start, double *a1,
-                     configuration *end) {
+                     configuration *end, int exact_end) {
   const double g = IMEX_GAMMA, e = 1.0 - 1.0 / (2.0 * IMEX_GAMMA);
   const friction_law link = {r->viscous, r->coulomb, r->smoothing}, rotor = {r->rotor_viscous, r->rotor_coulomb, r->smoothing};
-  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N];
+  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N], q_start[N];
   configuration middle;
   int count = rows * N;
   acceleration(r, pw, P, V, rows, torque, d, 0, start->trig, start->M, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
-  configure(r, pw, P2, &middle);
+  memcpy(q_start, P, sizeof q_start);
+  configure(r, pw, P2, q_start, start->trig, &middle);
   if (implicit_friction(&link, pw, middle.M, V2, g * h)) return 1;
   if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
   acceleration(r, pw, P2, V2, rows, torque, d, 0, middle.trig, middle.M, a2);
@@ -303,7 +332,7 @@ static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int
     P[i] += h * (e * V[i] + (1.0 - e) * V2[i]);
     V[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
   }
-  configure(r, pw, P, end);
+  configure(r, pw, P, exact_end ? NULL : q_start, start->trig, end);
   if (implicit_friction(&link, pw, end->M, V, g * h)) return 1;
   return rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V + N, g * h);
 }
@@ -437,7 +466,7 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(V, r->v, N * sizeof(double));
     if (rows == 2) { memcpy(P + N, r->rotor, N * sizeof(double)); memcpy(V + N, r->rotor + N, N * sizeof(double)); }
     if (!imex) trigonometry(q_start, at_start.trig); /* for the nominal model below */
-    else if (!have_start) configure(r, &pw, q_start, &at_start); /* else q_k's: the previous period's last P3 */
+    else if (!have_start) configure(r, &pw, q_start, NULL, NULL, &at_start); /* else the previous period's last P3 */
     for (int j = 0; j < r->substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor), *torque = tau;
       if (r->drive_on) { drive_torque(r, k, j, h, zero, delivered); torque = delivered; }
@@ -445,7 +474,7 @@ int fdo_native_run(fdo_run *r, int end) {
       if (!imex) {
         rk4(r, &pw, P, V, rows, torque, d, h, a_first);
       } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, j == 0 ? &at_start : &at_end, a_first,
-                           &at_end)) {
+                           &at_end, j == r->substeps - 1)) {
         r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
     }
