@@ -196,14 +196,27 @@ static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows
   }
 }
 
-/* Solve J x = b in place for symmetric positive definite J (row-major or column-major: it is symmetric)
- * with the mass matrix's sparsity: the generated tree factorization J = L' D L (FDO_PLANT_SOLVE). */
-static void spd_solve(plant_work *pw, const double *J, double *b) {
+/* The generated tree factorization J = L' D L of a symmetric positive definite J (row-major or column-major:
+ * it is symmetric) with the mass matrix's sparsity into factor (FDO_PLANT_FACTOR), and the solve of
+ * J x = b in place with it (FDO_PLANT_APPLY); spd_solve does both. */
+static void spd_factor(plant_work *pw, const double *J, double *factor) {
+  pw->arg[0] = J;
+  pw->res[0] = factor;
+  FDO_PLANT_FACTOR(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
+static void spd_apply(plant_work *pw, const double *factor, double *b) {
   double x[N];
-  pw->arg[0] = J; pw->arg[1] = b;
+  pw->arg[0] = factor; pw->arg[1] = b;
   pw->res[0] = x;
-  FDO_PLANT_SOLVE(pw->arg, pw->res, pw->iw, pw->w, 0);
+  FDO_PLANT_APPLY(pw->arg, pw->res, pw->iw, pw->w, 0);
   memcpy(b, x, sizeof x);
+}
+
+static void spd_solve(plant_work *pw, const double *J, double *b) {
+  double factor[FDO_PLANT_FACTOR_SIZE];
+  spd_factor(pw, J, factor);
+  spd_apply(pw, factor, b);
 }
 
 /* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
@@ -264,9 +277,13 @@ static int majorized_step(const friction_law *r, plant_work *pw, const double *M
   return 1;
 }
 
-/* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction). */
+/* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction).
+ * After a full Newton step near the root (chord), the tolerance test first takes the chord step, with that
+ * step's factorization of J; if it is above the tolerance, Newton goes on from x. */
 static int implicit_friction(const friction_law *r, plant_work *pw, const double *M, double *v, double h) {
   double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
+  double factor[FDO_PLANT_FACTOR_SIZE];
+  int chord = 0;
   for (int i = 0; i < N; ++i) { /* the decoupled stick-slip solution (v_s -> 0, diagonal M) as the start */
     double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
     x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
@@ -275,12 +292,28 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
   for (int i = 0; i < N; ++i) tolerance = fabs(v[i]) > tolerance ? fabs(v[i]) : tolerance; /* fmax, inline */
   tolerance = NEWTON_TOLERANCE * fmax(1.0, tolerance);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
+    if (chord) {
+      double largest = 0.0;
+      int finite = 1;
+      for (int i = 0; i < N; ++i) step[i] = -residual[i];
+      spd_apply(pw, factor, step);
+      for (int i = 0; i < N; ++i) {
+        finite = finite && isfinite(step[i]);
+        largest = fabs(step[i]) > largest ? fabs(step[i]) : largest;
+      }
+      if (finite && largest <= tolerance) { /* else Newton goes on (and meets a non-finite step) */
+        for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
+        return 0;
+      }
+      chord = 0;
+    }
     memcpy(J, M, sizeof J);
     for (int i = 0; i < N; ++i) {
       J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t[i] * t[i]));
       step[i] = -residual[i];
     }
-    spd_solve(pw, J, step);
+    spd_factor(pw, J, factor);
+    spd_apply(pw, factor, step);
     double largest = 0.0, slope = 0.0;
     for (int i = 0; i < N; ++i) {
       if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
@@ -309,6 +342,7 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
     memcpy(residual, trial_residual, sizeof residual);
     memcpy(t, trial_t, sizeof t);
     norm = trial_norm;
+    chord = alpha == 1.0 && !far;
   }
   return 1;
 }

@@ -15,6 +15,7 @@ from fdo_pin.errors import FdoPinError
 from fdo_pin.model.disturbances import Friction, SquareWave, Step
 from fdo_pin.model.robot import load_robot
 from fdo_pin.sim.plant import (
+    NEWTON_TOLERANCE,
     ExternalTable,
     FrictionSolveFailed,
     Mismatch,
@@ -63,8 +64,9 @@ def test_implicit_friction_converges_where_a_heavy_mode_couples_a_light_one(monk
     """M = R diag(1, 10⁻⁴) Rᵀ, R a 45° rotation (cond 10⁴, a heavy mode and a light one sharing both
     joints), moving along the light mode with v_s = 1 mm/s: each Newton step crosses a saturated tanh
     into stiction and its line search cuts it to nothing, so the solve takes majorized steps. F is strongly monotone with modulus λ_min(M), so
-    ``‖x − x*‖ ≤ ‖F(x)‖ / λ_min(M)`` bounds the error whatever the method. Velocities of 10⁹ rad/s
-    converge too (the step tolerance is relative to ‖v‖∞ there, above rounding)."""
+    ``‖x − x*‖ ≤ ‖F(x)‖ / λ_min(M)`` bounds the error whatever the method: below a thousandth of the
+    step tolerance (the solve may end on a chord step). Velocities of 10⁹ rad/s converge too (the step
+    tolerance is relative to ‖v‖∞ there, above rounding)."""
     from fdo_pin.sim import plant
 
     rotation = np.sqrt(0.5) * np.array([[1.0, -1.0], [1.0, 1.0]])
@@ -80,7 +82,7 @@ def test_implicit_friction_converges_where_a_heavy_mode_couples_a_light_one(monk
     for v, h in ((np.array([1.0, -1.0]), 5e-4), (np.array([1.0, -0.9]), 1e-4), (np.array([3e9, 1e9]), 1e-3)):
         x = implicit_friction(mass_matrix, v, h, friction)
         residual = mass_matrix @ (x - v) + h * friction.torque(x)
-        assert np.linalg.norm(residual) / 1e-4 <= 1e-12 * max(1.0, np.abs(v).max()), (v, x)
+        assert np.linalg.norm(residual) / 1e-4 <= 1e-3 * NEWTON_TOLERANCE * max(1.0, np.abs(v).max()), (v, x)
     assert majorized  # the edge was reached
     assert np.abs(implicit_friction(mass_matrix, np.array([1.0, -1.0]), 5e-4, friction)).max() < 3e-4  # nearly stuck
 
@@ -241,3 +243,23 @@ def test_the_stick_slip_start_is_the_solution_on_a_diagonal_mass_matrix_one_newt
 def test_implicit_friction_says_why_it_gives_up_on_a_non_finite_mass_matrix():
     with pytest.raises(FrictionSolveFailed, match="^implicit friction step did not converge$"):
         implicit_friction(np.array([[np.nan]]), np.array([1.0]), 1e-3, Friction(np.array([0.5]), np.array([2.0])))
+
+
+def test_after_a_full_newton_step_below_v_s_the_solve_ends_on_a_chord_step_with_that_steps_jacobian(monkeypatch):
+    """From the stick–slip start of v = (4, −2) mm/s (v_s = 10 mm/s), one full Newton step, then the chord
+    step with the same Jacobian is below the tolerance and ends the solve: two solves, one matrix. The end
+    is within 10⁻³ tolerances of the root that Newton steps from it reach (the chord's error: the
+    Jacobian's change times the chord step)."""
+    matrices, solve = [], np.linalg.solve
+    monkeypatch.setattr(np.linalg, "solve", lambda a, b: matrices.append(a.copy()) or solve(a, b))
+    mass_matrix, v, h = np.array([[2e-3, 5e-4], [5e-4, 1e-3]]), np.array([0.004, -0.002]), 1e-3
+    friction = Friction(np.array([0.5, 0.2]), np.array([2.0, 1.0]))
+    x = implicit_friction(mass_matrix, v, h, friction)
+    assert len(matrices) == 2 and np.array_equal(matrices[0], matrices[1])
+    root = x.copy()
+    for _ in range(3):
+        slope = np.tanh(root / friction.smoothing_velocity)
+        jacobian = mass_matrix + np.diag(h * (friction.viscous + friction.coulomb / friction.smoothing_velocity
+                                              * (1.0 - slope**2)))
+        root = root - solve(jacobian, mass_matrix @ (root - v) + h * friction.torque(root))
+    assert np.abs(x - root).max() < 1e-3 * NEWTON_TOLERANCE

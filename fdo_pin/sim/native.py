@@ -109,6 +109,49 @@ def with_trigonometry(function: ca.Function) -> ca.Function:
     return ca.Function(function.name(), inputs, outputs, [names[0], "trig", *names[1:]], function.name_out())
 
 
+def split_solve(solve: ca.Function, prefix: str) -> tuple[ca.Function, ca.Function]:
+    """``solve(J, b)`` (:func:`fdo_pin.model.dynamics.tree_solve`) as ``apply(factor(J), b)``, operation for
+    operation: ``<prefix>_factor(J)`` computes every value of the solve that reads J alone and is read by
+    the rest (the ``Lᵀ D L`` factors), ``<prefix>_apply(factor, b)`` the rest (the two triangular solves
+    and D⁻¹). So one factorization serves several right-hand sides, each solve bit-identical to ``solve``."""
+    inputs = [solve.sx_in(0), solve.sx_in(1)]
+    output = SX.zeros(solve.sparsity_out(0))
+    work: dict[int, list] = {}  # slot -> [value, reads b, its factor symbol or None]
+    factors, symbols = [], []
+
+    def in_apply(cell):  # a value as the apply Function reads it
+        value, reads_b, symbol = cell
+        if reads_b or value.is_constant():
+            return value
+        if symbol is None:
+            cell[2] = symbol = SX.sym(f"factor_{len(symbols)}")
+            factors.append(value)
+            symbols.append(symbol)
+        return symbol
+
+    for k in range(solve.n_instructions()):
+        op, args, (slot, *rest) = solve.instruction_id(k), solve.instruction_input(k), solve.instruction_output(k)
+        if op == ca.OP_INPUT:
+            work[slot] = [inputs[args[0]].nz[args[1]], args[0] == 1, None]
+        elif op == ca.OP_CONST:
+            work[slot] = [SX(solve.instruction_constant(k)), False, None]
+        elif op == ca.OP_OUTPUT:
+            output.nz[rest[0]] = in_apply(work[args[0]])
+        else:
+            operands = [work[a] for a in args]
+            if any(cell[1] for cell in operands):
+                values = [in_apply(cell) for cell in operands]
+                reads_b = True
+            else:
+                values = [cell[0] for cell in operands]
+                reads_b = False
+            value = SX.unary(op, values[0]) if len(args) == 1 else SX.binary(op, *values)
+            work[slot] = [value, reads_b, None]
+    factor = ca.Function(f"{prefix}_factor", [inputs[0]], [ca.vertcat(*factors)], ["J"], ["factor"])
+    apply = ca.Function(f"{prefix}_apply", [ca.vertcat(*symbols), inputs[1]], [output], ["factor", "b"], ["x"])
+    return factor, apply
+
+
 def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
     """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``, ``trig = (cos q, sin q)``,
     which the loop computes once per configuration: :func:`with_trigonometry`):
@@ -122,9 +165,10 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
       stages (no M there), and ``<prefix>_nominal_ddq(q, trig, v, tau)``: the nominal model's q̈, for
       ``T_d = q̈_true − q̈_nominal`` (rad/s², docs/method.md §1): each by ABA or the tree solve, whichever
       has fewer instructions (as :func:`fdo_pin.model.dynamics.dynamics_functions` chooses);
-    * ``<prefix>_solve(J, b)``: ``x = J⁻¹ b`` for a symmetric positive definite J with M's sparsity (the
-      friction solve's ``M + h diag(w)``, or M), by the same tree ``Lᵀ D L`` unrolled into straight-line
-      code, only the ancestor pattern of J read.
+    * ``<prefix>_factor(J)`` and ``<prefix>_apply(factor, b)``: ``x = J⁻¹ b`` for a symmetric positive
+      definite J with M's sparsity (the friction solve's ``M + h diag(w)``, or M), by the same tree
+      ``Lᵀ D L`` unrolled into straight-line code, only the ancestor pattern of J read, split
+      (:func:`split_solve`) so that the friction solve's last step reuses its previous factorization.
     """
     nominal = TreeModel.from_robot(robot)
     n = nominal.dof
@@ -146,7 +190,7 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
     nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
     solve = ca.Function(f"{prefix}_solve", [mass_matrix, rhs], [ca.cse(tree_solve(nominal, mass_matrix, rhs))],
                         ["J", "b"], ["x"])
-    return (*[with_trigonometry(f) for f in (mass, ddq, forward, nominal_ddq)], solve)
+    return (*[with_trigonometry(f) for f in (mass, ddq, forward, nominal_ddq)], *split_solve(solve, prefix))
 
 
 class _Run(ctypes.Structure):
@@ -171,6 +215,7 @@ class _Run(ctypes.Structure):
 def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.Function], dof: int,
                  state_size: int, diagnostics_size: int) -> str:
     """``native_glue.h``: the names and sizes native_loop.c is compiled against."""
+    factor_size = next(f for f in functions if f.name() == f"{plant_prefix}_factor").nnz_out(0)
     sizes = {"ARG": max(f.sz_arg() for f in functions), "RES": max(f.sz_res() for f in functions),
              "IW": max(f.sz_iw() for f in functions), "W": max(f.sz_w() for f in functions)}
     return "\n".join([
@@ -186,7 +231,9 @@ def _glue_header(controller_symbol: str, plant_prefix: str, functions: list[ca.F
         f"#define FDO_PLANT_M {plant_prefix}_M",
         f"#define FDO_PLANT_FORWARD {plant_prefix}_forward",
         f"#define FDO_PLANT_NOMINAL_DDQ {plant_prefix}_nominal_ddq",
-        f"#define FDO_PLANT_SOLVE {plant_prefix}_solve",
+        f"#define FDO_PLANT_FACTOR {plant_prefix}_factor",
+        f"#define FDO_PLANT_APPLY {plant_prefix}_apply",
+        f"#define FDO_PLANT_FACTOR_SIZE {factor_size}",
         *[f"#define FDO_PLANT_SZ_{key} {max(1, value)}" for key, value in sizes.items()],
         *[f"#define {name} {value!r}" for name, value in SOLVER_CONSTANTS.items()],
         "",
