@@ -19,7 +19,7 @@ from fdo_pin.deploy.codegen import controller_prefix
 from fdo_pin.errors import FdoPinError
 from fdo_pin.experiment import run
 from fdo_pin.model.disturbances import Friction
-from fdo_pin.model.dynamics import TreeModel, crba, rnea
+from fdo_pin.model.dynamics import TreeModel, crba, rnea, tree_solve
 from fdo_pin.model.hardware import parse_hardware
 from fdo_pin.model.robot import load_robot
 from fdo_pin.model.spatial import SX
@@ -243,10 +243,11 @@ def test_native_and_pinocchio_agree_where_the_friction_solve_takes_majorized_ste
 def test_the_plant_functions_read_sin_and_cos_of_q_from_their_trig_input(write_urdf):
     """On a branched tree with a prismatic and a continuous joint: no sin or cos left in the generated
     plant Functions, which equal the Functions of q they are rewritten from (CRBA and RNEA of the
-    true tree, built here from q), and the tree solve inverts M + diag(w) (M's sparsity)."""
+    true tree, built here from q), and the tree solve, split into factor and apply, inverts M + diag(w)
+    (M's sparsity) bit for bit as the unsplit tree solve does."""
     robot = load_robot(write_urdf(tree_urdf(), "tree"))
     n = robot.dof
-    mass, ddq, forward, nominal_ddq, solve = plant_functions(robot, "tree_plant")
+    mass, ddq, forward, nominal_ddq, factor, apply = plant_functions(robot, "tree_plant")
     for function in (mass, ddq, forward, nominal_ddq):
         ops = {function.instruction_id(k) for k in range(function.n_instructions())}
         assert not ops & {ca.OP_SIN, ca.OP_COS}, function.name()
@@ -264,7 +265,11 @@ def test_the_plant_functions_read_sin_and_cos_of_q_from_their_trig_input(write_u
     assert np.allclose(mass_value @ acceleration, tau - bias.ravel(), rtol=1e-12, atol=1e-12)
     assert np.allclose(forward(q, trig, v, tau, plant).full().ravel(), acceleration, rtol=1e-12, atol=1e-12)
     jacobian = mass_value + np.diag(rng.uniform(0.0, 2.0, n))
-    assert np.allclose(jacobian @ solve(jacobian, tau).full().ravel(), tau, rtol=1e-12, atol=1e-12)
+    solved = apply(factor(jacobian), tau).full().ravel()
+    assert np.allclose(jacobian @ solved, tau, rtol=1e-12, atol=1e-12)
+    matrix, rhs = SX.sym("J", n, n), SX.sym("b", n)
+    unsplit = ca.Function("solve", [matrix, rhs], [tree_solve(TreeModel.from_robot(robot), matrix, rhs)])
+    assert np.array_equal(solved, unsplit(jacobian, tau).full().ravel())
     nominal = TreeModel.from_robot(robot)
     nominal_mass = ca.Function("m", [symbols[0]], [crba(nominal, symbols[0])])(q).full()
     nominal_bias = ca.Function("b", list(symbols[:2]), [rnea(nominal, *symbols[:2], SX.zeros(n, 1))])(q, v).full()
