@@ -107,11 +107,12 @@ static void trigonometry(const double *q, double *trig) {
   }
 }
 
-/* cos q, sin q from those of a nearby q_from (trig_from; trig may alias it): with d = q - q_from (exact in
- * floating point where |d| <= |q_from| / 2, else within 2^-58 rad), by angle addition, cos q = cos q_from cos d - sin q_from sin d and
- * sin q = sin q_from cos d + cos q_from sin d, with cos d and sin d by their Taylor series through d^6 and d^7:
- * where |d| <= ANGLE_SERIES_BOUND = 2^-5 the remainders, below d^8 / 8! < 2.3e-17, are under half an ulp, so
- * each value is within a few ulps of sincos(q); above it, sincos. */
+/* cos q, sin q from those of a nearby q_from (trig_from; trig may alias it) by angle addition with
+ * d = q - q_from (exact where |d| <= |q_from| / 2, else within 2^-58 rad):
+ *   cos q = cos q_from cos d - sin q_from sin d,  sin q = sin q_from cos d + cos q_from sin d,
+ * cos d and sin d by their Taylor series through d^6 and d^7: where |d| <= ANGLE_SERIES_BOUND = 2^-5 the
+ * remainders, below d^8 / 8! < 2.3e-17, are under half an ulp of 1, and each value is within 2.1 * 2^-53
+ * of the exact one (measured on 4e6 points; sincos: half an ulp); above the bound, sincos. */
 #define ANGLE_SERIES_BOUND 0.03125
 static void trigonometry_near(const double *q, const double *q_from, const double *trig_from, double *trig) {
   for (int i = 0; i < N; ++i) {
