@@ -76,8 +76,22 @@ typedef struct {
   casadi_real w[FDO_PLANT_SZ_W];
 } plant_work;
 
+/* tanh y through one exp (one expm1 for |y| < 0.625, where 1 - 2 / (e^2|y| + 1) would cancel), and 1 for
+ * |y| >= 19.1, where tanh rounds to 1: within 2.1 ulp of the exact value (as libm's tanh; measured on
+ * 6e6 points of [-30, 30] and every binade down to 2^-1074), NaN for NaN, +-1 for +-inf. */
+static double tanh_by_exp(double y) {
+  double a = fabs(y), t;
+  if (a >= 19.1) t = 1.0;
+  else if (a >= 0.625) t = 1.0 - 2.0 / (exp(2.0 * a) + 1.0);
+  else {
+    double e = expm1(-2.0 * a);
+    t = -e / (2.0 + e);
+  }
+  return copysign(t, y);
+}
+
 static void friction_torque(const friction_law *f, const double *v, double *out) {
-  for (int i = 0; i < N; ++i) out[i] = f->viscous[i] * v[i] + f->coulomb[i] * tanh(v[i] / f->smoothing);
+  for (int i = 0; i < N; ++i) out[i] = f->viscous[i] * v[i] + f->coulomb[i] * tanh_by_exp(v[i] / f->smoothing);
 }
 
 typedef struct {
@@ -93,9 +107,35 @@ static void trigonometry(const double *q, double *trig) {
   }
 }
 
-/* What every evaluation at the configuration q shares: its sines and cosines, and M(q). */
-static void configure(const fdo_run *r, plant_work *pw, const double *q, configuration *c) {
-  trigonometry(q, c->trig);
+/* cos q, sin q from those of a nearby q_from (trig_from; trig may alias it) by angle addition with
+ * d = q - q_from (exact where |d| <= |q_from| / 2, else within 2^-58 rad):
+ *   cos q = cos q_from cos d - sin q_from sin d,  sin q = sin q_from cos d + cos q_from sin d,
+ * cos d and sin d by their Taylor series through d^6 and d^7: where |d| <= ANGLE_SERIES_BOUND = 2^-5 the
+ * remainders, below d^8 / 8! < 2.3e-17, are under half an ulp of 1, and each value is within 2.1 * 2^-53
+ * of the exact one (measured on 4e6 points; sincos: half an ulp); above the bound, sincos. */
+#define ANGLE_SERIES_BOUND 0.03125
+static void trigonometry_near(const double *q, const double *q_from, const double *trig_from, double *trig) {
+  for (int i = 0; i < N; ++i) {
+    double angle = q[i], d = angle - q_from[i], c0 = trig_from[i], s0 = trig_from[N + i];
+    if (fabs(d) <= ANGLE_SERIES_BOUND) {
+      double d2 = d * d;
+      double cd = 1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)));
+      double sd = d - d * d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0)));
+      trig[i] = c0 * cd - s0 * sd;
+      trig[N + i] = s0 * cd + c0 * sd;
+    } else {
+      trig[i] = cos(angle);
+      trig[N + i] = sin(angle);
+    }
+  }
+}
+
+/* What every evaluation at the configuration q shares: its sines and cosines, and M(q); the sines and
+ * cosines from those of a nearby configuration (q_from, its trig_from) when it is given, else by sincos. */
+static void configure(const fdo_run *r, plant_work *pw, const double *q, const double *q_from,
+                      const double *trig_from, configuration *c) {
+  if (q_from) trigonometry_near(q, q_from, trig_from, c->trig);
+  else trigonometry(q, c->trig);
   pw->arg[0] = q; pw->arg[1] = c->trig; pw->arg[2] = r->plant;
   pw->res[0] = c->M;
   FDO_PLANT_M(pw->arg, pw->res, pw->iw, pw->w, 0);
@@ -133,44 +173,58 @@ static void acceleration(const fdo_run *r, plant_work *pw, const double *P, cons
   else FDO_PLANT_FORWARD(pw->arg, pw->res, pw->iw, pw->w, 0);
 }
 
-/* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1. */
+/* One RK4 step of h in place on the state's rows; the first stage's accelerations (at the start) go to a1.
+ * The later stages' sines and cosines come from the start's by angle addition (trigonometry_near). */
 static void rk4(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *torque,
                 const double *d, double h, double *a1) {
   double a2[2 * N], a3[2 * N], a4[2 * N], P2[2 * N], V2[2 * N], P3[2 * N], V3[2 * N], P4[2 * N], V4[2 * N];
-  double trig[2 * N];
+  double trig[2 * N], trig_stage[2 * N];
   int count = rows * N;
   trigonometry(P, trig);
   acceleration(r, pw, P, V, rows, torque, d, 1, trig, NULL, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + 0.5 * h * V[i]; V2[i] = V[i] + 0.5 * h * a1[i]; }
-  trigonometry(P2, trig);
-  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig, NULL, a2);
+  trigonometry_near(P2, P, trig, trig_stage);
+  acceleration(r, pw, P2, V2, rows, torque, d, 1, trig_stage, NULL, a2);
   for (int i = 0; i < count; ++i) { P3[i] = P[i] + 0.5 * h * V2[i]; V3[i] = V[i] + 0.5 * h * a2[i]; }
-  trigonometry(P3, trig);
-  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig, NULL, a3);
+  trigonometry_near(P3, P, trig, trig_stage);
+  acceleration(r, pw, P3, V3, rows, torque, d, 1, trig_stage, NULL, a3);
   for (int i = 0; i < count; ++i) { P4[i] = P[i] + h * V3[i]; V4[i] = V[i] + h * a3[i]; }
-  trigonometry(P4, trig);
-  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig, NULL, a4);
+  trigonometry_near(P4, P, trig, trig_stage);
+  acceleration(r, pw, P4, V4, rows, torque, d, 1, trig_stage, NULL, a4);
   for (int i = 0; i < count; ++i) {
     P[i] += h / 6.0 * (V[i] + 2.0 * (V2[i] + V3[i]) + V4[i]);
     V[i] += h / 6.0 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
   }
 }
 
-/* Solve J x = b in place for symmetric positive definite J (row-major or column-major: it is symmetric)
- * with the mass matrix's sparsity: the generated tree factorization J = L' D L (FDO_PLANT_SOLVE). */
-static void spd_solve(plant_work *pw, const double *J, double *b) {
+/* The generated tree factorization J = L' D L of a symmetric positive definite J (row-major or column-major:
+ * it is symmetric) with the mass matrix's sparsity into factor (FDO_PLANT_FACTOR), and the solve of
+ * J x = b in place with it (FDO_PLANT_APPLY); spd_solve does both. */
+static void spd_factor(plant_work *pw, const double *J, double *factor) {
+  pw->arg[0] = J;
+  pw->res[0] = factor;
+  FDO_PLANT_FACTOR(pw->arg, pw->res, pw->iw, pw->w, 0);
+}
+
+static void spd_apply(plant_work *pw, const double *factor, double *b) {
   double x[N];
-  pw->arg[0] = J; pw->arg[1] = b;
+  pw->arg[0] = factor; pw->arg[1] = b;
   pw->res[0] = x;
-  FDO_PLANT_SOLVE(pw->arg, pw->res, pw->iw, pw->w, 0);
+  FDO_PLANT_APPLY(pw->arg, pw->res, pw->iw, pw->w, 0);
   memcpy(b, x, sizeof x);
+}
+
+static void spd_solve(plant_work *pw, const double *J, double *b) {
+  double factor[FDO_PLANT_FACTOR_SIZE];
+  spd_factor(pw, J, factor);
+  spd_apply(pw, factor, b);
 }
 
 /* F(x) = M (x - v) + h D(x) into out, tanh(x_i / v_s) into slope_tanh; returns |F|. */
 static double friction_residual(const friction_law *r, const double *M, const double *v, const double *x, double h,
                                 double *out, double *slope_tanh) {
   double dx[N], slope[N], norm = 0.0; /* locals: the outputs might alias the inputs, for all gcc knows */
-  for (int j = 0; j < N; ++j) { dx[j] = x[j] - v[j]; slope[j] = tanh(x[j] / r->smoothing); }
+  for (int j = 0; j < N; ++j) { dx[j] = x[j] - v[j]; slope[j] = tanh_by_exp(x[j] / r->smoothing); }
   for (int i = 0; i < N; ++i) {
     double s = h * (r->viscous[i] * x[i] + r->coulomb[i] * slope[i]);
     for (int j = 0; j < N; ++j) s += M[i * N + j] * dx[j];
@@ -202,7 +256,7 @@ static int majorized_step(const friction_law *r, plant_work *pw, const double *M
   double J[N * N], minimiser[N], trial[N];
   memcpy(J, M, sizeof J);
   for (int i = 0; i < N; ++i) {
-    double y = x[i] / r->smoothing, ratio = y != 0.0 ? tanh(y) / y : 1.0, s = 0.0;
+    double y = x[i] / r->smoothing, ratio = y != 0.0 ? tanh_by_exp(y) / y : 1.0, s = 0.0;
     J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * ratio);
     for (int j = 0; j < N; ++j) s += M[i * N + j] * v[j];
     minimiser[i] = s;
@@ -224,9 +278,13 @@ static int majorized_step(const friction_law *r, plant_work *pw, const double *M
   return 1;
 }
 
-/* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction). */
+/* Backward-Euler friction step: v <- x with M (x - v) + h D(x) = 0 (fdo_pin.sim.plant.implicit_friction).
+ * After a full Newton step near the root (chord), the tolerance test first takes the chord step, with that
+ * step's factorization of J; if it is above the tolerance, Newton goes on from x. */
 static int implicit_friction(const friction_law *r, plant_work *pw, const double *M, double *v, double h) {
   double x[N], residual[N], t[N], step[N], J[N * N], trial[N], trial_residual[N], trial_t[N];
+  double factor[FDO_PLANT_FACTOR_SIZE];
+  int chord = 0;
   for (int i = 0; i < N; ++i) { /* the decoupled stick-slip solution (v_s -> 0, diagonal M) as the start */
     double stop = h * r->coulomb[i] / M[i * N + i], speed = fabs(v[i]) > stop ? fabs(v[i]) - stop : 0.0;
     x[i] = copysign(speed, v[i]) / (1.0 + h * r->viscous[i] / M[i * N + i]);
@@ -235,12 +293,28 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
   for (int i = 0; i < N; ++i) tolerance = fabs(v[i]) > tolerance ? fabs(v[i]) : tolerance; /* fmax, inline */
   tolerance = NEWTON_TOLERANCE * fmax(1.0, tolerance);
   for (int iteration = 0; iteration < NEWTON_MAX_ITERATIONS; ++iteration) {
+    if (chord) {
+      double largest = 0.0;
+      int finite = 1;
+      for (int i = 0; i < N; ++i) step[i] = -residual[i];
+      spd_apply(pw, factor, step);
+      for (int i = 0; i < N; ++i) {
+        finite = finite && isfinite(step[i]);
+        largest = fabs(step[i]) > largest ? fabs(step[i]) : largest;
+      }
+      if (finite && largest <= tolerance) { /* else Newton goes on (and meets a non-finite step) */
+        for (int i = 0; i < N; ++i) v[i] = x[i] + step[i];
+        return 0;
+      }
+      chord = 0;
+    }
     memcpy(J, M, sizeof J);
     for (int i = 0; i < N; ++i) {
       J[i * N + i] += h * (r->viscous[i] + r->coulomb[i] / r->smoothing * (1.0 - t[i] * t[i]));
       step[i] = -residual[i];
     }
-    spd_solve(pw, J, step);
+    spd_factor(pw, J, factor);
+    spd_apply(pw, factor, step);
     double largest = 0.0, slope = 0.0;
     for (int i = 0; i < N; ++i) {
       if (!isfinite(step[i])) return 1; /* a non-finite velocity or mass matrix: no iteration can mend it */
@@ -269,6 +343,7 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
     memcpy(residual, trial_residual, sizeof residual);
     memcpy(t, trial_t, sizeof t);
     norm = trial_norm;
+    chord = alpha == 1.0 && !far;
   }
   return 1;
 }
@@ -282,19 +357,22 @@ static int implicit_friction(const friction_law *r, plant_work *pw, const double
  *   P3 = P + h (e V + (1-e) V2),  V3 = V + h (e A1 + (1-e) A2) + h (1-g) G2 - g h M(P3)^-1 D(V3)
  *   P <- P3, V <- V3.  M is the links' M(q) on the link row, the rotors' diag(B) (rotor_mass) on the
  * rotor row. P's configuration is given (the previous step's end, or the period's q_k); the first stage's
- * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). */
+ * accelerations go to a1, P3's (q_new's) configuration to end (which may be start: it is read first). P2's
+ * sines and cosines come from P's by angle addition (trigonometry_near), P3's too unless exact_end (sincos:
+ * the period's last step, so that the rounding of the additions does not carry from one period to the next). */
 static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int rows, const double *rotor_mass,
                      const double *torque, const double *d, double h, const configuration *start, double *a1,
-                     configuration *end) {
+                     configuration *end, int exact_end) {
   const double g = IMEX_GAMMA, e = 1.0 - 1.0 / (2.0 * IMEX_GAMMA);
   const friction_law link = {r->viscous, r->coulomb, r->smoothing}, rotor = {r->rotor_viscous, r->rotor_coulomb, r->smoothing};
-  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N];
+  double P2[2 * N], V2[2 * N], rhs[2 * N], a2[2 * N], q_start[N];
   configuration middle;
   int count = rows * N;
   acceleration(r, pw, P, V, rows, torque, d, 0, start->trig, start->M, a1);
   for (int i = 0; i < count; ++i) { P2[i] = P[i] + g * h * V[i]; rhs[i] = V[i] + g * h * a1[i]; }
   memcpy(V2, rhs, count * sizeof(double));
-  configure(r, pw, P2, &middle);
+  memcpy(q_start, P, sizeof q_start);
+  configure(r, pw, P2, q_start, start->trig, &middle);
   if (implicit_friction(&link, pw, middle.M, V2, g * h)) return 1;
   if (rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V2 + N, g * h)) return 1;
   acceleration(r, pw, P2, V2, rows, torque, d, 0, middle.trig, middle.M, a2);
@@ -303,7 +381,7 @@ static int imex_step(const fdo_run *r, plant_work *pw, double *P, double *V, int
     P[i] += h * (e * V[i] + (1.0 - e) * V2[i]);
     V[i] += h * (e * a1[i] + (1.0 - e) * a2[i] + (1.0 - g) * g2);
   }
-  configure(r, pw, P, end);
+  configure(r, pw, P, exact_end ? NULL : q_start, start->trig, end);
   if (implicit_friction(&link, pw, end->M, V, g * h)) return 1;
   return rows == 2 && implicit_friction(&rotor, pw, rotor_mass, V + N, g * h);
 }
@@ -437,7 +515,7 @@ int fdo_native_run(fdo_run *r, int end) {
     memcpy(V, r->v, N * sizeof(double));
     if (rows == 2) { memcpy(P + N, r->rotor, N * sizeof(double)); memcpy(V + N, r->rotor + N, N * sizeof(double)); }
     if (!imex) trigonometry(q_start, at_start.trig); /* for the nominal model below */
-    else if (!have_start) configure(r, &pw, q_start, &at_start); /* else q_k's: the previous period's last P3 */
+    else if (!have_start) configure(r, &pw, q_start, NULL, NULL, &at_start); /* else the previous period's last P3 */
     for (int j = 0; j < r->substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor), *torque = tau;
       if (r->drive_on) { drive_torque(r, k, j, h, zero, delivered); torque = delivered; }
@@ -445,7 +523,7 @@ int fdo_native_run(fdo_run *r, int end) {
       if (!imex) {
         rk4(r, &pw, P, V, rows, torque, d, h, a_first);
       } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, j == 0 ? &at_start : &at_end, a_first,
-                           &at_end)) {
+                           &at_end, j == r->substeps - 1)) {
         r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
     }
