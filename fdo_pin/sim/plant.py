@@ -38,8 +38,13 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
   slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
   explicit reference (``python benchmarks/friction_accuracy.py``, docs/benchmarks.md), the largest change of a
-  reported figure is 0.25 % on the Section 7 arm (dt = 3 ms), 0.58 % on UR5, 0.08 % on Panda,
-  0.002 % on z1 and 0.006 % on xarm7.
+  reported figure is 0.16 % on Panda, 0.002 % on z1 and 0.006 % on xarm7, but 1.8 % on UR5 and 2.6 % on
+  the Section 7 arm (dt = 3 ms; its steady error, a few 1e-9 rad, moves by 2.2 %), both in the
+  disturbance-estimation RMS: the observer's residual,
+  on UR5's elbow 0.0115 rad/s² against T_d's 10.9, changes almost only where the joint reverses
+  (99.99 % of the change at |q̇| < 0.05 rad/s), where the friction's slope μ_c/v_s turns the schemes'
+  second-order velocity difference into a spike of T_d; it falls as h² (UR5: 1.0 % at 4 substeps,
+  0.63 % at 5).
 * ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
   ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 
@@ -519,7 +524,8 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     between stages so that the recorded q̇ = 5.1 rad/s while q moved at 0.018 rad/s):
     ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
     by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
-    this moves no reported figure by more than 0.6 % on the Section 7 arm, UR5, Panda, z1 and xarm7.
+    this holds every reported figure within 0.2 % on Panda, z1 and xarm7; on UR5 and the Section 7 arm
+    the disturbance-estimation RMS moves by 1.8 % and 2.6 % (the module docstring says why).
 
     The springs are explicit (the spring mode is the physics the drive adds, so it is resolved, never
     slaved): ``rate · h ≤ 0.1`` (:data:`SPRING_IMEX_TARGET`, :func:`_modes`). ARS(2,2,2)'s explicit
