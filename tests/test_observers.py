@@ -234,7 +234,8 @@ def test_observer_gains_at_the_edge_of_stability_are_refused_or_noted_naming_the
 @pytest.mark.parametrize("kind", ["per-joint", "full-state"])
 def test_the_fdo_finiteness_witness_is_finite_exactly_when_the_next_state_is(kind):
     """The step's status tests ``(μ_{k+1}, ‖ŵ_i,k+1‖)`` in place of the whole next state: on states holding a
-    NaN or ±Inf anywhere (μ, one weight), and on accepted ones up to STATE_BOUND, the two are finite together."""
+    NaN or ±Inf anywhere (μ, one weight), on a non-finite nominal acceleration (only μ_{k+1} sees it), and on
+    accepted ones up to STATE_BOUND, the two are finite together."""
     n = 2
     observer = FuzzyDisturbanceObserver(RuleBase(kind, n))
     layout = ParameterLayout(observer.parameters(n), n)
@@ -255,6 +256,8 @@ def test_the_fdo_finiteness_witness_is_finite_exactly_when_the_next_state_is(kin
         entries = rng.normal(0, 1e15 if case % 3 == 0 else 10, observer.state_size(n))
         if case % 2:
             entries[rng.integers(0, entries.size)] = rng.choice([np.nan, np.inf, -np.inf])
+        elif case % 4 == 2:
+            x[4][rng.integers(0, n)] = rng.choice([np.nan, np.inf, -np.inf])
         following, witness = (np.asarray(out).ravel() for out in function(*x, entries, packed))
         assert np.all(np.isfinite(following)) == np.all(np.isfinite(witness))
         outcomes.add(bool(np.all(np.isfinite(following))))
