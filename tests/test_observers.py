@@ -129,6 +129,23 @@ def test_the_fdo_step_by_itself_is_eqs_7_and_12_with_the_d10_projection_below_an
     assert np.allclose(weight_norm, norms, rtol=1e-12, atol=0)
 
 
+def test_the_normalized_fdo_rate_divides_by_the_squared_norm_of_a_basis_spread_over_every_rule():
+    """Sets far wider than their spacing: every rule fires almost alike, ‖ξ_i‖² ≈ 1/R (its floor), and the
+    rate h η ς ξ_i / ‖ξ_i‖² is eq. 12's normalized form by hand, ‖ξ_i‖² summed in numpy."""
+    values = {"control_period": np.array([2e-3]), "sigma": np.array([200.0, 300.0]), "eta": np.array([4e4, 9e4]),
+              "weight_bound": np.array([1e3, 1e3]), "basis_on_reference": np.array([0.0]),
+              "normalized_adaptation": np.array([1.0]),
+              **default_sets(np.array([-1.0, 0.2]), np.array([1.0, 1.4]), np.array([0.5, 0.1]))}
+    values["fuzzy_widths"] = 100 * values["fuzzy_widths"]
+    q, v, mu = np.array([0.3, 0.9]), np.array([0.2, -0.05]), np.array([0.1, 0.05])
+    weights = np.zeros((9, 2))
+    _, state_next, _ = _observer_by_itself(FuzzyDisturbanceObserver(RuleBase("per-joint", 2)), values)(
+        np.concatenate([mu, weights.reshape(-1)]), q, v, q, v, np.zeros(2))
+    _, basis, weights_next, _ = fdo_weights(values, "per-joint", q, v, q, v, mu, weights)
+    assert np.all(np.sum(basis**2, axis=0) < 1.01 / 9)  # spread: the floor 1/R nearly reached
+    assert np.allclose(state_next[2:], weights_next.reshape(-1, order="F"), rtol=1e-12, atol=0)
+
+
 def test_default_observer_gains_follow_the_design_point_by_hand():
     design = design_by_hand()  # h = 2 ms; acceleration authority (4, 300) rad/s²; the sets of test_fuzzy's hand case
     full = FuzzyDisturbanceObserver.for_robot(2)  # 81 rules: m_w = max(100, 2 · 9 · authority)
