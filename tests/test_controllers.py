@@ -849,6 +849,7 @@ def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ag
     late = build_step("spring-ndo", tree, SpringLaw(), NonlinearDisturbanceObserver(), command_delay=2)
     prompt = build_step("spring-ndo", tree, SpringLaw(), NonlinearDisturbanceObserver())
     assert late.state_size == prompt.state_size + 2 * 2
+    assert build_step("spring", tree, SpringLaw(), None, command_delay=2).state_size == 0  # no observer: none kept
     values = late.check({**late.default_values(design_by_hand()), "ndo_gain": [30.0, 50.0]}, "test")
     params = late.layout.pack(values)
     assert np.array_equal(late.initial_state(np.array([0.5, 0.1]), values)[2:], np.zeros(4))
