@@ -44,6 +44,7 @@ from fdo_pin.control.controllers.adaptive_ntsmc import (
 )
 from fdo_pin.control.controllers.base import (
     SHAPE_BOUND,
+    STATUS_BAD_COMMAND,
     STATUS_BAD_INPUT,
     all_finite,
     all_within,
@@ -59,7 +60,7 @@ from fdo_pin.control.parameters import Parameter
 from fdo_pin.deploy.codegen import controller_prefix, generate_controller
 from fdo_pin.errors import FdoPinError
 from fdo_pin.model.catalog import example_robot_data_dir
-from fdo_pin.model.dynamics import TreeModel
+from fdo_pin.model.dynamics import TreeModel, tree_solve
 from fdo_pin.model.robot import load_robot
 from fdo_pin.signals import Signal
 from fdo_pin.sim.scenarios import make_scenario
@@ -807,6 +808,40 @@ def test_a_gain_outside_its_range_is_a_bad_input_of_the_step_even_where_the_clip
     assert int(status) == STATUS_BAD_INPUT and np.all(np.asarray(tau) == 0.0)
 
 
+class OverflowLaw(SpringLaw):
+    """A law written in this test whose command ``τ_ff + τ_fb = 10³⁰⁸ + 10³⁰⁸`` overflows to +inf."""
+
+    def torque(self, inputs):
+        huge = 0 * inputs.q + 1e308
+        return LawTorque(feedforward=huge, feedback=huge, signals={"stretch": inputs.q_ref - inputs.q})
+
+
+class InfiniteNDO(NonlinearDisturbanceObserver):
+    """The NDO with a next state of +inf (its estimate, and so the torque, untouched)."""
+
+    def step(self, state, inputs):
+        state_next, signals = super().step(state, inputs)
+        return state_next + np.inf, signals
+
+
+@pytest.mark.parametrize("law, observer", [(OverflowLaw(), None), (SpringLaw(), InfiniteNDO())])
+def test_a_command_or_next_state_that_is_not_finite_gives_the_fault_status_where_the_clip_is_finite(law, observer):
+    """The status tests the command and the observer's next state, not the clipped torque only: a command of +inf
+    (clipped to the limit) or a next state of +inf (under a finite torque) give STATUS_BAD_COMMAND, τ = 0 and the
+    state as it was."""
+    robot = load_robot(PAPER_URDF)
+    controller = build_step("overflow", TreeModel.from_robot(robot), law, observer)
+    values = {**controller.default_values(design_by_hand()), **({"ndo_gain": [30.0, 50.0]} if observer else {}),
+              "effort_limit": [40.0, 40.0]}  # every joint limited: the torque is clipped, finite
+    values = controller.check(values, "test")
+    state = controller.initial_state(np.array([0.1, -0.2]), values)
+    zeros = np.zeros(2)
+    tau, state_next, diagnostics, status = (np.asarray(x).ravel() for x in controller.step(
+        np.array([0.1, 0.0]), np.array([0.1, -0.2]), zeros, zeros, zeros, state, controller.layout.pack(values)))
+    assert not np.all(np.isfinite(diagnostics)) if observer is None else np.all(np.isfinite(diagnostics))
+    assert status[0] == STATUS_BAD_COMMAND and np.all(tau == 0.0) and np.array_equal(state_next, state)
+
+
 def test_the_finite_and_bound_tests_of_the_status():
     x, one = ca.SX.sym("x", 3), ca.SX.sym("one", 1)
     finite, within = numeric(all_finite(x), x), numeric(all_within(x, 2.0), x)
@@ -842,17 +877,17 @@ def test_the_switching_function_and_the_regularized_power():
 
 
 def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ago():
-    """build_step with command_delay d: the state carries the last d torques, newest first (zero at the start),
+    """build_step with command_delay d = 3: the state carries the last d torques, newest first (zero at the start),
     and the NDO's nominal acceleration uses the oldest, τ_{k−d}, by hand; the torque itself is the same law."""
     robot = load_robot(PAPER_URDF)
     tree = TreeModel.from_robot(robot)
-    late = build_step("spring-ndo", tree, SpringLaw(), NonlinearDisturbanceObserver(), command_delay=2)
+    late = build_step("spring-ndo", tree, SpringLaw(), NonlinearDisturbanceObserver(), command_delay=3)
     prompt = build_step("spring-ndo", tree, SpringLaw(), NonlinearDisturbanceObserver())
-    assert late.state_size == prompt.state_size + 2 * 2
+    assert late.state_size == prompt.state_size + 3 * 2
     assert build_step("spring", tree, SpringLaw(), None, command_delay=2).state_size == 0  # no observer: none kept
     values = late.check({**late.default_values(design_by_hand()), "ndo_gain": [30.0, 50.0]}, "test")
     params = late.layout.pack(values)
-    assert np.array_equal(late.initial_state(np.array([0.5, 0.1]), values)[2:], np.zeros(4))
+    assert np.array_equal(late.initial_state(np.array([0.5, 0.1]), values)[2:], np.zeros(6))
     state = late.initial_state(np.zeros(2), values)
     rng = np.random.default_rng(4)
     sent = []
@@ -862,10 +897,11 @@ def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ag
                                                                                 state, params))
         tau_prompt = np.asarray(prompt.step(q, v, q_ref, np.zeros(2), np.zeros(2), state[:2], params)[0]).ravel()
         assert status[0] == 0 and np.allclose(tau, tau_prompt, rtol=1e-14, atol=0)
-        acting = sent[-2] if len(sent) >= 2 else np.zeros(2)  # τ_{k−2}; nothing was sent before the start
+        acting = sent[-3] if len(sent) >= 3 else np.zeros(2)  # τ_{k−3}; nothing was sent before the start
         _, expected_z = ndo_by_hand(values, state[:2], v, nominal_acceleration(robot, q, v, acting))
         assert np.allclose(state_next[:2], expected_z, rtol=1e-12, atol=1e-12)
-        assert np.array_equal(state_next[2:], np.concatenate([tau, (sent[-1] if sent else np.zeros(2))]))
+        kept = [sent[-j] if len(sent) >= j else np.zeros(2) for j in (1, 2)]  # τ_{k−1}, τ_{k−2}
+        assert np.array_equal(state_next[2:], np.concatenate([tau, *kept]))
         sent.append(tau)
         state = state_next
 
@@ -913,14 +949,25 @@ class TorqueFormNTSMC(AdaptiveNTSMC):
 
 
 @pytest.mark.parametrize("target", [str(PAPER_URDF), "panda"])
-def test_a_law_in_acceleration_form_gives_the_step_of_its_torque_form(target):
+def test_a_law_in_acceleration_form_gives_the_step_of_its_torque_form(target, monkeypatch):
     """FDO-NTSMC with its feedback as ``a_fb`` (one product ``M0 (a_fb − Ω)``, no solve for ``a*``) and as the
-    torque ``M0 a_fb`` (the step solves ``M0 a* = τ_fb``) give the same torque, next state and diagnostics to
-    rounding, saturating or not, and the same status on bad input."""
+    torque ``M0 a_fb`` (the step solves ``M0 a* = τ_fb``, one tree solve more) give the same torque, next state
+    and diagnostics to rounding, saturating or not, and the same status on bad input."""
     robot = load_robot(target)
     ours = build_controller(robot, "fdo-ntsmc")
     tree, observer = TreeModel.from_robot(robot), ours.observer
+    solves = []
+
+    def counted(*args):
+        solves.append(args)
+        return tree_solve(*args)
+
+    monkeypatch.setattr("fdo_pin.control.controllers.base.tree_solve", counted)
+    build_step("acceleration-form", tree, AdaptiveNTSMC(), observer)
+    in_acceleration_form = len(solves)
     theirs = build_step("torque-form", tree, TorqueFormNTSMC(), observer)
+    assert len(solves) - in_acceleration_form == in_acceleration_form + 1
+    monkeypatch.undo()
     values = ours.layout.pack(controller_values(robot, ours, 1e-3))
     rng = np.random.default_rng(7)
     n, saturated = robot.dof, 0
