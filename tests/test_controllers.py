@@ -393,11 +393,11 @@ def test_observe_advances_the_observer_with_an_applied_torque_as_the_step_does_w
     tau, state_next, _, _ = controller.step(q, v, q_ref, v_ref, a_ref, state, params)
     own = np.asarray(controller.observe(q, v, q_ref, v_ref, np.asarray(tau).ravel(), state, params)).ravel()
     assert np.array_equal(own, np.asarray(state_next).ravel())
-    for bad in (np.nan, np.inf, 2e8):  # a torque the step would refuse leaves the state as it was
-        broken = applied.copy()
-        broken[1] = bad
-        assert np.array_equal(np.asarray(controller.observe(q, v, q_ref, v_ref, broken, state, params)).ravel(),
-                              state)
+    for bad in (np.nan, np.inf, 2e8):  # an input or a torque the step would refuse leaves the state as it was
+        for position in range(5):  # q, q̇, q_ref, q̇_ref, τ
+            broken = [x.copy() for x in (q, v, q_ref, v_ref, applied)]
+            broken[position][1] = bad
+            assert np.array_equal(np.asarray(controller.observe(*broken, state, params)).ravel(), state)
 
 
 def test_every_registered_controller_builds_a_step_with_the_contract():
@@ -617,6 +617,8 @@ def test_a_built_controller_carries_its_name_its_c_symbols_and_its_options():
     assert controller.name == "fdo-ntsmc" and controller.step.name() == "fdo_ntsmc"
     assert controller.initial.name() == "fdo_ntsmc_initial_state"
     assert controller.initial.name_in() == ["v0", "params"] and controller.initial.name_out() == ["state", "status"]
+    assert controller.observe.name() == "fdo_ntsmc_observe" and controller.observe.name_out() == ["state_next"]
+    assert controller.observe.name_in() == ["q", "v", "q_ref", "v_ref", "tau", "state", "params"]
     custom = build_controller(robot, "fdo-ntsmc", rule_base="per-joint", function_name="arm_step")
     assert custom.step.name() == "arm_step" and custom.initial.name() == "arm_step_initial_state"
     assert custom.observer.rule_base.kind == "per-joint" and custom.state_size == 2 + 9 * 2  # μ, then 3² rules × 2
@@ -902,6 +904,10 @@ def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ag
         assert np.allclose(state_next[:2], expected_z, rtol=1e-12, atol=1e-12)
         kept = [sent[-j] if len(sent) >= j else np.zeros(2) for j in (1, 2)]  # τ_{k−1}, τ_{k−2}
         assert np.array_equal(state_next[2:], np.concatenate([tau, *kept]))
+        observed = np.asarray(late.observe(q, v, q_ref, np.zeros(2), tau, state, params)).ravel()
+        assert np.array_equal(observed[2:], state_next[2:])  # the torques kept as the step keeps them
+        _, advanced = ndo_by_hand(values, state[:2], v, nominal_acceleration(robot, q, v, tau))  # with τ given
+        assert np.allclose(observed[:2], advanced, rtol=1e-12, atol=1e-12)
         sent.append(tau)
         state = state_next
 
