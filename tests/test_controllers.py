@@ -997,8 +997,9 @@ def test_a_law_in_acceleration_form_gives_the_step_of_its_torque_form(target, mo
 def test_a_law_torque_needs_exactly_one_form_of_feedback():
     x = ca.SX.sym("x", 2)
     for feedback, acceleration in ((None, None), (x, x)):
-        with pytest.raises(FdoPinError, match="exactly one of feedback"):
+        with pytest.raises(FdoPinError) as refused:
             LawTorque(x, feedback, {}, acceleration)
+        assert str(refused.value) == "LawTorque: needs exactly one of feedback (N·m) and feedback_acceleration (rad/s²)"
 
 
 def test_priority_saturation_hands_its_solver_spd_matrices_only():
