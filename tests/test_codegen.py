@@ -343,3 +343,23 @@ def test_the_status_tests_of_finiteness_and_bounds_survive_into_c(tmp_path):
     for case in cases:
         expected = [float(np.all(np.isfinite(case))), float(np.all(np.abs(case) <= 2.0))]
         assert compiled(case)[0].ravel().tolist() == expected == np.asarray(function(case)).ravel().tolist(), case
+
+
+def test_the_saturation_clips_exactly_and_keeps_a_nan_in_c(tmp_path):
+    # C's fmin/fmax return the other argument for a NaN, so a clip built from them would turn a NaN into
+    # a limit (a finite torque the status never sees); saturate keeps it NaN and clips like numpy.
+    from fdo_pin.control.controllers.base import saturate
+
+    x, limit = ca.SX.sym("x", 6), ca.SX.sym("limit", 6)
+    function = ca.Function("clip", [x, limit], [saturate(x, limit)])
+    source = write_casadi([function], "clip", tmp_path)[0]
+    library = tmp_path / "libclip.so"
+    compile_sources(find_compiler(), [source], library, shared=True)
+    compiled = LibraryFunction(ctypes.CDLL(str(library)), function)
+    values = [np.nan, 50.0, -50.0, 3.0, np.nextafter(40.0, np.inf), -0.0]
+    for bound in (40.0, np.inf):
+        limits = np.full(6, bound)
+        expected = np.clip(values, -limits, limits)  # numpy keeps the NaN
+        for ours in (compiled(values, limits)[0].ravel(), np.asarray(function(values, limits)).ravel()):
+            assert np.array_equal(np.isnan(ours), np.isnan(expected)), (bound, ours)
+            assert np.array_equal(ours[1:], expected[1:]), (bound, ours)  # −0 may come out +0: the same torque

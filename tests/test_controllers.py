@@ -906,8 +906,8 @@ def test_on_a_late_drive_the_observer_advances_with_the_torque_sent_d_samples_ag
         assert np.array_equal(state_next[2:], np.concatenate([tau, *kept]))
         observed = np.asarray(late.observe(q, v, q_ref, np.zeros(2), tau, state, params)).ravel()
         assert np.array_equal(observed[2:], state_next[2:])  # the torques kept as the step keeps them
-        _, advanced = ndo_by_hand(values, state[:2], v, nominal_acceleration(robot, q, v, tau))  # with τ given
-        assert np.allclose(observed[:2], advanced, rtol=1e-12, atol=1e-12)
+        assert np.allclose(observed[:2], expected_z, rtol=1e-12, atol=1e-12)  # advanced with τ_{k−3}, as the step
+        assert np.allclose(observed, state_next, rtol=1e-14, atol=0)  # observe(τ_step) is the step's next state
         sent.append(tau)
         state = state_next
 

@@ -38,7 +38,8 @@ Where the torque the arm got is not the step's own (a recorded bag replayed open
 
     observe(q, v, q_ref, v_ref, tau, state, params) -> state_next
 
-the same graph as the step's ``state_next``, which is ``observe(…, τ_step, …)``; inputs the step would
+the same graph as the step's ``state_next``, which is ``observe(…, τ_step, …)`` (on a late drive both
+advance the observer with the torque sent d samples ago, kept in the state, and queue ``tau``); inputs the step would
 refuse, or a ``tau`` that is not finite or exceeds :data:`INPUT_BOUND`, leave the state as it was.
 """
 
@@ -194,8 +195,9 @@ class Law(abc.ABC):
 
 
 def saturate(x: ca.SX, limit: ca.SX) -> ca.SX:
-    """Element-wise clip of ``x`` to ``[−limit, limit]``."""
-    return ca.fmin(ca.fmax(x, -limit), limit)
+    """Element-wise clip of ``x`` to ``[−limit, limit]``; a NaN stays NaN, so that the step's status
+    sees it (``fmin``/``fmax`` would return a limit for it, a finite torque nobody asked for)."""
+    return ca.if_else(x > limit, limit, ca.if_else(x < -limit, -limit, x))
 
 
 def largest_scale(start: ca.SX, rate: ca.SX, bound: ca.SX) -> ca.SX:
@@ -434,7 +436,7 @@ def build_step(
                            ca.if_else(start_ok, STATUS_OK, STATUS_BAD_INPUT)],
                           ["v0", "params"], ["state", "status"])
     applied = ca.SX.sym("tau", n)
-    observed = advanced(applied)[0]
+    observed = advanced(sent[-n:] if command_delay else applied)[0]  # as the step: the torque whose effect shows
     if command_delay:
         observed = ca.vertcat(observed, applied, sent[:-n])
     observe = ca.Function(step.name() + "_observe", [q, v, q_ref, v_ref, applied, full_state, params],
