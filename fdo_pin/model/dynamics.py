@@ -333,11 +333,23 @@ def aba(tree: TreeModel, q: SX, v: SX, tau: SX) -> SX:
     return ca.vertcat(*ddq)
 
 
-def tree_solve(tree: TreeModel, mass_matrix: SX, rhs: SX) -> SX:
-    """Solve ``M x = rhs`` by the sparse ``Lᵀ D L`` factorization of a tree's M (Featherstone, RBDA §6.3).
+def factor_pattern(tree: TreeModel) -> list[tuple[int, int]]:
+    """The entries ``(k, i)`` of :func:`tree_factor` that :func:`tree_apply` reads: ``i = k`` (D) and every
+    ancestor i of joint k (L), row by row."""
+    entries = []
+    for k, joint in enumerate(tree.joints):
+        entries.append((k, k))
+        i = joint.parent
+        while i >= 0:
+            entries.append((k, i))
+            i = tree.joints[i].parent
+    return entries
 
-    Fill-in stays on the ancestor pattern, so a serial chain costs O(n³/6) and a branched tree less.
-    """
+
+def tree_factor(tree: TreeModel, mass_matrix: SX) -> SX:
+    """The sparse ``Lᵀ D L`` factorization of a tree's M (Featherstone, RBDA §6.3): D on the diagonal,
+    L below it on the ancestor pattern (:func:`factor_pattern`; fill-in stays there, so a serial chain
+    costs O(n³/6) and a branched tree less); the other entries are M's, never read."""
     parent = [joint.parent for joint in tree.joints]
     factor = SX(mass_matrix)
     for k in reversed(range(tree.dof)):
@@ -350,6 +362,13 @@ def tree_solve(tree: TreeModel, mass_matrix: SX, rhs: SX) -> SX:
                 j = parent[j]
             factor[k, i] = ratio
             i = parent[i]
+    return factor
+
+
+def tree_apply(tree: TreeModel, factor: SX, rhs: SX) -> SX:
+    """``x = M⁻¹ rhs`` from :func:`tree_factor`'s factors: ``L⁻ᵀ``, ``D⁻¹``, ``L⁻¹`` (one factorization
+    serves any number of right-hand sides)."""
+    parent = [joint.parent for joint in tree.joints]
     x = [rhs[i] for i in range(tree.dof)]
     for i in reversed(range(tree.dof)):  # x <- L⁻ᵀ x
         j = parent[i]
@@ -363,6 +382,12 @@ def tree_solve(tree: TreeModel, mass_matrix: SX, rhs: SX) -> SX:
             x[i] = x[i] - factor[i, j] * x[j]
             j = parent[j]
     return ca.vertcat(*x)
+
+
+def tree_solve(tree: TreeModel, mass_matrix: SX, rhs: SX) -> SX:
+    """Solve ``M x = rhs`` by the sparse ``Lᵀ D L`` factorization of a tree's M (:func:`tree_factor`,
+    :func:`tree_apply`)."""
+    return tree_apply(tree, tree_factor(tree, mass_matrix), rhs)
 
 
 def forward_dynamics_by_solve(tree: TreeModel, q: SX, v: SX, tau: SX) -> SX:

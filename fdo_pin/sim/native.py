@@ -44,7 +44,16 @@ from ..deploy.codegen import (
 from ..deploy.compile import cache_key, cached_library, find_compiler
 from ..errors import FdoPinError
 from ..model.catalog import package_data_dir
-from ..model.dynamics import FORWARD_DYNAMICS_METHODS, TreeModel, crba, rnea, tree_solve
+from ..model.dynamics import (
+    FORWARD_DYNAMICS_METHODS,
+    TreeModel,
+    crba,
+    factor_pattern,
+    rnea,
+    tree_apply,
+    tree_factor,
+    tree_solve,
+)
 from ..model.robot import Robot
 from ..model.spatial import SX, Inertia
 from .drive import Drive
@@ -109,49 +118,6 @@ def with_trigonometry(function: ca.Function) -> ca.Function:
     return ca.Function(function.name(), inputs, outputs, [names[0], "trig", *names[1:]], function.name_out())
 
 
-def split_solve(solve: ca.Function, prefix: str) -> tuple[ca.Function, ca.Function]:
-    """``solve(J, b)`` (:func:`fdo_pin.model.dynamics.tree_solve`) as ``apply(factor(J), b)``, operation for
-    operation: ``<prefix>_factor(J)`` computes every value of the solve that reads J alone and is read by
-    the rest (the ``Lᵀ D L`` factors), ``<prefix>_apply(factor, b)`` the rest (the two triangular solves
-    and D⁻¹). So one factorization serves several right-hand sides, each solve bit-identical to ``solve``."""
-    inputs = [solve.sx_in(0), solve.sx_in(1)]
-    output = SX.zeros(solve.sparsity_out(0))
-    work: dict[int, list] = {}  # slot -> [value, reads b, its factor symbol or None]
-    factors, symbols = [], []
-
-    def in_apply(cell):  # a value as the apply Function reads it
-        value, reads_b, symbol = cell
-        if reads_b or value.is_constant():
-            return value
-        if symbol is None:
-            cell[2] = symbol = SX.sym(f"factor_{len(symbols)}")
-            factors.append(value)
-            symbols.append(symbol)
-        return symbol
-
-    for k in range(solve.n_instructions()):
-        op, args, (slot, *rest) = solve.instruction_id(k), solve.instruction_input(k), solve.instruction_output(k)
-        if op == ca.OP_INPUT:
-            work[slot] = [inputs[args[0]].nz[args[1]], args[0] == 1, None]
-        elif op == ca.OP_CONST:
-            work[slot] = [SX(solve.instruction_constant(k)), False, None]
-        elif op == ca.OP_OUTPUT:
-            output.nz[rest[0]] = in_apply(work[args[0]])
-        else:
-            operands = [work[a] for a in args]
-            if any(cell[1] for cell in operands):
-                values = [in_apply(cell) for cell in operands]
-                reads_b = True
-            else:
-                values = [cell[0] for cell in operands]
-                reads_b = False
-            value = SX.unary(op, values[0]) if len(args) == 1 else SX.binary(op, *values)
-            work[slot] = [value, reads_b, None]
-    factor = ca.Function(f"{prefix}_factor", [inputs[0]], [ca.vertcat(*factors)], ["J"], ["factor"])
-    apply = ca.Function(f"{prefix}_apply", [ca.vertcat(*symbols), inputs[1]], [output], ["factor", "b"], ["x"])
-    return factor, apply
-
-
 def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
     """The native plant's CasADi Functions (``plant`` = ``Mismatch.parameters``, ``trig = (cos q, sin q)``,
     which the loop computes once per configuration: :func:`with_trigonometry`):
@@ -167,8 +133,9 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
       has fewer instructions (as :func:`fdo_pin.model.dynamics.dynamics_functions` chooses);
     * ``<prefix>_factor(J)`` and ``<prefix>_apply(factor, b)``: ``x = J⁻¹ b`` for a symmetric positive
       definite J with M's sparsity (the friction solve's ``M + h diag(w)``, or M), by the same tree
-      ``Lᵀ D L`` unrolled into straight-line code, only the ancestor pattern of J read, split
-      (:func:`split_solve`) so that the friction solve's last step reuses its previous factorization.
+      ``Lᵀ D L`` (:func:`fdo_pin.model.dynamics.tree_factor`, :func:`~fdo_pin.model.dynamics.tree_apply`)
+      unrolled into straight-line code, only the ancestor pattern of J read, factor and solve apart so
+      that the friction solve's last step reuses its previous factorization.
     """
     nominal = TreeModel.from_robot(robot)
     n = nominal.dof
@@ -188,9 +155,16 @@ def plant_functions(robot: Robot, prefix: str) -> tuple[ca.Function, ...]:
                       ["q", "v", "tau", "plant", "M"], ["ddq"])
     forward = fewest(f"{prefix}_forward", true, [q, v, tau, plant], ["q", "v", "tau", "plant"])
     nominal_ddq = fewest(f"{prefix}_nominal_ddq", nominal, [q, v, tau], ["q", "v", "tau"])
-    solve = ca.Function(f"{prefix}_solve", [mass_matrix, rhs], [ca.cse(tree_solve(nominal, mass_matrix, rhs))],
-                        ["J", "b"], ["x"])
-    return (*[with_trigonometry(f) for f in (mass, ddq, forward, nominal_ddq)], *split_solve(solve, prefix))
+    pattern = factor_pattern(nominal)
+    factors = tree_factor(nominal, mass_matrix)
+    factor = ca.Function(f"{prefix}_factor", [mass_matrix], [ca.cse(ca.vertcat(*[factors[k, i] for k, i in pattern]))],
+                         ["J"], ["factor"])
+    packed, unpacked = SX.sym("factor", len(pattern)), SX(n, n)
+    for index, (k, i) in enumerate(pattern):
+        unpacked[k, i] = packed[index]
+    apply = ca.Function(f"{prefix}_apply", [packed, rhs], [ca.cse(tree_apply(nominal, unpacked, rhs))],
+                        ["factor", "b"], ["x"])
+    return (*[with_trigonometry(f) for f in (mass, ddq, forward, nominal_ddq)], factor, apply)
 
 
 class _Run(ctypes.Structure):
