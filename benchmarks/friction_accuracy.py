@@ -4,8 +4,9 @@ Run: ``python benchmarks/friction_accuracy.py``. For each case, the native plant
 scenario three times: ``explicit`` RK4 with friction in the right-hand side at its automatic
 substeps (``|λ| h ≤ 0.25`` over the reference's configurations: the fine-step reference), the same
 with twice those substeps (to show the reference has converged), and the default ``imex`` scheme
-at its automatic substeps (``fdo_pin.sim.plant.imex_substeps``). Printed: per reported figure, the
-largest relative change over the joints, ``|imex − reference| / |reference|``.
+at its automatic substeps (``fdo_pin.sim.plant.imex_substeps``, more where a joint reverses:
+``ReversalSubsteps``, whose mean per period is replayed from the recorded velocities). Printed: per
+reported figure, the largest relative change over the joints, ``|imex − reference| / |reference|``.
 
 z1 and xarm7 run ``ntsmc``: with the default FDO-NTSMC gains the closed loop is unstable on z1 (the
 fine-step reference itself stops at t ≈ 0.71 s with a non-finite command, as the IMEX run does) and
@@ -23,6 +24,7 @@ from common import print_table
 
 from fdo_pin.experiment import run
 from fdo_pin.model.robot import load_robot
+from fdo_pin.sim.plant import prepare_run
 from fdo_pin.sim.scenarios import make_scenario
 
 FIGURES = ("rms", "max_abs_error_after_1s", "max_abs_error_steady", "torque_hf_rms", "torque_total_variation",
@@ -45,6 +47,13 @@ def relative_changes(summary: dict, reference: dict) -> dict[str, float]:
     return changes
 
 
+def mean_substeps(robot, scenario, velocities: np.ndarray) -> float:
+    """The IMEX run's substeps per period, from its recorded velocities (rigid joints: the friction's)."""
+    rule = prepare_run(scenario.mismatch.apply(robot), scenario, "imex").reversal
+    previous = np.vstack([velocities[:1], velocities[:-1]])
+    return float(np.mean([rule.count(v, p) for v, p in zip(velocities, previous) if np.all(np.isfinite(v))]))
+
+
 def main() -> None:
     rows = []
     for robot_name, scenario_name, controller in CASES:
@@ -63,7 +72,9 @@ def main() -> None:
         rows.append({
             "robot": robot_name, "scenario": scenario_name, "controller": controller,
             "explicit substeps": substeps, "explicit s": f"{reference_s:.1f}",
-            "imex substeps": imex.record.info.substeps, "imex s": f"{imex.wall_time_s:.2f}",
+            "imex substeps": imex.record.info.substeps,
+            "imex mean substeps": f"{mean_substeps(robot, scenario, imex.record.signals['v']):.2f}",
+            "imex s": f"{imex.wall_time_s:.2f}",
             **{key: f"{change[key]:.1e}" if key in change else "-" for key in FIGURES},
             "worst": f"{worst} {change[worst]:.1e}", "≤ 1 %": "yes" if change[worst] <= TARGET else "NO",
             "reference 2× substeps moves": f"{max(convergence.values()):.1e}",

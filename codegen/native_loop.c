@@ -9,7 +9,8 @@
  *      (FDO_FAULT_STEP, detail = status) and its torque is never applied;
  *   3. record q, q_dot, tau, diagnostics and the lumped disturbance
  *      T_d = qdd_true(q, v, tau - d(t_k) - D(v)) - qdd_nominal(q, v, tau);
- *   4. plant: `substeps` steps of h = dt / substeps with tau held (the ideal drive) or with the
+ *   4. plant: `substeps` steps of h = dt / substeps (under imex more where a joint reverses:
+ *      reversal_substeps) with tau held (the ideal drive) or with the
  *      torque the drive delivers over each substep (drive_torque: latency, current loop, torque
  *      noise), external torque d sampled at each substep's start; scheme 0 (imex): the rigid body
  *      explicit and friction implicit (imex_step); scheme 1 (explicit): classical RK4 with friction.
@@ -23,7 +24,7 @@
  *
  * Reentrant and allocation-free: no global state; every work array is a fixed-size array on the stack
  * of fdo_native_run; what lasts from one segment to the next (plant and controller state, the drive's
- * state, its commands in flight, the rotors) is in caller-owned arrays.
+ * state, its commands in flight, the rotors, the last period's friction velocities) is in caller-owned arrays.
  */
 #include <math.h>
 #include <string.h>
@@ -62,6 +63,10 @@ typedef struct {
   double *drive_state;                 /* in/out [5][N]: held q, held v, previous count, filtered v, delivered */
   double *commands;                    /* in/out [ring_size][N]: the commands in flight */
   double *rotor;                       /* in/out [2][N]: theta, theta_dot (0 on rigid joints) */
+  /* fdo_pin.sim.plant.ReversalSubsteps (imex only; reversal_on = 0: `substeps` in every period) */
+  int reversal_on;
+  const double *reversal_viscous, *reversal_coulomb; /* [N] */
+  double *reversal_previous;           /* in/out [N]: the friction velocity at the last period's start */
 } fdo_run;
 
 typedef struct {
@@ -439,6 +444,21 @@ static void drive_torque(fdo_run *r, int k, int j, double h, const double *zero,
   }
 }
 
+/* ReversalSubsteps.count: the substeps of the period that starts at velocities V (the rotor's on a flexible
+ * joint), the same operations in the same order (a ternary for numpy's minimum, which keeps a NaN) */
+static int reversal_substeps(fdo_run *r, const double *V, int rows) {
+  double largest = 0.0;
+  for (int i = 0; i < N; ++i) {
+    double u = rows == 2 && r->inverse_rotor[i] > 0.0 ? V[N + i] : V[i], ahead = 2.0 * u - r->reversal_previous[i];
+    double slowest = u * ahead <= 0.0 ? 0.0 : (fabs(u) < fabs(ahead) ? fabs(u) : fabs(ahead));
+    double ratio = slowest / r->smoothing, rate = r->reversal_viscous[i] + r->reversal_coulomb[i] / (1.0 + ratio * ratio);
+    if (rate > largest) largest = rate;
+    r->reversal_previous[i] = u;
+  }
+  largest = ceil(largest);
+  return largest > r->substeps ? (int)largest : r->substeps;
+}
+
 static const double *external_at(const fdo_run *r, double t, int *cursor) {
   while (*cursor + 1 < r->edge_count && r->edge_times[*cursor + 1] <= t) ++*cursor;
   return r->edge_torques + (size_t)*cursor * N;
@@ -461,7 +481,6 @@ int fdo_native_run(fdo_run *r, int end) {
   double start_acceleration[2 * N], nominal_acceleration[N], scratch[2 * N];
   double P[2 * N], V[2 * N], delivered[N], zero[N] = {0}, rotor_mass[N * N] = {0};
   double *vm = qm + N;
-  double h = r->dt / r->substeps;
   int imex = r->scheme == 0 && r->has_friction;
   int rows = r->drive_on && r->flexible_on ? 2 : 1;
   int cursor = 0, have_start = 0;
@@ -516,14 +535,16 @@ int fdo_native_run(fdo_run *r, int end) {
     if (rows == 2) { memcpy(P + N, r->rotor, N * sizeof(double)); memcpy(V + N, r->rotor + N, N * sizeof(double)); }
     if (!imex) trigonometry(q_start, at_start.trig); /* for the nominal model below */
     else if (!have_start) configure(r, &pw, q_start, NULL, NULL, &at_start); /* else the previous period's last P3 */
-    for (int j = 0; j < r->substeps; ++j) {
+    int substeps = imex && r->reversal_on ? reversal_substeps(r, V, rows) : r->substeps;
+    double h = r->dt / substeps;
+    for (int j = 0; j < substeps; ++j) {
       const double *d = external_at(r, t + j * h, &cursor), *torque = tau;
       if (r->drive_on) { drive_torque(r, k, j, h, zero, delivered); torque = delivered; }
       double *a_first = j == 0 ? start_acceleration : scratch;
       if (!imex) {
         rk4(r, &pw, P, V, rows, torque, d, h, a_first);
       } else if (imex_step(r, &pw, P, V, rows, rotor_mass, torque, d, h, j == 0 ? &at_start : &at_end, a_first,
-                           &at_end, j == r->substeps - 1)) {
+                           &at_end, j == substeps - 1)) {
         r->fault = FDO_FAULT_FRICTION; r->next = k; return r->fault;
       }
     }

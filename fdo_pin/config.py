@@ -76,7 +76,7 @@ SCENARIO_OVERRIDES = {
     "duration": "s, > 0",
     "dt": f"control period s, {MIN_DT_S:g} to {MAX_DT_S:g}",
     "seed": "integer: the sensor noise's (not for the random scenario: sim --seed, sweep --first-seed)",
-    "substeps": "RK4 substeps per control period, ≥ 1",
+    "substeps": "plant substeps per control period, ≥ 1 (fixed: none added where a joint reverses)",
     "position_noise_std": "rad, ≥ 0",
     "velocity_noise_std": "rad/s, ≥ 0",
     "encoder_resolution": "rad, ≥ 0 (0 = none)",

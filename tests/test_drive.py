@@ -19,24 +19,24 @@ from fdo_pin.sim.scenarios import make_scenario
 DT = 1e-3
 
 
-def _drive(substeps: int = 4, v0=(0.0, 0.0), seed: int = 0, **keys) -> Drive:
+def _drive(v0=(0.0, 0.0), seed: int = 0, **keys) -> Drive:
     robot = load_robot(PAPER_URDF)
     inputs = resolve(parse_hardware(keys, "test"), robot, DT, 100, seed)
-    return Drive(inputs, DT, substeps, np.zeros(len(v0)), np.array(v0, dtype=float))
+    return Drive(inputs, DT, np.zeros(len(v0)), np.array(v0, dtype=float))
 
 
 def test_a_whole_period_of_latency_delivers_the_previous_command_and_zero_before_the_first():
     drive = _drive(latency_s=DT)
-    first = drive.substep_torques(0, np.array([1.0, 2.0]))
-    second = drive.substep_torques(1, np.array([3.0, 4.0]))
+    first = drive.substep_torques(0, np.array([1.0, 2.0]), 4)
+    second = drive.substep_torques(1, np.array([3.0, 4.0]), 4)
     assert np.array_equal(first, np.zeros((4, 2)))
     assert np.array_equal(second, np.tile([1.0, 2.0], (4, 1)))
 
 
 def test_a_fraction_of_a_period_switches_part_way_through_it():
-    drive = _drive(substeps=4, latency_s=0.3 * DT)  # the switch falls inside substep 1 (0.25–0.5 dt)
-    drive.substep_torques(0, np.array([1.0, -1.0]))
-    out = drive.substep_torques(1, np.array([5.0, 3.0]))
+    drive = _drive(latency_s=0.3 * DT)  # the switch falls inside substep 1 (0.25–0.5 dt)
+    drive.substep_torques(0, np.array([1.0, -1.0]), 4)
+    out = drive.substep_torques(1, np.array([5.0, 3.0]), 4)
     # substep 0: the old command; substep 1: 0.05 dt old then 0.2 dt new, mean over 0.25 dt; then new
     assert out[0] == pytest.approx([1.0, -1.0], rel=1e-15)
     assert out[1] == pytest.approx([0.2 * 1.0 + 0.8 * 5.0, 0.2 * -1.0 + 0.8 * 3.0], rel=1e-12)
@@ -47,10 +47,10 @@ def test_a_fraction_of_a_period_switches_part_way_through_it():
 
 def test_the_current_loop_is_an_exact_first_order_lag():
     bandwidth = 300.0
-    drive = _drive(substeps=2, actuator_bandwidth_hz=bandwidth)
+    drive = _drive(actuator_bandwidth_hz=bandwidth)
     rate, h = 2 * math.pi * bandwidth, DT / 2
     step = np.array([10.0, -4.0])
-    means = np.vstack([drive.substep_torques(k, step) for k in range(3)])  # 6 substeps of a unit step
+    means = np.vstack([drive.substep_torques(k, step, 2) for k in range(3)])  # 6 substeps of a unit step
     for j, mean in enumerate(means):  # mean of 1 − e^{−ωt} over [jh, (j+1)h], by hand
         exact = 1 - (math.exp(-rate * j * h) - math.exp(-rate * (j + 1) * h)) / (rate * h)
         assert mean == pytest.approx(step * exact, rel=1e-12)
@@ -59,11 +59,11 @@ def test_the_current_loop_is_an_exact_first_order_lag():
 def test_torque_noise_is_seeded_and_added_to_the_delivered_torque():
     a, b, c = (_drive(torque_noise=0.3, seed=s) for s in (7, 7, 8))
     tau = np.array([1.0, 1.0])
-    first = a.substep_torques(0, tau)
-    assert np.array_equal(first, b.substep_torques(0, tau))
-    assert not np.array_equal(first, c.substep_torques(0, tau))
+    first = a.substep_torques(0, tau, 4)
+    assert np.array_equal(first, b.substep_torques(0, tau, 4))
+    assert not np.array_equal(first, c.substep_torques(0, tau, 4))
     assert np.ptp(first, axis=0) == pytest.approx([0.0, 0.0], abs=0)  # one draw held over the period
-    noise = np.array([_drive(torque_noise=0.3, seed=9).substep_torques(k, tau)[0] for k in range(1)])
+    noise = np.array([_drive(torque_noise=0.3, seed=9).substep_torques(k, tau, 4)[0] for k in range(1)])
     assert noise.shape == (1, 2)
     many = resolve(parse_hardware({"torque_noise": 0.3}, "t"), load_robot(PAPER_URDF), DT, 20000, 3).torque_noise
     assert many.std() == pytest.approx(0.3, rel=0.03)

@@ -138,6 +138,23 @@ def test_imex_reports_the_figures_of_a_fine_step_explicit_reference_on_light_lin
     _figures_agree(imex.summary, reference.summary, 0.01)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("arm, scenario_name", [("ur5", "stress"), ("paper_3joint", "section7")])
+def test_imex_holds_every_figure_within_1_percent_of_the_reference_through_the_reversals(arm, scenario_name):
+    """At the run's fixed count, a figure moves by more than 1 % where the joints reverse (UR5's
+    disturbance-estimation RMS, the Section 7 arm's steady error); with the reversals' extra substeps
+    (fdo_pin.sim.plant.ReversalSubsteps) every figure holds within 1 % of the fine-step reference."""
+    robot = load_robot(arm, lock={"joint3": 0.0} if arm == "paper_3joint" else None)
+    scenario = make_scenario(robot, scenario_name)
+    reference = run(robot, "fdo-ntsmc", scenario, plant="native", friction_scheme="explicit")
+    imex = run(robot, "fdo-ntsmc", scenario, plant="native", friction_scheme="imex")
+    fixed = run(robot, "fdo-ntsmc", replace(scenario, substeps=imex.record.info.substeps), plant="native",
+                friction_scheme="imex")
+    _figures_agree(imex.summary, reference.summary, 0.01)
+    with pytest.raises(AssertionError, match="disturbance_estimation_rms|max_abs_error_steady"):
+        _figures_agree(fixed.summary, reference.summary, 0.01)
+
+
 def _controller(robot, name):
     return build_controller(robot, name, function_name=controller_prefix(robot, name))
 

@@ -25,6 +25,7 @@ from fdo_pin.sim.plant import (
     implicit_friction,
     integration,
     prepare_run,
+    reversal_substeps,
 )
 from fdo_pin.sim.scenarios import make_scenario
 from fdo_pin.sim.sensors import SensorNoise
@@ -126,6 +127,34 @@ def test_substep_rules_follow_the_friction_stiffness():
     assert imex_substeps(robot, sticky, q, 1e-3) == math.ceil(slipping.max()) > 1  # sticking alone: 1
     assert integration(robot, light, q[None], 1e-3) == ("imex", imex_substeps(robot, light, q, 1e-3))
     assert integration(robot, None, q[None], 1e-3) == ("explicit", 1)
+
+
+def test_a_period_where_a_joint_reverses_takes_the_friction_slope_at_its_slowest_speed():
+    robot = load_robot("panda")
+    light = Friction(np.full(7, 0.1), np.full(7, 5.0))
+    q = np.array([0, 0, 0, -1.5, 0, 1.5, 0.0])
+    data = robot.model.createData()
+    mass_matrix = pin.crba(robot.model, data, q)
+    inverse = np.diag(np.linalg.inv(np.triu(mass_matrix) + np.triu(mass_matrix, 1).T))
+    floor = imex_substeps(robot, light, q, 1e-3)
+    rule = reversal_substeps(robot, light, q, 1e-3, floor)
+    slaved = light.stiffness() * inverse * 1e-3 >= 30.0
+    assert 0 < slaved.sum() < 7 and np.all(rule.viscous[slaved] == 0) and np.all(rule.coulomb[slaved] == 0)
+    joint = int(np.argmax(np.where(slaved, 0.0, inverse)))  # the fastest resolved mode
+    v_s, m = light.smoothing_velocity, inverse[joint] * 1e-3 / 0.25  # λ h ≤ 0.25 ⇒ ceil(λ dt / 0.25)
+    far = np.full(7, 100 * v_s)
+    assert rule.count(far, far) == floor  # slipping everywhere: the run's substeps
+    crossing, before = far.copy(), far.copy()
+    crossing[joint], before[joint] = 0.5 * v_s, 2.0 * v_s  # 2·0.5 − 2 = −1: it reverses within the period
+    sticking = math.ceil((0.1 + 5.0 / v_s) * m)
+    assert sticking > floor and rule.count(crossing, before) == sticking
+    crossing[joint], before[joint] = 3.0 * v_s, 3.5 * v_s  # slowest ahead: 2.5 v_s, sech² bound 1/(1 + 2.5²)
+    assert rule.count(crossing, before) == max(floor, math.ceil((0.1 + 5.0 / v_s / 7.25) * m))
+    crossing[joint] = np.nan  # no count from a NaN (the friction solve stops that run)
+    stuck = far.copy()
+    stuck[int(np.flatnonzero(slaved)[0])] = 0.0  # a slaved mode at rest sets no count either
+    assert rule.count(crossing, far) == floor == rule.count(stuck, stuck)
+    assert reversal_substeps(robot, None, q, 1e-3, 1) is None
 
 
 def test_sensor_noise_is_drawn_per_sample_q_then_v_from_its_seed():

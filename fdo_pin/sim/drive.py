@@ -125,8 +125,8 @@ class Drive:
     filtered velocity, the current loop's output), :attr:`commands` in flight, and the flexible
     joints' :attr:`rotor` ``(θ, θ̇)``, which starts at ``(q0, q̇0)`` (0 on rigid joints)."""
 
-    def __init__(self, inputs: DriveInputs, dt: float, substeps: int, q0: np.ndarray, v0: np.ndarray) -> None:
-        self.inputs, self.dt, self.substeps = inputs, dt, substeps
+    def __init__(self, inputs: DriveInputs, dt: float, q0: np.ndarray, v0: np.ndarray) -> None:
+        self.inputs, self.dt = inputs, dt
         n = v0.size
         self.state = np.zeros((5, n))  # held q, held q̇, previous count, filtered q̇, delivered τ_a
         self.state[3] = v0  # the first differenced sample sees q̇0
@@ -159,18 +159,18 @@ class Drive:
             held_q[:], held_v[:] = q_count, filtered
         return held_q.copy(), held_v.copy()
 
-    def substep_torques(self, k: int, tau: np.ndarray) -> np.ndarray:
-        """(substeps, n): the mean torque the drive delivers over each substep of period k, once the
-        command ``tau`` of sample k is sent."""
+    def substep_torques(self, k: int, tau: np.ndarray, substeps: int) -> np.ndarray:
+        """(substeps, n): the mean torque the drive delivers over each of period k's ``substeps``
+        substeps, once the command ``tau`` of sample k is sent."""
         d, dt = self.inputs, self.dt
         ring = self.commands
         ring[k % ring.shape[0]] = tau
         def command(j: int) -> np.ndarray:  # the command sent at sample j (zero before the first)
             return ring[j % ring.shape[0]] if j >= 0 else np.zeros_like(tau)
         early, late = command(k - d.delay_samples - 1), command(k - d.delay_samples)
-        h = dt / self.substeps
-        out = np.empty((self.substeps, tau.size))
-        for j in range(self.substeps):
+        h = dt / substeps
+        out = np.empty((substeps, tau.size))
+        for j in range(substeps):
             start, stop = j * h, (j + 1) * h
             pieces = []  # (length s, command) within the substep
             if d.delay_fraction > start:

@@ -183,6 +183,8 @@ class _Run(ctypes.Structure):
         *[(name, ctypes.c_void_p) for name in (
             "drive_quantum", "torque_noise", "stiffness", "damping", "inverse_rotor", "rotor_mass", "rotor_viscous",
             "rotor_coulomb", "drive_state", "commands", "rotor")],
+        ("reversal_on", ctypes.c_int),
+        *[(name, ctypes.c_void_p) for name in ("reversal_viscous", "reversal_coulomb", "reversal_previous")],
     ]
 
 
@@ -314,7 +316,7 @@ class NativeRun:
         scalars = {"drive_on": 0}
         self._drive = None
         if drive is not None:
-            self._drive = Drive(drive, inputs.dt, inputs.substeps, np.asarray(q0, float), np.asarray(v0, float))
+            self._drive = Drive(drive, inputs.dt, np.asarray(q0, float), np.asarray(v0, float))
             given |= {
                 "drive_quantum": (drive.quantum, (n,)), "torque_noise": (drive.torque_noise, (steps, n)),
                 "stiffness": (drive.spring_stiffness, (n,)), "damping": (drive.damping, (n,)),
@@ -328,6 +330,11 @@ class NativeRun:
                        "flexible_on": int(self._drive.rotor is not None), "encoder_on_rotor": int(drive.encoder_on_rotor),
                        "filter_gain": drive.filter_gain, "delay_fraction": drive.delay_fraction,
                        "lag_rate": drive.lag_rate}
+        reversal = inputs.reversal
+        if reversal is not None:
+            given |= {"reversal_viscous": (reversal.viscous, (n,)), "reversal_coulomb": (reversal.coulomb, (n,)),
+                      "reversal_previous": (v0, (n,))}  # updated in place by the C loop
+            scalars["reversal_on"] = 1
         self._arrays = {name: None if array is None else _c_array(name, array, shape)
                         for name, (array, shape) in given.items()}
         pointers = {k: (None if a is None else a.ctypes.data) for k, a in self._arrays.items()}

@@ -36,15 +36,13 @@ Integration schemes (``FRICTION_SCHEMES``), for ``M(q) q̈ = τ − d(t) − D(q
   post-friction stage velocities, so a stuck joint does not fly between stages (operator
   splitting, tried first, moved q by ``½h²a`` per step and was first order). Error bound: second order in h (local error ``O(h³)``) on the
   resolved modes; the implicit part is L-stable, so a mode with ``λh ≫ 1`` is damped onto its
-  slow manifold, never amplified. Substeps: :func:`imex_substeps`. Measured against the fine-step
-  explicit reference (``python benchmarks/friction_accuracy.py``, docs/benchmarks.md), the largest change of a
-  reported figure is 0.16 % on Panda, 0.002 % on z1 and 0.006 % on xarm7, but 1.8 % on UR5 and 2.6 % on
-  the Section 7 arm (dt = 3 ms; its steady error, a few 1e-9 rad, moves by 2.2 %), both in the
-  disturbance-estimation RMS: the observer's residual,
-  on UR5's elbow 0.0115 rad/s² against T_d's 10.9, changes almost only where the joint reverses
-  (99.99 % of the change at |q̇| < 0.05 rad/s), where the friction's slope μ_c/v_s turns the schemes'
-  second-order velocity difference into a spike of T_d; it falls as h² (UR5: 1.0 % at 4 substeps,
-  0.63 % at 5).
+  slow manifold, never amplified. Substeps: :func:`imex_substeps` per period, more in the periods
+  where a joint reverses (:class:`ReversalSubsteps`): at the fixed count the observer's residual
+  (on UR5's elbow 0.0115 rad/s² against T_d's 10.9) changes almost only there (99.99 % of the
+  change at |q̇| < 0.05 rad/s), where the friction's slope μ_c/v_s turns the scheme's second-order
+  velocity error into a spike of the true q̈, and its RMS moves by 1.8 % on UR5 and 2.6 % on the
+  Section 7 arm. The largest change of a reported figure against the fine-step explicit reference
+  is listed in docs/benchmarks.md (``python benchmarks/friction_accuracy.py``).
 * ``auto`` (default): ``explicit`` where friction is not stiff (it needs no more substeps than
   ``imex``: the paper arm), else ``imex`` (:func:`integration`).
 
@@ -78,6 +76,7 @@ FRICTION_SCHEMES = ("imex", "explicit", "auto")  # index = the native loop's sch
 EXPLICIT_STIFFNESS_TARGET = 0.25  # largest |λ h| accepted for explicit RK4 (stability limit ≈ 2.8)
 IMEX_RATE_TARGET = 1.0  # largest λ h of a resolved friction mode with implicit friction
 IMEX_SLAVED_RATE = 30.0  # λ dt above which a friction mode is slaved at the control period
+REVERSAL_RATE_TARGET = 0.25  # largest λ(q̇) h of a resolved friction mode in a period where its joint reverses
 SPRING_IMEX_TARGET = 0.1  # largest ω h of a flexible joint's spring mode under the imex scheme
 NEWTON_TOLERANCE = 1e-8  # a full Newton step below this × max(1, ‖v‖∞ in rad/s) is the last
 NEWTON_MAX_ITERATIONS = 60
@@ -172,6 +171,7 @@ class RunInputs:
     scheme: str
     dt: float
     drive: DriveInputs | None = None  # the hardware between controller and joints; None: ideal
+    reversal: "ReversalSubsteps | None" = None  # more substeps where a joint reverses (imex); None: substeps always
 
 
 class Trace:
@@ -186,7 +186,8 @@ class Trace:
 def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     """Scenario -> arrays: the reference at every sample, the seeded sensor noise (drawn in the
     simulator's order: n values for q, then n for q̇, per sample), the external table, and the
-    integration scheme and substeps (:func:`integration`), the drive (:func:`fdo_pin.sim.drive.resolve`),
+    integration scheme and substeps (:func:`integration`; under ``imex`` at its automatic count, more
+    where a joint reverses: :func:`reversal_substeps`), the drive (:func:`fdo_pin.sim.drive.resolve`),
     and the native plant's true-model parameters (armature 0 on flexible joints, :func:`link_side`)."""
     n = true_robot.dof
     steps = scenario.steps + 1  # samples 0..N: t = duration is recorded, and then held one more period
@@ -207,11 +208,13 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     drive = resolve(scenario.hardware, true_robot, scenario.dt, steps, scenario.seed, quantum)
     scheme, substeps = integration(true_robot, scenario.friction, configurations, scenario.dt, scheme, scenario.substeps,
                                    drive)
+    reversal = reversal_substeps(true_robot, scenario.friction, configurations, scenario.dt, substeps, drive) \
+        if scheme == "imex" and scenario.substeps is None else None
     parameters = scenario.mismatch.parameters(n)
     if drive is not None:  # the native plant's link side: no armature on the flexible joints (link_side)
         parameters[n + 1 :] = np.where(drive.flexible, 0.0, parameters[n + 1 :])
     return RunInputs(times, q_ref, v_ref, a_ref, noise, quantum, external, scenario.friction,
-                     parameters, substeps, scheme, scenario.dt, drive)
+                     parameters, substeps, scheme, scenario.dt, drive, reversal)
 
 
 class Plant(Protocol):
@@ -351,7 +354,7 @@ class PinocchioPlant:
     the links ``(q, q̇)``, row 1 the rotors ``(θ, θ̇)`` (0 on rigid joints); without, one row."""
 
     robot: Robot  # the true robot (see Mismatch.apply), its link side with flexible joints (link_side)
-    substeps: int
+    substeps: int  # per period under a held τ (a τ per substep sets its own count)
     scheme: str  # one of FRICTION_SCHEMES but auto (resolved by integration)
     dt: float  # s, the control period
     friction: Friction | None = None
@@ -433,16 +436,17 @@ class PinocchioPlant:
 
     def _integrate(self, P: np.ndarray, V: np.ndarray, tau: np.ndarray, t: float):
         external = self.external.at if self.external is not None else lambda _: 0.0
-        torque = substep_torque(tau)
+        torque, substeps = substep_torque(tau), self.substeps if tau.ndim == 1 else len(tau)
         start_acceleration = self._rates(P, V, torque(0), external(t), True)[0]
-        h = self.dt / self.substeps
+        h = self.dt / substeps
         step = self._imex if self.scheme == "imex" and self.friction is not None else self._rk4
-        for k in range(self.substeps):
+        for k in range(substeps):
             P, V = step(P, V, torque(k), external(t + k * h), h)
         return P, V, start_acceleration
 
     def advance(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, t: float):
-        """Integrate ``[t, t + dt]`` with τ held, or τ[k] over substep k (see the module docstring);
+        """Integrate ``[t, t + dt]`` with τ held over :attr:`substeps` substeps, or τ[k] over substep k of
+        ``len(τ)`` (the drive's torques, or τ repeated where :class:`ReversalSubsteps` asks for more);
         ``(q, q̇, q̈ at t)``. Rigid joints only (flexible ones: :meth:`advance_flexible`)."""
         if self._flexible is not None:
             raise ValueError("a plant with flexible joints advances with advance_flexible")
@@ -523,9 +527,8 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     only the sticking one gave the Allegro hand one substep, and a velocity that alternated sign
     between stages so that the recorded q̇ = 5.1 rad/s while q moved at 0.018 rad/s):
     ``λ_i h ≤ 1`` (at ``λh ≈ 1``, one step per 3 ms period moved the torque's high-frequency RMS
-    by 5 % on the Section 7 arm; at 0.5, by 0.3 %). Measured against fine-step explicit RK4 (``benchmarks/friction_accuracy.py``),
-    this holds every reported figure within 0.2 % on Panda, z1 and xarm7; on UR5 and the Section 7 arm
-    the disturbance-estimation RMS moves by 1.8 % and 2.6 % (the module docstring says why).
+    by 5 % on the Section 7 arm; at 0.5, by 0.3 %). This is every period's count; a period where a
+    joint reverses takes more (:class:`ReversalSubsteps`, the module docstring says why).
 
     The springs are explicit (the spring mode is the physics the drive adds, so it is resolved, never
     slaved): ``rate · h ≤ 0.1`` (:data:`SPRING_IMEX_TARGET`, :func:`_modes`). ARS(2,2,2)'s explicit
@@ -541,6 +544,51 @@ def imex_substeps(robot: Robot, friction: Friction | None, configurations: np.nd
     rates = np.concatenate([np.ravel(friction.stiffness() * inverse_mass), np.ravel(friction.viscous * inverse_mass)])
     resolved = rates[rates < IMEX_SLAVED_RATE]
     return max(count, math.ceil(float(resolved.max()) / IMEX_RATE_TARGET)) if resolved.size else count
+
+
+@dataclass(frozen=True)
+class ReversalSubsteps:
+    """The substeps of one ``imex`` period: more than the run's count where a joint reverses.
+
+    A resolved friction mode's rate is ``λ_i(q̇) = (η_i + μ_i sech²(q̇_i/v_s)/v_s) m_i`` (``m_i``: the
+    friction inverse mass of :func:`imex_substeps`): its sticking value at ``q̇_i = 0`` sets the
+    run's count at ``λh ≤ 1``; within a few v_s it falls to the slipping one. Near a reversal,
+    second order at ``λh ≈ 1`` is coarse (the stage velocities miss the exact ones by a part of v_s,
+    and the friction's slope μ/v_s turns that into a spike of the true q̈), so there the period
+    takes ``λ_i(q̇) h ≤ 0.25`` (:data:`REVERSAL_RATE_TARGET`), with ``sech² y ≤ 1/(1 + y²)`` at the
+    slowest speed the period is expected to pass: 0 if the velocity extrapolated one period ahead,
+    ``2u_k − u_{k−1}``, has the other sign, else the smaller of the two speeds. ``u`` is the
+    velocity the friction acts on: the link's, the rotor's on a flexible joint. Modes slaved at the
+    period (``λ dt ≥ 30``) set no count. The native loop runs the same operations in the same order
+    in C, so both plants take the same substeps.
+    """
+
+    floor: int  # the run's substeps (imex_substeps): never fewer
+    viscous: np.ndarray  # (n,) η_i m_i dt / target, 0 on a slaved joint
+    coulomb: np.ndarray  # (n,) μ_i m_i dt / (v_s target), 0 on a slaved joint
+    smoothing: float  # v_s, rad/s
+
+    def count(self, velocity: np.ndarray, previous: np.ndarray) -> int:
+        """Substeps of the period that starts at friction velocity ``velocity`` (rad/s), ``previous``
+        at the last period's start (the first period: ``velocity`` itself). A NaN adds none."""
+        ahead = 2.0 * velocity - previous
+        slowest = np.where(velocity * ahead <= 0.0, 0.0, np.minimum(np.abs(velocity), np.abs(ahead)))
+        ratio = slowest / self.smoothing
+        rate = self.viscous + self.coulomb / (1.0 + ratio * ratio)
+        return max(self.floor, math.ceil(float(np.max(rate, initial=0.0, where=rate > 0.0))))
+
+
+def reversal_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float, floor: int,
+                      drive: DriveInputs | None = None) -> ReversalSubsteps | None:
+    """:class:`ReversalSubsteps` of an ``imex`` run with ``floor`` substeps per period (the other
+    arguments as :func:`imex_substeps`); None without friction."""
+    if friction is None:
+        return None
+    inverse_mass = _modes(robot, configurations, drive)[0]
+    resolved = friction.stiffness() * inverse_mass * dt < IMEX_SLAVED_RATE
+    scale = np.where(resolved, inverse_mass * (dt / REVERSAL_RATE_TARGET), 0.0)
+    return ReversalSubsteps(floor, friction.viscous * scale, friction.coulomb / friction.smoothing_velocity * scale,
+                            friction.smoothing_velocity)
 
 
 def integration(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,

@@ -193,7 +193,8 @@ class _PythonLoop:
         self.nominal, self.plant, self.step, self.inputs, self.params = nominal, plant, step, inputs, params
         self.q, self.v, self.state = q0, v0, state0
         self.trace = Trace(inputs.times.size, nominal.dof, diagnostics_size)
-        self.drive = None if inputs.drive is None else Drive(inputs.drive, inputs.dt, inputs.substeps, q0, v0)
+        self.drive = None if inputs.drive is None else Drive(inputs.drive, inputs.dt, q0, v0)
+        self._previous = np.array(v0, dtype=float)  # the friction velocity at the last period's start (ReversalSubsteps)
         self.done = 0
         self._data = nominal.model.createData()
         self._continuous = nominal.model.nq != nominal.model.nv
@@ -222,8 +223,16 @@ class _PythonLoop:
                 self.done = k
                 raise _torque_fault(t, names[int(np.flatnonzero(~np.isfinite(tau))[0])])
             state = state_next.copy()
+            substeps = inputs.substeps
+            if inputs.reversal is not None:  # the velocity friction acts on: the rotor's on a flexible joint
+                rotor = None if self.drive is None else self.drive.rotor
+                velocity = v if rotor is None else np.where(inputs.drive.flexible, rotor[1], v)
+                substeps, self._previous = inputs.reversal.count(velocity, self._previous), velocity
             try:
-                applied = tau if self.drive is None else self.drive.substep_torques(k, tau)
+                if self.drive is not None:
+                    applied = self.drive.substep_torques(k, tau, substeps)
+                else:
+                    applied = tau if substeps == inputs.substeps else np.broadcast_to(tau, (substeps, tau.size))
                 if self.drive is not None and self.drive.rotor is not None:
                     q_next, v_next, self.drive.rotor, acceleration = self.plant.advance_flexible(
                         q, v, self.drive.rotor, applied, t)
