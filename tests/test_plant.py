@@ -148,13 +148,38 @@ def test_a_period_where_a_joint_reverses_takes_the_friction_slope_at_its_slowest
     crossing[joint], before[joint] = 0.5 * v_s, 2.0 * v_s  # 2·0.5 − 2 = −1: it reverses within the period
     sticking = math.ceil((0.1 + 5.0 / v_s) * m)
     assert sticking > floor and rule.count(crossing, before) == sticking
-    crossing[joint], before[joint] = 3.0 * v_s, 3.5 * v_s  # slowest ahead: 2.5 v_s, sech² bound 1/(1 + 2.5²)
-    assert rule.count(crossing, before) == max(floor, math.ceil((0.1 + 5.0 / v_s / 7.25) * m))
+    crossing[joint], before[joint] = 1.0 * v_s, 1.5 * v_s  # slowest ahead: 0.5 v_s, sech² bound 1/(1 + 0.5²)
+    slowing = math.ceil((0.1 + 5.0 / v_s / 1.25) * m)
+    assert floor < slowing < sticking and rule.count(crossing, before) == slowing
     crossing[joint] = np.nan  # no count from a NaN (the friction solve stops that run)
     stuck = far.copy()
     stuck[int(np.flatnonzero(slaved)[0])] = 0.0  # a slaved mode at rest sets no count either
     assert rule.count(crossing, far) == floor == rule.count(stuck, stuck)
     assert reversal_substeps(robot, None, q, 1e-3, 1) is None
+
+
+def test_the_reversal_rule_slaves_a_mode_where_imex_substeps_does_and_counts_a_rotor_by_its_inertia(write_urdf):
+    """One link, M = 0.01 kg·m²: ``(η + μ/v_s) dt / M = 30`` exactly is slaved (no count); a resolved
+    mode's coefficients are ``μ/v_s · (1/M) · dt/0.25``, with ``1/B`` in place of ``1/M`` where a
+    flexible joint's friction acts on its rotor."""
+    from conftest import joint, link, robot_xml
+
+    from fdo_pin.model.hardware import parse_hardware
+    from fdo_pin.sim.drive import resolve
+
+    robot = load_robot(write_urdf(robot_xml(joint("j", "base", "l1"), link("l1", com="0 0 0")), "one"))
+    q, dt = np.zeros((1, 1)), 1e-3
+    at_the_limit = Friction(np.array([0.0]), np.array([3.0]))
+    assert at_the_limit.stiffness()[0] * (1 / 0.01) * dt == 30.0
+    slaved = reversal_substeps(robot, at_the_limit, q, dt, 1)
+    assert slaved.viscous[0] == slaved.coulomb[0] == 0.0 and imex_substeps(robot, at_the_limit, q, dt) == 1
+    friction = Friction(np.array([0.5]), np.array([1.0]))
+    link_side = reversal_substeps(robot, friction, q, dt, 1)
+    assert link_side.coulomb[0] == pytest.approx(1.0 / 0.01 / 0.01 * dt / 0.25, rel=1e-12)  # 40
+    assert link_side.viscous[0] == pytest.approx(0.5 / 0.01 * dt / 0.25, rel=1e-12)
+    drive = resolve(parse_hardware({"joint_stiffness": 1.0, "rotor_inertia": 0.03}, "t"), robot, dt, 10, 0)
+    rotor_side = reversal_substeps(robot, friction, q, dt, 1, drive)
+    assert rotor_side.coulomb[0] == pytest.approx(1.0 / 0.01 / 0.03 * dt / 0.25, rel=1e-12)
 
 
 def test_sensor_noise_is_drawn_per_sample_q_then_v_from_its_seed():

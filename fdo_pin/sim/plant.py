@@ -206,9 +206,10 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     configurations = np.vstack([scenario.q0, q_ref[:: max(1, steps // CONFIGURATION_SAMPLES)]])
     configurations = configurations[np.all(np.isfinite(configurations), axis=1)]  # a NaN q0 stops the run later
     drive = resolve(scenario.hardware, true_robot, scenario.dt, steps, scenario.seed, quantum)
+    modes = _modes(true_robot, configurations, drive)
     scheme, substeps = integration(true_robot, scenario.friction, configurations, scenario.dt, scheme, scenario.substeps,
-                                   drive)
-    reversal = reversal_substeps(true_robot, scenario.friction, configurations, scenario.dt, substeps, drive) \
+                                   drive, modes)
+    reversal = reversal_substeps(true_robot, scenario.friction, configurations, scenario.dt, substeps, drive, modes) \
         if scheme == "imex" and scenario.substeps is None else None
     parameters = scenario.mismatch.parameters(n)
     if drive is not None:  # the native plant's link side: no armature on the flexible joints (link_side)
@@ -579,12 +580,13 @@ class ReversalSubsteps:
 
 
 def reversal_substeps(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float, floor: int,
-                      drive: DriveInputs | None = None) -> ReversalSubsteps | None:
+                      drive: DriveInputs | None = None,
+                      modes: tuple[np.ndarray, np.ndarray] | None = None) -> ReversalSubsteps | None:
     """:class:`ReversalSubsteps` of an ``imex`` run with ``floor`` substeps per period (the other
     arguments as :func:`imex_substeps`); None without friction."""
     if friction is None:
         return None
-    inverse_mass = _modes(robot, configurations, drive)[0]
+    inverse_mass = (modes or _modes(robot, configurations, drive))[0]
     resolved = friction.stiffness() * inverse_mass * dt < IMEX_SLAVED_RATE
     scale = np.where(resolved, inverse_mass * (dt / REVERSAL_RATE_TARGET), 0.0)
     return ReversalSubsteps(floor, friction.viscous * scale, friction.coulomb / friction.smoothing_velocity * scale,
@@ -592,16 +594,19 @@ def reversal_substeps(robot: Robot, friction: Friction | None, configurations: n
 
 
 def integration(robot: Robot, friction: Friction | None, configurations: np.ndarray, dt: float,
-                scheme: str = "auto", substeps: int | None = None, drive: DriveInputs | None = None) -> tuple[str, int]:
+                scheme: str = "auto", substeps: int | None = None, drive: DriveInputs | None = None,
+                modes: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[str, int]:
     """``(scheme, substeps)`` for a run whose configurations include ``configurations`` ((m, n), rad):
     ``auto`` takes ``explicit`` RK4 where its substeps are no more than the ``imex`` scheme's
     (friction not stiff: fourth order, no Newton), else ``imex``; ``substeps`` (from the scenario)
     overrides the automatic count. ``robot`` is the true robot; with flexible joints in ``drive``
     the rules see its link side (:func:`link_side`), the rotors and the springs. An unknown
-    ``scheme`` raises :class:`fdo_pin.errors.FdoPinError`."""
+    ``scheme`` raises :class:`fdo_pin.errors.FdoPinError`. ``modes``: :func:`_modes` of these
+    arguments, where the caller has them already."""
     if scheme not in FRICTION_SCHEMES:
         raise FdoPinError("friction_scheme", f"{scheme!r} is not one of {', '.join(FRICTION_SCHEMES)}")
-    modes = _modes(robot, configurations, drive) if scheme == "auto" or not substeps else None  # once: M⁻¹ per q
+    if modes is None and (scheme == "auto" or not substeps):
+        modes = _modes(robot, configurations, drive)  # once: M⁻¹ per q
     if scheme == "auto":
         explicit = explicit_substeps(robot, friction, configurations, dt, drive, modes)
         scheme = "explicit" if explicit <= imex_substeps(robot, friction, configurations, dt, drive, modes) else "imex"
