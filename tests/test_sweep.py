@@ -302,6 +302,10 @@ def gated(tmp_path):
 
 
 SAFETY_TIMEOUT_S = 600  # only against a hang: every wait below is for an event
+# `fdo-pin` as a terminal starts it, Ctrl-C handled, whatever started the tests: a launcher that ignores
+# SIGINT (a background job of a shell without job control) hands the ignore down, and Python keeps it.
+WITH_CTRL_C = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+               "runpy.run_module('fdo_pin', run_name='__main__')")
 
 
 @pytest.mark.slow
@@ -368,9 +372,9 @@ def test_ctrl_c_stops_the_sweep_and_keeps_the_rows_done(tmp_path, gated, how):
     environment["FDO_PIN_TEST_FREE_RUNS"] = "2"
     out = tmp_path / "rows.csv"
     partial = tmp_path / "rows.partial.csv"
-    sweep = subprocess.Popen([sys.executable, "-m", "fdo_pin", "sweep", "paper_2dof", "--runs", "200", "--workers", "2",
-                              "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True, env=environment)
+    sweep = subprocess.Popen([sys.executable, "-c", WITH_CTRL_C, "sweep", "paper_2dof", "--runs", "200", "--workers",
+                              "2", "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True, env=environment)
     try:
         _wait_for(lambda: partial.exists() and len(partial.read_text().splitlines()) > 3, SAFETY_TIMEOUT_S,
                   "three rows")
