@@ -107,13 +107,18 @@ def test_mismatch_changes_the_true_model_only():
     assert np.allclose(parameters, [0.9, 0.9 * 1.2, 0.5, 2.0, 2.0])
 
 
-def test_substep_rules_follow_the_friction_stiffness():
+def _panda_with_light_friction():
+    """Panda, friction η = 0.1, μ = 5 on every joint (some sticking modes slaved at 1 ms, some not), a
+    configuration q and ``(M⁻¹)_ii`` there by hand."""
     robot = load_robot("panda")
-    light = Friction(np.full(7, 0.1), np.full(7, 5.0))
     q = np.array([0, 0, 0, -1.5, 0, 1.5, 0.0])
-    data = robot.model.createData()
-    mass_matrix = pin.crba(robot.model, data, q)
+    mass_matrix = pin.crba(robot.model, robot.model.createData(), q)
     inverse = np.diag(np.linalg.inv(np.triu(mass_matrix) + np.triu(mass_matrix, 1).T))
+    return robot, Friction(np.full(7, 0.1), np.full(7, 5.0)), q, inverse
+
+
+def test_substep_rules_follow_the_friction_stiffness():
+    robot, light, q, inverse = _panda_with_light_friction()
     rates = light.stiffness() * inverse * 1e-3  # λ_i dt
     explicit = explicit_substeps(robot, light, q, 1e-3)
     assert rates.max() / explicit <= 0.25 < rates.max() / (explicit - 1)
@@ -130,12 +135,7 @@ def test_substep_rules_follow_the_friction_stiffness():
 
 
 def test_a_period_where_a_joint_reverses_takes_the_friction_slope_at_its_slowest_speed():
-    robot = load_robot("panda")
-    light = Friction(np.full(7, 0.1), np.full(7, 5.0))
-    q = np.array([0, 0, 0, -1.5, 0, 1.5, 0.0])
-    data = robot.model.createData()
-    mass_matrix = pin.crba(robot.model, data, q)
-    inverse = np.diag(np.linalg.inv(np.triu(mass_matrix) + np.triu(mass_matrix, 1).T))
+    robot, light, q, inverse = _panda_with_light_friction()
     floor = imex_substeps(robot, light, q, 1e-3)
     rule = reversal_substeps(robot, light, q, 1e-3, floor)
     slaved = light.stiffness() * inverse * 1e-3 >= 30.0

@@ -206,11 +206,12 @@ def prepare_run(true_robot: Robot, scenario, scheme: str = "auto") -> RunInputs:
     configurations = np.vstack([scenario.q0, q_ref[:: max(1, steps // CONFIGURATION_SAMPLES)]])
     configurations = configurations[np.all(np.isfinite(configurations), axis=1)]  # a NaN q0 stops the run later
     drive = resolve(scenario.hardware, true_robot, scenario.dt, steps, scenario.seed, quantum)
-    modes = _modes(true_robot, configurations, drive)
+    automatic = scenario.substeps is None  # the rules need M⁻¹ at the configurations: computed once for both
+    modes = _modes(true_robot, configurations, drive) if automatic or scheme == "auto" else None
     scheme, substeps = integration(true_robot, scenario.friction, configurations, scenario.dt, scheme, scenario.substeps,
                                    drive, modes)
     reversal = reversal_substeps(true_robot, scenario.friction, configurations, scenario.dt, substeps, drive, modes) \
-        if scheme == "imex" and scenario.substeps is None else None
+        if scheme == "imex" and automatic else None
     parameters = scenario.mismatch.parameters(n)
     if drive is not None:  # the native plant's link side: no armature on the flexible joints (link_side)
         parameters[n + 1 :] = np.where(drive.flexible, 0.0, parameters[n + 1 :])
